@@ -1,0 +1,44 @@
+"""ebenv: networks of event-triggered control loops sharing a wireless channel.
+
+The main entry points:
+
+* configuration: :func:`preset`, :func:`presets`, :class:`NetworkConfig`, :class:`LoopConfig`,
+  :class:`ChannelConfig`, :func:`load_toml`, :func:`save_toml`;
+* simulation: :func:`simulate` (Monte Carlo with confidence intervals) over the batched
+  :class:`~ebenv.core.engine.NetworkEngine`;
+* environments: :func:`parallel_env` and :func:`env` (PettingZoo), the Gymnasium id
+  ``"ebenv/EventLoop-v0"``, and ``ebenv.envs.vec.NetworkVecEnv`` (stable-baselines3);
+* triggers: :mod:`ebenv.triggers`.
+"""
+
+import gymnasium as _gym
+
+from ebenv import triggers
+from ebenv.config import ChannelConfig, LoopConfig, NetworkConfig, load_toml, preset, presets, save_toml
+from ebenv.core.engine import NetworkEngine
+from ebenv.envs.parallel import env, parallel_env
+from ebenv.envs.single import ENV_ID, SingleLoopEnv
+from ebenv.simulate import SimulationResult, simulate
+
+__version__ = "0.1.0"
+
+if ENV_ID not in _gym.registry:
+    _gym.register(id=ENV_ID, entry_point="ebenv.envs.single:SingleLoopEnv")
+
+__all__ = [
+    "ENV_ID",
+    "ChannelConfig",
+    "LoopConfig",
+    "NetworkConfig",
+    "NetworkEngine",
+    "SimulationResult",
+    "SingleLoopEnv",
+    "env",
+    "load_toml",
+    "parallel_env",
+    "preset",
+    "presets",
+    "save_toml",
+    "simulate",
+    "triggers",
+]

@@ -1,0 +1,499 @@
+"""The batched network engine: N independent networks of M loops, in numpy arrays.
+
+This is the only simulator in ebenv; the environments and the Monte-Carlo evaluator are thin
+adapters over it. It follows Section II of the paper:
+
+* plant ``x_{k+1} = A x_k + B u_k + w_k``;
+* dual predictor: the sensor runs a copy of the observer, so it knows the scheduler input
+  ``x_k - xhat_{F,k}`` (memory-limited prediction error, ``Eq:PredEst``) and the prior
+  estimation error ``x_k - xhat_{k|k-1}``;
+* the trigger decides ``gamma_k`` (event or not) from the observation;
+* p-persistent CSMA over the loop's ``R`` slots: a loop with an event transmits in each of its
+  remaining slots with probability ``p_alpha[r]`` until it is alone in a slot; two or more in a
+  slot collide and all fail; a packet alone in its slot is lost with probability ``p_loss``;
+  an explicit ACK tells the sensor whether it was delivered (``delta_k``);
+* observer ``xhat_{k|k} = x_k`` on delivery, else ``A xhat_{k-1|k-1} + B u_{k-1}``; controller
+  ``u_k = -L xhat_{k|k}`` with the LQR gain; stage cost ``x'Q1x + u'Q2u``.
+
+Time. One :meth:`NetworkEngine.step` is one frame: in synchronous mode every loop samples at
+the frame start and its ``R`` attempts take slots ``0 .. R-1``; in asynchronous mode (frame of
+``T`` slots) loop ``j`` samples at slot ``o_j`` of the frame and its attempts take the ``R``
+slots that start there, spilling into the next frame when ``o_j + R > T``. A loop's period
+*closes* (observer, controller, cost, plant update) in the slot of its last attempt.
+
+Layout. Internally every per-loop array is ``(M, N, ...)`` (loop-major, networks contiguous),
+which makes the per-slot collision count a fast reduction; the public views are ``(N, M)``.
+Loops of different state dimension are zero-padded to the largest (the padding stays zero).
+All randomness comes from one ``numpy.random.Generator``: the same seed gives the same
+trajectory, bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ebenv.config import NetworkConfig
+from ebenv.control import lqr, noise_factor
+from ebenv.core.observation import Observation, ObservationSpec
+
+__all__ = ["Decisions", "NetworkEngine", "StepResult"]
+
+#: A step's decisions: a ``(N, M)`` boolean array, or a function of the observation returning one.
+Decisions = np.ndarray | Callable[[Observation], np.ndarray]
+
+
+@dataclass
+class StepResult:
+    """What happened in one frame. Arrays are ``(N, M)`` views unless noted.
+
+    In synchronous mode every loop's period closes in the frame it starts. In asynchronous
+    mode a period whose attempts spill into the next frame closes there; ``closed`` marks the
+    loops whose period closed in this frame, and the per-period fields describe that period.
+
+    Attributes:
+        closed: periods closed in this frame, or ``None`` when all loops closed one.
+        cost: stage cost ``x'Q1x + u'Q2u`` of the closed period (0 where none closed).
+        event: the closed period was an event (``gamma = 1``).
+        delivered: it was delivered (``delta = 1``).
+        attempts: number of transmissions the loop made in that period.
+        collisions: how many of them collided.
+        delivery_slot: the stage (1..R) that delivered, 0 if none.
+        memory_index: ``m = min(d_{k-1}, F)`` at the decision.
+        delay: ``d_k`` after the period's outcome (0 on delivery).
+        stage_attempts: ``(R, N)`` attempts in stage r during this frame, per network.
+        stage_collisions: ``(R, N)`` collided attempts in stage r during this frame, per network.
+    """
+
+    closed: np.ndarray | None
+    cost: np.ndarray
+    event: np.ndarray
+    delivered: np.ndarray
+    attempts: np.ndarray
+    collisions: np.ndarray
+    delivery_slot: np.ndarray
+    memory_index: np.ndarray
+    delay: np.ndarray
+    stage_attempts: np.ndarray
+    stage_collisions: np.ndarray
+
+
+def _pad(mats: list[np.ndarray], rows: int, cols: int) -> np.ndarray:
+    out = np.zeros((len(mats), rows, cols))
+    for j, mat in enumerate(mats):
+        out[j, : mat.shape[0], : mat.shape[1]] = mat
+    return out
+
+
+class NetworkEngine:
+    """N independent copies of a network, stepped together one frame at a time.
+
+    Args:
+        config: the network.
+        n_networks: batch size ``N >= 1``.
+        seed: seed of the engine's ``numpy.random.Generator`` (``None``: fresh entropy).
+
+    Use :meth:`reset`, then alternate :meth:`observation` and :meth:`step`.
+    """
+
+    def __init__(self, config: NetworkConfig, n_networks: int = 1, seed: int | None = None) -> None:
+        if not isinstance(config, NetworkConfig):
+            raise ValueError(f"config must be a NetworkConfig, got {type(config).__name__}")
+        if isinstance(n_networks, bool) or not isinstance(n_networks, int | np.integer) or n_networks < 1:
+            raise ValueError(f"n_networks must be an integer >= 1, got {n_networks!r}")
+        self.config = config
+        self.N = int(n_networks)
+        self.M = M = config.M
+        self.n = n = config.n_max
+        self.m = m = config.m_max
+        ch = config.channel
+        self.R = ch.R
+        self.frame = ch.frame
+        self.synchronous = ch.synchronous
+        self.F = config.memory
+        self.p_loss = ch.p_loss
+        self.spec = ObservationSpec(n=n, memory=self.F, R=self.R)
+        self._p_alpha = np.asarray(ch.p_alpha, dtype=np.float32)
+
+        loops = config.loops
+        gains = [lqr(loop)[1] for loop in loops]
+        self._A = _pad([lp.A for lp in loops], n, n)
+        self._B = _pad([lp.B for lp in loops], n, m)
+        self._L = _pad(gains, m, n)
+        self._Wf = _pad([noise_factor(lp.W) for lp in loops], n, n)
+        self._X0f = _pad([noise_factor(lp.X0) for lp in loops], n, n)
+        self._Q1 = _pad([lp.Q1 for lp in loops], n, n)
+        self._Q2 = _pad([lp.Q2 for lp in loops], m, m)
+        F = self.F if self.F is not None else 1
+        self._AF = np.stack([np.linalg.matrix_power(a, F) for a in self._A])
+        self.scalar = n == 1 and m == 1
+        self._has_q2 = bool(np.any(self._Q2 != 0))
+        self._cnt_dtype = np.uint8 if M < 255 else np.uint32
+        self.rng = np.random.default_rng(seed)
+        self.k = 0
+        #: when True, ``slot_codes`` holds what each loop of network 0 did in each slot of the
+        #: last frame (codes of :mod:`ebenv.envs.render`); for rendering only.
+        self.record_slots = False
+        self.slot_codes = np.zeros((self.frame, M), dtype=np.uint8)
+        self.reset(seed)
+
+    # ------------------------------------------------------------------ linear algebra helpers
+
+    def _mat(self, mats: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Apply one matrix per loop: ``mats (M, a, b)`` to ``v (M, N, b)`` -> ``(M, N, a)``."""
+        if mats.shape[1] == 1 and mats.shape[2] == 1:
+            return mats * v
+        return np.matmul(v, mats.transpose(0, 2, 1))
+
+    def _quad(self, mats: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``v' Q v`` per loop and network: ``(M, N)``."""
+        if mats.shape[1] == 1:
+            return mats[:, :, 0] * (v[..., 0] * v[..., 0])
+        return np.einsum("mni,mij,mnj->mn", v, mats, v)
+
+    def _gauss(self, factor: np.ndarray) -> np.ndarray:
+        z = self.rng.standard_normal((self.M, self.N, self.n))
+        return self._mat(factor, z)
+
+    # ------------------------------------------------------------------ reset
+
+    def reset(self, seed: int | None = None, offsets: np.ndarray | None = None) -> None:
+        """Start every network afresh: ``x_0 ~ N(0, X0)``, a delivery assumed at ``k = -1``.
+
+        Args:
+            seed: reseed the generator (``None`` keeps drawing from the current one).
+            offsets: asynchronous mode: ``(N, M)`` or ``(M,)`` sampling offsets; default the
+                configured ones, else uniform in ``[0, T)`` per network and loop.
+        """
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        M, N, n, R = self.M, self.N, self.n, self.R
+        self.k = 0
+        self._closing_period = 0
+        if self.synchronous:
+            self.offsets = np.zeros((M, N), dtype=np.int64)
+        else:
+            if offsets is None and self.config.channel.offsets is not None:
+                offsets = np.asarray(self.config.channel.offsets)
+            if offsets is None:
+                self.offsets = self.rng.integers(0, self.frame, size=(M, N))
+            else:
+                off = np.asarray(offsets, dtype=np.int64)
+                off = np.broadcast_to(off.T if off.ndim == 2 else off[:, None], (M, N)).copy()
+                if off.min() < 0 or off.max() >= self.frame:
+                    raise ValueError(f"offsets must be in [0, T = {self.frame})")
+                self.offsets = off
+        x0 = self._gauss(self._X0f)
+        self.x = x0
+        self.eps = x0.copy()  # prior estimation error x_k - xhat_{k|k-1}
+        self.s = x0.copy()  # scheduler input x_k - xhat_{F,k}
+        F = self.F
+        if F is not None and F > 1:
+            self._ring = np.zeros((F, M, N, n))
+            self._ring[(-1) % F] = x0  # x_0 plays the role of w_{-1}
+        self.d = np.zeros((M, N), dtype=np.int64)  # d_{k-1}: periods since the last delivery
+        self.last_outcome = np.zeros((M, N), dtype=np.int8)
+        self.last_busy = np.zeros((M, N), dtype=np.float32)
+        # registers of the period in flight
+        self.event = np.zeros((M, N), dtype=bool)
+        self.active = np.zeros((M, N), dtype=bool)
+        self.delivered = np.zeros((M, N), dtype=bool)
+        self.attempts = np.zeros((M, N), dtype=np.uint8)
+        self.collisions = np.zeros((M, N), dtype=np.uint8)
+        self.delivery_slot = np.zeros((M, N), dtype=np.uint8)
+        self.busy_count = np.zeros((M, N), dtype=np.uint8)
+        self.mem_index = np.zeros((M, N), dtype=np.int64)
+        self.w = np.zeros((M, N, n))  # the noise of the period in flight
+        self.since = np.full((M, N), R, dtype=np.int64)  # slots since the sample (>= R: idle)
+        self._groups = None if self.synchronous else [self.offsets == s for s in range(self.frame)]
+
+    # ------------------------------------------------------------------ observation
+
+    def observation(self) -> Observation:
+        """What every sensor knows before its next sample.
+
+        In asynchronous mode a loop whose attempts are still in flight at the end of the frame
+        reports its state as if they all fail (it decides before it learns the outcome).
+        """
+        fields = {
+            "pred_error": self.s,
+            "est_error": self.eps,
+            "delay": self.d,
+            "outcome": self.last_outcome,
+            "busy": self.last_busy,
+        }
+        if not self.synchronous:
+            in_flight = self.since < self.R
+            if in_flight.any():
+                self._closing_period = self.k - 1  # loops in flight after a frame started in it
+                new = self._close_values()
+                for key, name in (
+                    ("s", "pred_error"),
+                    ("eps", "est_error"),
+                    ("d", "delay"),
+                    ("outcome", "outcome"),
+                    ("busy", "busy"),
+                ):
+                    cur = fields[name]
+                    mask = in_flight[..., None] if cur.ndim == 3 else in_flight
+                    fields[name] = np.where(mask, new[key], cur)
+        views = {k: (v.transpose(1, 0, 2) if v.ndim == 3 else v.T) for k, v in fields.items()}
+        return Observation(self.spec, rng=self.rng, step=self.k, fields=views)
+
+    def state_views(self) -> dict[str, np.ndarray]:
+        """``(N, M, ...)`` views of the plant state, the controller's estimate error and delay."""
+        return {"x": self.x.transpose(1, 0, 2), "est_error": self.eps.transpose(1, 0, 2), "delay": self.d.T}
+
+    # ------------------------------------------------------------------ step
+
+    def _decide(self, decisions: Decisions) -> np.ndarray:
+        value = decisions(self.observation()) if callable(decisions) else decisions
+        arr = np.asarray(value)
+        if arr.shape != (self.N, self.M):
+            arr = arr.reshape(self.N, self.M) if arr.size == self.N * self.M else None
+            if arr is None:
+                raise ValueError(f"decisions must have shape (N, M) = ({self.N}, {self.M}), got {np.shape(value)}")
+        return np.ascontiguousarray(arr.T, dtype=bool)
+
+    def step(self, decisions: Decisions) -> StepResult:
+        """Advance every network by one frame.
+
+        Args:
+            decisions: ``(N, M)`` booleans (True: the loop's sample in this frame is an event),
+                or a function ``Observation -> (N, M)`` evaluated at each sampling instant
+                (asynchronous mode calls it once per distinct offset, with the exact state).
+        """
+        result = self._step_sync(decisions) if self.synchronous else self._step_async(decisions)
+        self.k += 1
+        return result
+
+    def _start(self, group: np.ndarray | None, dec: np.ndarray) -> None:
+        """Sample: loops in ``group`` (None: all) start a period with decisions ``dec``."""
+        F = self.F
+        mi = self.d if F is None else np.minimum(self.d, F)
+        if group is None:
+            self.event = dec
+            self.active = dec.copy()
+            self.mem_index = mi
+            for reg in (self.delivered, self.attempts, self.collisions, self.delivery_slot, self.busy_count):
+                reg.fill(0)
+            self.since.fill(0)
+        else:
+            np.copyto(self.event, dec, where=group)
+            np.copyto(self.active, dec, where=group)
+            np.copyto(self.mem_index, mi, where=group)
+            for reg in (self.delivered, self.attempts, self.collisions, self.delivery_slot, self.busy_count):
+                np.copyto(reg, 0, where=group, casting="unsafe")
+            np.copyto(self.since, 0, where=group)
+
+    def _contend(
+        self,
+        slot: int,
+        att: np.ndarray,
+        u_loss: np.ndarray | None,
+        stage: int | np.ndarray,
+        stage_attempts: np.ndarray,
+        stage_collisions: np.ndarray,
+    ) -> None:
+        """Resolve slot ``slot`` of the frame, in which the loops ``att`` (M, N) transmit."""
+        att_u8 = att.view(np.uint8)
+        cnt = np.add.reduce(att_u8, axis=0, dtype=self._cnt_dtype)
+        alone = att & (cnt == 1)
+        if u_loss is not None:
+            alone &= u_loss >= self.p_loss
+        collided = att & (cnt >= 2)
+        if self.record_slots:
+            code = np.where(cnt[0] > att_u8[:, 0], 1, 0)
+            code = np.where(att[:, 0], 4, code)
+            code = np.where(collided[:, 0], 3, code)
+            self.slot_codes[slot] = np.where(alone[:, 0], 2, code)
+        self.delivered |= alone
+        self.active ^= alone
+        self.attempts += att_u8
+        self.collisions += collided.view(np.uint8)
+        self.busy_count += (cnt > att_u8).view(np.uint8)
+        if isinstance(stage, int):
+            np.copyto(self.delivery_slot, stage + 1, where=alone)
+            stage_attempts[stage] += cnt
+            stage_collisions[stage] += np.where(cnt >= 2, cnt, 0).astype(stage_collisions.dtype)
+        else:
+            np.copyto(self.delivery_slot, (stage + 1).astype(np.uint8), where=alone)
+            for r in range(self.R):
+                at_r = stage == r
+                stage_attempts[r] += np.add.reduce((att & at_r).view(np.uint8), axis=0, dtype=np.int64)
+                stage_collisions[r] += np.add.reduce((collided & at_r).view(np.uint8), axis=0, dtype=np.int64)
+
+    def _step_sync(self, decisions: Decisions) -> StepResult:
+        M, N, R = self.M, self.N, self.R
+        dec = self._decide(decisions)
+        self.w = self._gauss(self._Wf)
+        self._start(None, dec)
+        u = self.rng.random((R, M, N), dtype=np.float32)
+        u_loss = self.rng.random((R, M, N), dtype=np.float32) if self.p_loss > 0 else None
+        stage_attempts = np.zeros((R, N), dtype=np.int64)
+        stage_collisions = np.zeros((R, N), dtype=np.int64)
+        att = np.empty((M, N), dtype=bool)
+        for r in range(R):
+            np.less(u[r], self._p_alpha[r], out=att)
+            att &= self.active
+            self._contend(r, att, None if u_loss is None else u_loss[r], r, stage_attempts, stage_collisions)
+        closed = self._close(None)
+        return self._result(None, closed, stage_attempts, stage_collisions)
+
+    def _step_async(self, decisions: Decisions) -> StepResult:
+        M, N, R, T = self.M, self.N, self.R, self.frame
+        assert self._groups is not None
+        fixed = None if callable(decisions) else self._decide(decisions)
+        w_frame = self._gauss(self._Wf)
+        stage_attempts = np.zeros((R, N), dtype=np.int64)
+        stage_collisions = np.zeros((R, N), dtype=np.int64)
+        closed_mask = np.zeros((M, N), dtype=bool)
+        closed_vals: dict[str, np.ndarray] = {}
+        for slot in range(T):
+            group = self._groups[slot]
+            if group.any():
+                dec = fixed if fixed is not None else self._decide(decisions)
+                self._start(group, dec)
+                np.copyto(self.w, w_frame, where=group[..., None])
+            in_window = self.since < R
+            if self.record_slots:
+                self.slot_codes[slot] = 0
+            if in_window.any():
+                u = self.rng.random((M, N), dtype=np.float32)
+                p = self._p_alpha[np.minimum(self.since, R - 1)]
+                att = self.active & in_window & (u < p)
+                u_loss = self.rng.random((M, N), dtype=np.float32) if self.p_loss > 0 else None
+                self._contend(slot, att, u_loss, self.since, stage_attempts, stage_collisions)
+                closing = in_window & (self.since == R - 1)
+                if closing.any():
+                    vals = self._close(closing)
+                    closed_mask |= closing
+                    for key, val in vals.items():
+                        if key not in closed_vals:
+                            closed_vals[key] = np.zeros_like(val)
+                        np.copyto(closed_vals[key], val, where=closing)
+            self.since += 1
+        if not closed_vals:
+            zero = np.zeros((M, N))
+            closed_vals = {
+                "cost": zero,
+                "event": zero.astype(bool),
+                "delivered": zero.astype(bool),
+                "attempts": zero.astype(np.uint8),
+                "collisions": zero.astype(np.uint8),
+                "delivery_slot": zero.astype(np.uint8),
+                "memory_index": zero.astype(np.int64),
+                "delay": zero.astype(np.int64),
+            }
+        return self._result(closed_mask, closed_vals, stage_attempts, stage_collisions)
+
+    def _result(
+        self,
+        closed: np.ndarray | None,
+        vals: dict[str, np.ndarray],
+        stage_attempts: np.ndarray,
+        stage_collisions: np.ndarray,
+    ) -> StepResult:
+        return StepResult(
+            closed=None if closed is None else closed.T,
+            cost=vals["cost"].T,
+            event=vals["event"].T,
+            delivered=vals["delivered"].T,
+            attempts=vals["attempts"].T,
+            collisions=vals["collisions"].T,
+            delivery_slot=vals["delivery_slot"].T,
+            memory_index=vals["memory_index"].T,
+            delay=vals["delay"].T,
+            stage_attempts=stage_attempts,
+            stage_collisions=stage_collisions,
+        )
+
+    # ------------------------------------------------------------------ closing a period
+
+    def _close_values(self) -> dict[str, np.ndarray]:
+        """Observer, controller, cost and plant update of the period in flight, for all loops."""
+        deliv = self.delivered
+        keep = ~deliv
+        post = self.eps * keep[..., None]  # posterior estimation error xtilde_k
+        x = self.x
+        if self.scalar:
+            xhat = x - post
+            u = -self._L * xhat
+            x_next = self._A * x + self._B * u + self.w
+            eps_next = self._A * post + self.w
+            cost = self._Q1[:, :, 0] * (x[..., 0] * x[..., 0])
+            if self._has_q2:
+                cost += self._Q2[:, :, 0] * (u[..., 0] * u[..., 0])
+        else:
+            u = -self._mat(self._L, x - post)
+            x_next = self._mat(self._A, x) + self._mat(self._B, u) + self.w
+            eps_next = self._mat(self._A, post) + self.w
+            cost = self._quad(self._Q1, x)
+            if self._has_q2:
+                cost += self._quad(self._Q2, u)
+        F = self.F
+        if F is None:
+            s_next = eps_next
+        elif F == 1:
+            s_next = self.w
+        else:
+            full = keep & (self.d + 1 >= F)
+            s_grow = self._mat(self._A, self.s) + self.w
+            w_old = self._ring[self._ring_index()]
+            s_next = s_grow - self._mat(self._AF, w_old) * full[..., None]
+            s_next = np.where(deliv[..., None], self.w, s_next)
+        d_next = np.where(deliv, 0, self.d + 1)
+        outcome = np.where(deliv, 1, np.where(self.event, -1, 0)).astype(np.int8)
+        busy = self.busy_count.astype(np.float32) / self.R
+        return {"x": x_next, "eps": eps_next, "s": s_next, "d": d_next, "outcome": outcome, "busy": busy, "cost": cost}
+
+    def _ring_index(self) -> int:
+        """Ring-buffer slot holding ``w_{k-F}`` for the period being closed now.
+
+        All loops closing in one slot share an offset, hence the same period index: ``k`` if
+        their attempts end inside this frame, ``k - 1`` if they spilled over from the last one.
+        """
+        assert self.F is not None
+        k = self.k if self.synchronous else self._closing_period
+        return k % self.F
+
+    def _close(self, mask: np.ndarray | None) -> dict[str, np.ndarray]:
+        """Commit the closing of the period in flight for loops in ``mask`` (None: all)."""
+        if not self.synchronous:
+            # the slot position of this close: every closing loop's offset is (slot - R + 1) mod T
+            assert mask is not None
+            j, n = np.unravel_index(int(np.argmax(mask)), mask.shape)
+            spilled = self.offsets[j, n] + self.R > self.frame
+            self._closing_period = self.k - 1 if spilled else self.k
+        new = self._close_values()
+        period = {
+            "cost": new["cost"],
+            "event": self.event.copy(),
+            "delivered": self.delivered.copy(),
+            "attempts": self.attempts.copy(),
+            "collisions": self.collisions.copy(),
+            "delivery_slot": self.delivery_slot.copy(),
+            "memory_index": self.mem_index.copy(),
+            "delay": new["d"],
+        }
+        F = self.F
+        if F is not None and F > 1:
+            idx = self._ring_index()
+            if mask is None:
+                self._ring[idx] = self.w
+            else:
+                np.copyto(self._ring[idx], self.w, where=mask[..., None])
+        if mask is None:
+            self.x, self.eps, self.s, self.d = new["x"], new["eps"], new["s"], new["d"]
+            self.last_outcome, self.last_busy = new["outcome"], new["busy"]
+        else:
+            m3 = mask[..., None]
+            np.copyto(self.x, new["x"], where=m3)
+            np.copyto(self.eps, new["eps"], where=m3)
+            np.copyto(self.s, new["s"], where=m3)
+            np.copyto(self.d, new["d"], where=mask)
+            np.copyto(self.last_outcome, new["outcome"], where=mask)
+            np.copyto(self.last_busy, new["busy"], where=mask)
+        return period

@@ -1,0 +1,166 @@
+"""Baseline event triggers: batched functions from observations to transmit decisions.
+
+A trigger is any callable ``trigger(obs) -> decisions`` where ``obs`` is an
+:class:`~ebenv.core.observation.Observation` for ``N`` networks of ``M`` loops and
+``decisions`` is an ``(N, M)`` boolean array (True: this sample is an event). The built-in
+triggers also accept a raw ``(N, M, d)`` array together with an
+:class:`~ebenv.core.observation.ObservationSpec` via :meth:`Trigger.decide_array`.
+
+================================  =========================================================
+trigger                           decides an event when
+================================  =========================================================
+``Threshold(delta)``              ``|x_k - xhat_{F,k}|^2 > delta[m]``, ``m = min(d_{k-1}, F)``
+``EventProbability(p)``           a coin with probability ``p[m]`` says so (the policy exactly
+                                  as the paper's Markov chain models it)
+``Periodic(period, phase)``       ``(k - phase) % period == 0``
+``Always()`` / ``Never()``        always / never
+``Random(p)``                     a coin with probability ``p`` says so (memoryless)
+================================  =========================================================
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ebenv.core.observation import Observation, ObservationSpec
+
+__all__ = ["Always", "EventProbability", "Never", "Periodic", "Random", "Threshold", "Trigger"]
+
+
+def _per_memory(name: str, value: float | Sequence[float], low: float, high: float | None) -> tuple[float, ...]:
+    values = [value] if np.ndim(value) == 0 else list(np.asarray(value, dtype=object).ravel())
+    if not values:
+        raise ValueError(f"{name} must not be empty")
+    out = []
+    for i, v in enumerate(values):
+        label = name if len(values) == 1 else f"{name}[{i}]"
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{label} must be a number, got {v!r}") from None
+        rng = f"[{low:g}, {high:g}]" if high is not None else f">= {low:g}"
+        if not math.isfinite(f) or f < low or (high is not None and f > high):
+            raise ValueError(f"{label} must be {'in ' if high is not None else ''}{rng}, got {v!r}")
+        out.append(f)
+    return tuple(out)
+
+
+def _lookup(values: tuple[float, ...], memory_index: np.ndarray) -> np.ndarray | float:
+    """``values[min(m, len-1)]`` elementwise (a scalar when there is one value)."""
+    if len(values) == 1:
+        return values[0]
+    table = np.asarray(values)
+    return table[np.minimum(memory_index, len(values) - 1)]
+
+
+class Trigger:
+    """Base class of the built-in triggers."""
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        raise NotImplementedError
+
+    def decide_array(
+        self, array: np.ndarray, spec: ObservationSpec, *, rng: np.random.Generator | None = None, step: int = 0
+    ) -> np.ndarray:
+        """Decide from a raw observation array ``(N, M, d)``, ``(M, d)`` or ``(d,)``."""
+        arr = np.asarray(array)
+        out = self(Observation.from_array(arr, spec, rng=rng, step=step))
+        return out.reshape(arr.shape[:-1])
+
+    def to_dict(self) -> dict[str, Any]:
+        """Name and parameters, JSON-ready."""
+        return {"trigger": type(self).__name__}
+
+    def __repr__(self) -> str:
+        params = {k: v for k, v in self.to_dict().items() if k != "trigger"}
+        return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in params.items())})"
+
+
+class Threshold(Trigger):
+    """Event when the squared prediction error exceeds a threshold (the paper's ``Eq:InnoSched``).
+
+    Args:
+        delta: a threshold ``>= 0``, or one per memory index ``m = 0 .. F`` (the last value
+            is used for larger indices when memory is unlimited).
+    """
+
+    def __init__(self, delta: float | Sequence[float]) -> None:
+        values = _per_memory("Threshold.delta", delta, 0.0, None)
+        self.delta: float | tuple[float, ...] = values[0] if np.ndim(delta) == 0 else values
+        self._values = values
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        threshold = _lookup(self._values, obs.memory_index) if len(self._values) > 1 else self._values[0]
+        return obs.pred_error_sq > threshold
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"trigger": "Threshold", "delta": self.delta}
+
+
+class EventProbability(Trigger):
+    """Event with probability ``p[m]`` at memory index ``m = min(d_{k-1}, F)``.
+
+    This is the event-triggering policy "as a set of probabilities" of the paper's Section V-B:
+    ``p = (p_gamma_1, ..., p_gamma_F, p_gamma_f)``. Draws come from the run's generator.
+    """
+
+    def __init__(self, p: float | Sequence[float]) -> None:
+        values = _per_memory("EventProbability.p", p, 0.0, 1.0)
+        self.p: tuple[float, ...] = values
+        self._values = values
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        prob = _lookup(self._values, obs.memory_index)
+        return obs.rng.random(obs.shape) < prob
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"trigger": "EventProbability", "p": list(self.p)}
+
+
+class Random(Trigger):
+    """Memoryless random trigger: an event with probability ``p`` at every sample."""
+
+    def __init__(self, p: float) -> None:
+        self.p = _per_memory("Random.p", p, 0.0, 1.0)[0]
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        return obs.rng.random(obs.shape) < self.p
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"trigger": "Random", "p": self.p}
+
+
+class Periodic(Trigger):
+    """Time-triggered: an event every ``period`` samples, at ``k = phase, phase + period, ...``."""
+
+    def __init__(self, period: int, phase: int = 0) -> None:
+        if isinstance(period, bool) or not isinstance(period, int | np.integer) or period < 1:
+            raise ValueError(f"Periodic.period must be an integer >= 1, got {period!r}")
+        if isinstance(phase, bool) or not isinstance(phase, int | np.integer) or not 0 <= phase < period:
+            raise ValueError(f"Periodic.phase must be an integer in [0, period = {period}), got {phase!r}")
+        self.period = int(period)
+        self.phase = int(phase)
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        return np.full(obs.shape, (obs.step - self.phase) % self.period == 0)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"trigger": "Periodic", "period": self.period, "phase": self.phase}
+
+
+class Always(Trigger):
+    """Every sample is an event (time-triggered at every period)."""
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        return np.ones(obs.shape, dtype=bool)
+
+
+class Never(Trigger):
+    """No sample is ever an event (open loop on the model)."""
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        return np.zeros(obs.shape, dtype=bool)
