@@ -153,9 +153,16 @@ class NetworkEngine:
             return mats[:, :, 0] * (v[..., 0] * v[..., 0])
         return np.einsum("mni,mij,mnj->mn", v, mats, v)
 
-    def _gauss(self, factor: np.ndarray) -> np.ndarray:
-        z = self.rng.standard_normal((self.M, self.N, self.n))
-        return self._mat(factor, z)
+    def _gauss(self, factor: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """``factor @ z`` per loop for standard normal ``z``, into ``out`` when given."""
+        if out is None:
+            return self._mat(factor, self.rng.standard_normal((self.M, self.N, self.n)))
+        self.rng.standard_normal(out=out)
+        if self.scalar:
+            out *= factor
+            return out
+        out[...] = self._mat(factor, out)
+        return out
 
     # ------------------------------------------------------------------ reset
 
@@ -272,18 +279,20 @@ class NetworkEngine:
     def _start(self, group: np.ndarray | None, dec: np.ndarray) -> None:
         """Sample: loops in ``group`` (None: all) start a period with decisions ``dec``."""
         F = self.F
-        mi = self.d if F is None else np.minimum(self.d, F)
         if group is None:
             self.event = dec
-            self.active = dec.copy()
-            self.mem_index = mi
+            np.copyto(self.active, dec)
+            if F is None:
+                np.copyto(self.mem_index, self.d)
+            else:
+                np.minimum(self.d, F, out=self.mem_index)
             for reg in (self.delivered, self.attempts, self.collisions, self.delivery_slot, self.busy_count):
                 reg.fill(0)
             self.since.fill(0)
         else:
             np.copyto(self.event, dec, where=group)
             np.copyto(self.active, dec, where=group)
-            np.copyto(self.mem_index, mi, where=group)
+            np.copyto(self.mem_index, self.d if F is None else np.minimum(self.d, F), where=group)
             for reg in (self.delivered, self.attempts, self.collisions, self.delivery_slot, self.busy_count):
                 np.copyto(reg, 0, where=group, casting="unsafe")
             np.copyto(self.since, 0, where=group)
@@ -315,7 +324,7 @@ class NetworkEngine:
         self.collisions += collided.view(np.uint8)
         self.busy_count += (cnt > att_u8).view(np.uint8)
         if isinstance(stage, int):
-            np.copyto(self.delivery_slot, stage + 1, where=alone)
+            self.delivery_slot += alone.view(np.uint8) * np.uint8(stage + 1)
             stage_attempts[stage] += cnt
             stage_collisions[stage] += np.where(cnt >= 2, cnt, 0).astype(stage_collisions.dtype)
         else:
@@ -326,19 +335,57 @@ class NetworkEngine:
                 stage_collisions[r] += np.add.reduce((collided & at_r).view(np.uint8), axis=0, dtype=np.int64)
 
     def _step_sync(self, decisions: Decisions) -> StepResult:
+        """One synchronous frame: every loop samples, then slots 1..R are contended in order.
+
+        Only the sequential part (who is still contending in slot r) runs slot by slot; the
+        bookkeeping (attempts, collisions, sensing, delivery slot) is done for all slots at once.
+        """
         M, N, R = self.M, self.N, self.R
         dec = self._decide(decisions)
-        self.w = self._gauss(self._Wf)
-        self._start(None, dec)
-        u = self.rng.random((R, M, N), dtype=np.float32)
-        u_loss = self.rng.random((R, M, N), dtype=np.float32) if self.p_loss > 0 else None
-        stage_attempts = np.zeros((R, N), dtype=np.int64)
-        stage_collisions = np.zeros((R, N), dtype=np.int64)
-        att = np.empty((M, N), dtype=bool)
+        self._gauss(self._Wf, out=self.w)
+        self.event = dec
+        np.copyto(self.active, dec)
+        if self.F is None:
+            np.copyto(self.mem_index, self.d)
+        else:
+            np.minimum(self.d, self.F, out=self.mem_index)
+        if not hasattr(self, "_u"):
+            self._u = np.empty((R, M, N), dtype=np.float32)
+            self._u_loss = np.empty((R, M, N), dtype=np.float32) if self.p_loss > 0 else None
+            self._att = np.empty((R, M, N), dtype=bool)
+            self._alone = np.empty((R, M, N), dtype=bool)
+            self._cnt = np.empty((R, N), dtype=self._cnt_dtype)
+            self._slot_weights = np.arange(1, R + 1, dtype=np.uint8)[:, None, None]
+        u = self.rng.random(out=self._u, dtype=np.float32)
+        u_loss = None if self._u_loss is None else self.rng.random(out=self._u_loss, dtype=np.float32)
+        att, alone, cnt, active = self._att, self._alone, self._cnt, self.active
+        np.less(u, self._p_alpha[:, None, None], out=att)
+        if u_loss is not None:
+            kept = u_loss >= self.p_loss
         for r in range(R):
-            np.less(u[r], self._p_alpha[r], out=att)
-            att &= self.active
-            self._contend(r, att, None if u_loss is None else u_loss[r], r, stage_attempts, stage_collisions)
+            att_r = att[r]
+            att_r &= active
+            c = np.add.reduce(att_r.view(np.uint8), axis=0, dtype=self._cnt_dtype, out=cnt[r])
+            a_r = np.logical_and(att_r, c == 1, out=alone[r])
+            if u_loss is not None:
+                a_r &= kept[r]
+            active ^= a_r
+        att_u8, alone_u8 = att.view(np.uint8), alone.view(np.uint8)
+        np.logical_or.reduce(alone, axis=0, out=self.delivered)
+        np.add.reduce(att_u8, axis=0, out=self.attempts)
+        multi = cnt >= 2
+        collided = att & multi[:, None, :]
+        np.add.reduce(collided.view(np.uint8), axis=0, out=self.collisions)
+        np.add.reduce((cnt[:, None, :] > att_u8).view(np.uint8), axis=0, out=self.busy_count)
+        np.add.reduce(alone_u8 * self._slot_weights, axis=0, out=self.delivery_slot)
+        stage_attempts = cnt.astype(np.int64)
+        stage_collisions = stage_attempts * multi
+        if self.record_slots:
+            for r in range(R):
+                code = np.where(cnt[r, 0] > att_u8[r, :, 0], 1, 0)
+                code = np.where(att[r, :, 0], 4, code)
+                code = np.where(collided[r, :, 0], 3, code)
+                self.slot_codes[r] = np.where(alone[r, :, 0], 2, code)
         closed = self._close(None)
         return self._result(None, closed, stage_attempts, stage_collisions)
 
@@ -412,41 +459,87 @@ class NetworkEngine:
 
     # ------------------------------------------------------------------ closing a period
 
+    def _scratch(self) -> dict[str, np.ndarray]:
+        """Preallocated outputs of :meth:`_close_values` (reused: no allocation per step)."""
+        if not hasattr(self, "_buf"):
+            M, N, n = self.M, self.N, self.n
+            self._buf = {
+                "x": np.empty((M, N, n)),
+                "eps": np.empty((M, N, n)),
+                "s": np.empty((M, N, n)),
+                "d": np.empty((M, N), dtype=np.int64),
+                "outcome": np.empty((M, N), dtype=np.int8),
+                "busy": np.empty((M, N), dtype=np.float32),
+                "cost": np.empty((M, N)),
+                "post": np.empty((M, N, n)),
+                "tmp": np.empty((M, N, n)),
+                "keep": np.empty((M, N), dtype=bool),
+                "full": np.empty((M, N), dtype=bool),
+            }
+        return self._buf
+
     def _close_values(self) -> dict[str, np.ndarray]:
-        """Observer, controller, cost and plant update of the period in flight, for all loops."""
+        """Observer, controller, cost and plant update of the period in flight, for all loops.
+
+        Returns the next state (``x``, ``eps``, ``s``, ``d``, ``outcome``, ``busy``) and the
+        period's ``cost`` in preallocated buffers, without touching the engine's state.
+        """
+        b = self._scratch()
         deliv = self.delivered
-        keep = ~deliv
-        post = self.eps * keep[..., None]  # posterior estimation error xtilde_k
-        x = self.x
+        keep = np.logical_not(deliv, out=b["keep"])
+        keep3 = keep[..., None]
+        x, w = self.x, self.w
+        post = np.multiply(self.eps, keep3, out=b["post"])  # posterior estimation error xtilde_k
+        tmp = b["tmp"]
         if self.scalar:
-            xhat = x - post
-            u = -self._L * xhat
-            x_next = self._A * x + self._B * u + self.w
-            eps_next = self._A * post + self.w
-            cost = self._Q1[:, :, 0] * (x[..., 0] * x[..., 0])
+            A, B = self._A, self._B
+            np.subtract(x, post, out=tmp)  # xhat_{k|k}
+            tmp *= -self._L  # u_k
+            cost = np.multiply(x[..., 0], x[..., 0], out=b["cost"])
+            cost *= self._Q1[:, :, 0]
             if self._has_q2:
-                cost += self._Q2[:, :, 0] * (u[..., 0] * u[..., 0])
+                cost += self._Q2[:, :, 0] * (tmp[..., 0] * tmp[..., 0])
+            x_next = np.multiply(B, tmp, out=b["x"])
+            x_next += w
+            np.multiply(A, x, out=tmp)
+            x_next += tmp
+            eps_next = np.multiply(A, post, out=b["eps"])
+            eps_next += w
         else:
             u = -self._mat(self._L, x - post)
-            x_next = self._mat(self._A, x) + self._mat(self._B, u) + self.w
-            eps_next = self._mat(self._A, post) + self.w
-            cost = self._quad(self._Q1, x)
+            b["x"][...] = self._mat(self._A, x) + self._mat(self._B, u) + w
+            x_next = b["x"]
+            eps_next = b["eps"]
+            eps_next[...] = self._mat(self._A, post) + w
+            cost = b["cost"]
+            cost[...] = self._quad(self._Q1, x)
             if self._has_q2:
                 cost += self._quad(self._Q2, u)
         F = self.F
+        s_next = b["s"]
         if F is None:
-            s_next = eps_next
+            s_next[...] = eps_next
         elif F == 1:
-            s_next = self.w
+            s_next[...] = w
         else:
-            full = keep & (self.d + 1 >= F)
-            s_grow = self._mat(self._A, self.s) + self.w
+            full = np.greater_equal(self.d, F - 1, out=b["full"])
+            full &= keep
             w_old = self._ring[self._ring_index()]
-            s_next = s_grow - self._mat(self._AF, w_old) * full[..., None]
-            s_next = np.where(deliv[..., None], self.w, s_next)
-        d_next = np.where(deliv, 0, self.d + 1)
-        outcome = np.where(deliv, 1, np.where(self.event, -1, 0)).astype(np.int8)
-        busy = self.busy_count.astype(np.float32) / self.R
+            if self.scalar:
+                np.multiply(self._A, self.s, out=s_next)
+                np.multiply(self._AF, w_old, out=tmp)
+            else:
+                s_next[...] = self._mat(self._A, self.s)
+                tmp[...] = self._mat(self._AF, w_old)
+            tmp *= full[..., None]
+            s_next -= tmp
+            s_next *= keep3  # a delivery restarts the window: s_{k+1} = w_k
+            s_next += w
+        d_next = np.add(self.d, 1, out=b["d"])
+        d_next *= keep
+        outcome = np.negative(self.event.view(np.int8), out=b["outcome"])  # -1 event, 0 none
+        outcome += deliv.view(np.int8) * np.int8(2)  # delivered: -1 + 2 = 1
+        busy = np.multiply(self.busy_count, np.float32(1.0 / self.R), out=b["busy"])
         return {"x": x_next, "eps": eps_next, "s": s_next, "d": d_next, "outcome": outcome, "busy": busy, "cost": cost}
 
     def _ring_index(self) -> int:
@@ -460,7 +553,11 @@ class NetworkEngine:
         return k % self.F
 
     def _close(self, mask: np.ndarray | None) -> dict[str, np.ndarray]:
-        """Commit the closing of the period in flight for loops in ``mask`` (None: all)."""
+        """Commit the closing of the period in flight for loops in ``mask`` (None: all).
+
+        Returns the closed period's values. In synchronous mode they are the engine's own
+        registers, valid until the next :meth:`step`.
+        """
         if not self.synchronous:
             # the slot position of this close: every closing loop's offset is (slot - R + 1) mod T
             assert mask is not None
@@ -468,16 +565,6 @@ class NetworkEngine:
             spilled = self.offsets[j, n] + self.R > self.frame
             self._closing_period = self.k - 1 if spilled else self.k
         new = self._close_values()
-        period = {
-            "cost": new["cost"],
-            "event": self.event.copy(),
-            "delivered": self.delivered.copy(),
-            "attempts": self.attempts.copy(),
-            "collisions": self.collisions.copy(),
-            "delivery_slot": self.delivery_slot.copy(),
-            "memory_index": self.mem_index.copy(),
-            "delay": new["d"],
-        }
         F = self.F
         if F is not None and F > 1:
             idx = self._ring_index()
@@ -486,8 +573,21 @@ class NetworkEngine:
             else:
                 np.copyto(self._ring[idx], self.w, where=mask[..., None])
         if mask is None:
-            self.x, self.eps, self.s, self.d = new["x"], new["eps"], new["s"], new["d"]
-            self.last_outcome, self.last_busy = new["outcome"], new["busy"]
+            # swap the state with the scratch buffers (no copy)
+            b = self._buf
+            for key, attr in (
+                ("x", "x"),
+                ("eps", "eps"),
+                ("s", "s"),
+                ("d", "d"),
+                ("outcome", "last_outcome"),
+                ("busy", "last_busy"),
+            ):
+                old = getattr(self, attr)
+                setattr(self, attr, b[key])
+                b[key] = old
+            period_cost = b["cost"]
+            delay = self.d
         else:
             m3 = mask[..., None]
             np.copyto(self.x, new["x"], where=m3)
@@ -496,4 +596,18 @@ class NetworkEngine:
             np.copyto(self.d, new["d"], where=mask)
             np.copyto(self.last_outcome, new["outcome"], where=mask)
             np.copyto(self.last_busy, new["busy"], where=mask)
+            period_cost = new["cost"].copy()
+            delay = new["d"].copy()
+        period = {
+            "cost": period_cost,
+            "event": self.event,
+            "delivered": self.delivered,
+            "attempts": self.attempts,
+            "collisions": self.collisions,
+            "delivery_slot": self.delivery_slot,
+            "memory_index": self.mem_index,
+            "delay": delay,
+        }
+        if mask is not None:
+            period = {k: (v if k in ("cost", "delay") else v.copy()) for k, v in period.items()}
         return period
