@@ -31,7 +31,7 @@ trajectory, bit for bit.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -47,7 +47,7 @@ Decisions = np.ndarray | Callable[[Observation], np.ndarray]
 
 @dataclass
 class StepResult:
-    """What happened in one frame. Arrays are ``(N, M)`` views unless noted.
+    """What happened in one frame. Arrays are ``(N, M)`` views, valid until the next step.
 
     In synchronous mode every loop's period closes in the frame it starts. In asynchronous
     mode a period whose attempts spill into the next frame closes there; ``closed`` marks the
@@ -58,26 +58,36 @@ class StepResult:
         cost: stage cost ``x'Q1x + u'Q2u`` of the closed period (0 where none closed).
         event: the closed period was an event (``gamma = 1``).
         delivered: it was delivered (``delta = 1``).
-        attempts: number of transmissions the loop made in that period.
-        collisions: how many of them collided.
-        delivery_slot: the stage (1..R) that delivered, 0 if none.
         memory_index: ``m = min(d_{k-1}, F)`` at the decision.
         delay: ``d_k`` after the period's outcome (0 on delivery).
         stage_attempts: ``(R, N)`` attempts in stage r during this frame, per network.
         stage_collisions: ``(R, N)`` collided attempts in stage r during this frame, per network.
+        attempts: number of transmissions the loop made in that period (computed on access).
+        collisions: how many of them collided (computed on access).
+        delivery_slot: the stage (1..R) that delivered, 0 if none (computed on access).
     """
 
     closed: np.ndarray | None
     cost: np.ndarray
     event: np.ndarray
     delivered: np.ndarray
-    attempts: np.ndarray
-    collisions: np.ndarray
-    delivery_slot: np.ndarray
     memory_index: np.ndarray
     delay: np.ndarray
     stage_attempts: np.ndarray
     stage_collisions: np.ndarray
+    details: Callable[[], dict[str, np.ndarray]] = field(repr=False)
+
+    @property
+    def attempts(self) -> np.ndarray:
+        return self.details()["attempts"]
+
+    @property
+    def collisions(self) -> np.ndarray:
+        return self.details()["collisions"]
+
+    @property
+    def delivery_slot(self) -> np.ndarray:
+        return self.details()["delivery_slot"]
 
 
 def _pad(mats: list[np.ndarray], rows: int, cols: int) -> np.ndarray:
@@ -214,6 +224,8 @@ class NetworkEngine:
         self.mem_index = np.zeros((M, N), dtype=np.int64)
         self.w = np.zeros((M, N, n))  # the noise of the period in flight
         self.since = np.full((M, N), R, dtype=np.int64)  # slots since the sample (>= R: idle)
+        self._details_stale = False
+        self._busy_from_record = False
         self._groups = None if self.synchronous else [self.offsets == s for s in range(self.frame)]
 
     # ------------------------------------------------------------------ observation
@@ -246,7 +258,9 @@ class NetworkEngine:
                     cur = fields[name]
                     mask = in_flight[..., None] if cur.ndim == 3 else in_flight
                     fields[name] = np.where(mask, new[key], cur)
-        views = {k: (v.transpose(1, 0, 2) if v.ndim == 3 else v.T) for k, v in fields.items()}
+        views: dict = {k: (v.transpose(1, 0, 2) if v.ndim == 3 else v.T) for k, v in fields.items()}
+        if self.synchronous:
+            views["busy"] = self._sensed_busy  # derived from the slot record when first read
         return Observation(self.spec, rng=self.rng, step=self.k, fields=views)
 
     def state_views(self) -> dict[str, np.ndarray]:
@@ -370,17 +384,14 @@ class NetworkEngine:
             if u_loss is not None:
                 a_r &= kept[r]
             active ^= a_r
-        att_u8, alone_u8 = att.view(np.uint8), alone.view(np.uint8)
         np.logical_or.reduce(alone, axis=0, out=self.delivered)
-        np.add.reduce(att_u8, axis=0, out=self.attempts)
+        self._details_stale = True  # attempts, collisions, sensing: computed from the record on demand
         multi = cnt >= 2
-        collided = att & multi[:, None, :]
-        np.add.reduce(collided.view(np.uint8), axis=0, out=self.collisions)
-        np.add.reduce((cnt[:, None, :] > att_u8).view(np.uint8), axis=0, out=self.busy_count)
-        np.add.reduce(alone_u8 * self._slot_weights, axis=0, out=self.delivery_slot)
         stage_attempts = cnt.astype(np.int64)
         stage_collisions = stage_attempts * multi
         if self.record_slots:
+            att_u8 = att.view(np.uint8)
+            collided = att & multi[:, None, :]
             for r in range(R):
                 code = np.where(cnt[r, 0] > att_u8[r, :, 0], 1, 0)
                 code = np.where(att[r, :, 0], 4, code)
@@ -388,6 +399,32 @@ class NetworkEngine:
                 self.slot_codes[r] = np.where(alone[r, :, 0], 2, code)
         closed = self._close(None)
         return self._result(None, closed, stage_attempts, stage_collisions)
+
+    def _slot_details(self) -> None:
+        """Fill the per-period registers (attempts, collisions, busy slots, delivery slot) from
+        the last synchronous frame's slot record, once."""
+        if not self._details_stale:
+            return
+        att, alone, cnt = self._att, self._alone, self._cnt
+        att_u8 = att.view(np.uint8)
+        np.add.reduce(att_u8, axis=0, out=self.attempts)
+        collided = att & (cnt >= 2)[:, None, :]
+        np.add.reduce(collided.view(np.uint8), axis=0, out=self.collisions)
+        np.add.reduce((cnt[:, None, :] > att_u8).view(np.uint8), axis=0, out=self.busy_count)
+        np.add.reduce(alone.view(np.uint8) * self._slot_weights, axis=0, out=self.delivery_slot)
+        self._details_stale = False
+
+    def _details(self) -> dict[str, np.ndarray]:
+        self._slot_details()
+        return {"attempts": self.attempts.T, "collisions": self.collisions.T, "delivery_slot": self.delivery_slot.T}
+
+    def _sensed_busy(self) -> np.ndarray:
+        """``(N, M)`` fraction of the last period's slots in which another loop transmitted."""
+        if self.synchronous and self._busy_from_record:
+            self._slot_details()
+            np.multiply(self.busy_count, np.float32(1.0 / self.R), out=self.last_busy)
+            self._busy_from_record = False
+        return self.last_busy.T
 
     def _step_async(self, decisions: Decisions) -> StepResult:
         M, N, R, T = self.M, self.N, self.R, self.frame
@@ -443,18 +480,24 @@ class NetworkEngine:
         stage_attempts: np.ndarray,
         stage_collisions: np.ndarray,
     ) -> StepResult:
+        if closed is None:
+            details = self._details
+        else:
+            fixed = {k: vals[k].T for k in ("attempts", "collisions", "delivery_slot")}
+
+            def details() -> dict[str, np.ndarray]:
+                return fixed
+
         return StepResult(
             closed=None if closed is None else closed.T,
             cost=vals["cost"].T,
             event=vals["event"].T,
             delivered=vals["delivered"].T,
-            attempts=vals["attempts"].T,
-            collisions=vals["collisions"].T,
-            delivery_slot=vals["delivery_slot"].T,
             memory_index=vals["memory_index"].T,
             delay=vals["delay"].T,
             stage_attempts=stage_attempts,
             stage_collisions=stage_collisions,
+            details=details,
         )
 
     # ------------------------------------------------------------------ closing a period
@@ -539,7 +582,9 @@ class NetworkEngine:
         d_next *= keep
         outcome = np.negative(self.event.view(np.int8), out=b["outcome"])  # -1 event, 0 none
         outcome += deliv.view(np.int8) * np.int8(2)  # delivered: -1 + 2 = 1
-        busy = np.multiply(self.busy_count, np.float32(1.0 / self.R), out=b["busy"])
+        busy = b["busy"]
+        if not self.synchronous:  # synchronous mode derives it from the slot record on demand
+            np.multiply(self.busy_count, np.float32(1.0 / self.R), out=busy)
         return {"x": x_next, "eps": eps_next, "s": s_next, "d": d_next, "outcome": outcome, "busy": busy, "cost": cost}
 
     def _ring_index(self) -> int:
@@ -581,13 +626,13 @@ class NetworkEngine:
                 ("s", "s"),
                 ("d", "d"),
                 ("outcome", "last_outcome"),
-                ("busy", "last_busy"),
             ):
                 old = getattr(self, attr)
                 setattr(self, attr, b[key])
                 b[key] = old
             period_cost = b["cost"]
             delay = self.d
+            self._busy_from_record = True
         else:
             m3 = mask[..., None]
             np.copyto(self.x, new["x"], where=m3)

@@ -21,6 +21,7 @@ entries                 meaning
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -98,7 +99,7 @@ class Observation:
         rng: np.random.Generator | None = None,
         step: int = 0,
         array: np.ndarray | None = None,
-        fields: dict[str, np.ndarray] | None = None,
+        fields: dict[str, np.ndarray | Callable[[], np.ndarray]] | None = None,
     ) -> None:
         if array is None and fields is None:
             raise ValueError("Observation needs an array or fields")
@@ -134,22 +135,25 @@ class Observation:
     def array(self) -> np.ndarray:
         """The ``(N, M, d)`` float32 observation array."""
         if self._array is None:
-            f = self._fields
-            N, M = f["delay"].shape
+            f = self._field
+            N, M = f("delay").shape
             s = self.spec
             out = np.empty((N, M, s.size), dtype=np.float32)
-            out[..., s.pred_error] = f["pred_error"]
-            out[..., s.est_error] = f["est_error"]
-            np.minimum(f["delay"], s.delay_cap, out=out[..., s.delay], casting="unsafe")
+            out[..., s.pred_error] = f("pred_error")
+            out[..., s.est_error] = f("est_error")
+            np.minimum(f("delay"), s.delay_cap, out=out[..., s.delay], casting="unsafe")
             out[..., s.delay] /= s.delay_cap
-            out[..., s.outcome] = f["outcome"]
-            out[..., s.busy] = f["busy"]
+            out[..., s.outcome] = f("outcome")
+            out[..., s.busy] = f("busy")
             self._array = out
         return self._array
 
     def _field(self, name: str) -> np.ndarray:
         if name in self._fields:
-            return self._fields[name]
+            value = self._fields[name]
+            if callable(value):  # computed on first use
+                value = self._fields[name] = value()
+            return value
         arr, s = self._array, self.spec
         assert arr is not None
         if name == "pred_error":

@@ -1,0 +1,78 @@
+"""The single-loop Gymnasium env and the SB3 VecEnv, with short PPO runs."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+
+import ebenv
+from ebenv.triggers import Always
+
+sb3 = pytest.importorskip("stable_baselines3")
+from stable_baselines3 import PPO  # noqa: E402
+from stable_baselines3.common.env_checker import check_env as sb3_check_env  # noqa: E402
+
+from ebenv.envs.vec import NetworkVecEnv  # noqa: E402
+
+
+def test_gymnasium_check_env():
+    env = gym.make(ebenv.ENV_ID, max_cycles=50)
+    gym_check_env(env.unwrapped, skip_render_check=False)
+
+
+def test_sb3_check_env():
+    sb3_check_env(ebenv.SingleLoopEnv(max_cycles=50), warn=False)
+    sb3_check_env(ebenv.SingleLoopEnv("async_five_loops", loop=4, others=Always(), max_cycles=50), warn=False)
+
+
+def test_single_loop_env_truncates_and_validates():
+    env = ebenv.SingleLoopEnv(max_cycles=3)
+    env.reset(seed=0)
+    results = [env.step(1) for _ in range(3)]
+    assert [r[3] for r in results] == [False, False, True]
+    with pytest.raises(ValueError, match="action"):
+        env.step(2)
+    with pytest.raises(ValueError, match="loop"):
+        ebenv.SingleLoopEnv(loop=10)
+
+
+def test_vec_env_truncation_infos_and_layout():
+    vec = NetworkVecEnv("paper_network", n_networks=3, seed=0, max_cycles=4, info_keys=("delivered", "cost"))
+    obs = vec.reset()
+    assert obs.shape == (30, 5) and vec.num_envs == 30
+    for t in range(4):
+        obs2, rew, dones, infos = vec.step(np.ones(30, dtype=int))
+        assert rew.shape == (30,) and rew.dtype == np.float32
+        if t < 3:
+            assert not dones.any() and "terminal_observation" not in infos[0]
+    assert dones.all()
+    for i in range(30):
+        assert infos[i]["TimeLimit.truncated"] is True
+        assert infos[i]["terminal_observation"].shape == (5,)
+        assert infos[i]["cost"] == pytest.approx(-rew[i])
+    # env i is loop i % M of network i // M
+    res = vec.last_result
+    assert infos[13]["delivered"] == bool(res.delivered[1, 3])
+    # the observation after the auto-reset is a fresh episode: delay 0, no outcome yet
+    assert np.all(obs2[:, 2] == 0.0) and np.all(obs2[:, 3] == 0.0)
+
+
+def test_vec_env_seeding_is_deterministic():
+    def run(seed):
+        vec = NetworkVecEnv("paper_network", n_networks=2, seed=seed)
+        vec.seed(seed)
+        out = [vec.reset()]
+        for _ in range(20):
+            out.append(vec.step(np.ones(20, dtype=int))[0])
+        return np.stack(out)
+
+    assert np.array_equal(run(1), run(1)) and not np.array_equal(run(1), run(2))
+
+
+def test_ppo_trains_a_few_thousand_steps_on_the_vec_env():
+    vec = NetworkVecEnv("paper_network", n_networks=8, seed=0, max_cycles=64)
+    model = PPO("MlpPolicy", vec, n_steps=32, batch_size=256, n_epochs=2, seed=0, device="cpu")
+    model.learn(total_timesteps=4000)
+    assert model.num_timesteps >= 4000
+    action, _ = model.predict(vec.reset(), deterministic=True)
+    assert action.shape == (80,) and set(np.unique(action)) <= {0, 1}
