@@ -204,7 +204,9 @@ class ChannelConfig:
     p_loss: float = 0.0
 
     def __post_init__(self) -> None:
-        R = _integer("ChannelConfig.R", self.R, 1)
+        R = _integer("ChannelConfig.R", self.R, 1, " and <= 255")
+        if R > 255:
+            raise ValueError(f"ChannelConfig.R must be an integer >= 1 and <= 255, got {R}")
         if np.ndim(self.p_alpha) == 0:
             p_alpha = (_probability("ChannelConfig.p_alpha", self.p_alpha),) * R
         else:
@@ -275,13 +277,15 @@ class NetworkConfig:
 
     loops: tuple[LoopConfig, ...]
     channel: ChannelConfig
-    memory: int | None = 1
+    memory: int | None = None
     horizon: int = 1000
 
     def __post_init__(self) -> None:
         loops = tuple(self.loops) if isinstance(self.loops, Sequence) else None
         if not loops:
             raise ValueError("NetworkConfig.loops must hold at least one LoopConfig (M >= 1)")
+        if len(loops) > 100_000:
+            raise ValueError(f"NetworkConfig.loops must hold at most 100000 loops, got {len(loops)}")
         for i, loop in enumerate(loops):
             if not isinstance(loop, LoopConfig):
                 raise ValueError(f"NetworkConfig.loops[{i}] must be a LoopConfig, got {type(loop).__name__}")
@@ -350,9 +354,10 @@ class NetworkConfig:
     def from_dict(cls, data: dict[str, Any]) -> NetworkConfig:
         """Build a configuration from a dictionary as written by :meth:`to_dict`.
 
-        ``preset = "NAME"`` starts from a preset and the other keys override it. A loop entry
-        may carry ``count = K`` to stand for K identical loops. ``memory = "none"`` (or a
-        missing key with no preset) means unlimited memory.
+        ``preset = "NAME"`` starts from a preset and the other keys override it (a
+        ``[channel]`` table overrides the preset's channel field by field). A loop entry may
+        carry ``count = K`` to stand for K identical loops. ``memory = "none"`` (or a missing
+        key with no preset) means unlimited memory.
         """
         if not isinstance(data, dict):
             raise ValueError(f"a network configuration must be a table, got {type(data).__name__}")
@@ -386,7 +391,14 @@ class NetworkConfig:
             bad = set(data["channel"]) - allowed
             if bad:
                 raise ValueError(f"channel has unknown key(s) {sorted(bad)}; allowed: {sorted(allowed)}")
-            changes["channel"] = ChannelConfig(**data["channel"])
+            base = preset(data["preset"]).channel.to_dict() if "preset" in data else {}
+            merged = base | data["channel"]
+            if "R" in data["channel"] and "p_alpha" not in data["channel"] and len(set(base.get("p_alpha", []))) == 1:
+                merged["p_alpha"] = base["p_alpha"][0]  # the preset's common persistence, for the new R
+            missing = {"R", "p_alpha"} - set(merged)
+            if missing:
+                raise ValueError(f"channel must give {' and '.join(sorted(missing))}")
+            changes["channel"] = ChannelConfig(**merged)
         if "memory" in data:
             memory = data["memory"]
             changes["memory"] = None if isinstance(memory, str) and memory.lower() == "none" else memory

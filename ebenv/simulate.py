@@ -26,8 +26,9 @@ class SimulationResult:
     Attributes:
         reliability: ``P(delta_k = 1)`` over all loops; ``reliability_per_loop``: per loop.
         busy_prob: per stage ``r = 1..R``: the fraction of stage-r attempts that collided.
-        event_prob: ``P(event)`` by memory index ``m = min(d_{k-1}, F)``, ``m = 0..F``:
-            the paper's ``p_gamma_1 .. p_gamma_F, p_gamma_f``.
+        event_prob: ``P(event)`` by ``m = min(d_{k-1}, memory_bins)``, ``m = 0..memory_bins``;
+            with the default ``memory_bins = F`` these are the paper's
+            ``p_gamma_1 .. p_gamma_F, p_gamma_f``.
         delay_pmf: ``P(d_k = z)`` for ``z = 0 .. max_delay`` (the last bin holds the tail),
             ``d_k`` the periods since the last delivery after period k's outcome.
         mean_delay: ``E[d_k]`` (exact, not from the truncated histogram).

@@ -29,6 +29,7 @@ def network(**kw):
         (lambda: ChannelConfig(R=2, p_alpha=(0.2, 0.3, 0.4)), ["p_alpha", "R = 2"]),
         (lambda: ChannelConfig(R=2, p_alpha=float("nan")), ["p_alpha", "[0, 1]"]),
         (lambda: ChannelConfig(R=0, p_alpha=0.2), ["R", ">= 1"]),
+        (lambda: ChannelConfig(R=300, p_alpha=0.2), ["R", "<= 255"]),
         (lambda: ChannelConfig(R=2.5, p_alpha=0.2), ["R", "integer"]),
         (lambda: ChannelConfig(R=3, p_alpha=0.2, T=2), ["T", ">= 3"]),
         (lambda: ChannelConfig(R=2, p_alpha=0.2, p_loss=2.0), ["p_loss", "[0, 1]"]),
@@ -115,6 +116,9 @@ def test_toml_preset_and_count(tmp_path):
     (tmp_path / "a.toml").write_text('preset = "paper_network"\nmemory = 2\n[channel]\nR = 3\np_alpha = 0.4\n')
     cfg = ebenv.load_toml(tmp_path / "a.toml")
     assert cfg.M == 10 and cfg.memory == 2 and cfg.channel.R == 3
+    (tmp_path / "c.toml").write_text('preset = "async_five_loops"\n[channel]\np_loss = 0.1\n')
+    merged = ebenv.load_toml(tmp_path / "c.toml").channel  # [channel] overrides field by field
+    assert (merged.R, merged.T, merged.p_alpha, merged.p_loss) == (2, 3, (0.4, 0.4), 0.1)
     (tmp_path / "b.toml").write_text("[channel]\nR = 1\np_alpha = 0.5\n[[loops]]\nA = 1.0\nB = 1.0\ncount = 4\n")
     assert ebenv.load_toml(tmp_path / "b.toml").M == 4
 
@@ -127,6 +131,7 @@ def test_toml_preset_and_count(tmp_path):
         ("colour = 1", ["unknown configuration key"]),
         ('preset = "paper_network"\n[channel]\nR = 0\np_alpha = 0.2', ["ChannelConfig.R", ">= 1"]),
         ("[channel]\nR = 1\np_alpha = 0.5", ["without a preset"]),
+        ("[channel]\np_alpha = 0.5\n[[loops]]\nA = 1.0\nB = 1.0", ["channel must give R"]),
     ],
 )
 def test_bad_toml_files(tmp_path, text, words):

@@ -28,10 +28,13 @@ def test_sb3_check_env():
 def test_single_loop_env_truncates_and_validates():
     env = ebenv.SingleLoopEnv(max_cycles=3)
     env.reset(seed=0)
-    results = [env.step(1) for _ in range(3)]
-    assert [r[3] for r in results] == [False, False, True]
     with pytest.raises(ValueError, match="action"):
         env.step(2)
+    results = [env.step(1) for _ in range(3)]
+    assert [r[3] for r in results] == [False, False, True]
+    assert results[0][4]["closed"] and set(results[0][4]) >= {"event", "delivered", "cost"}
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(0)
     with pytest.raises(ValueError, match="loop"):
         ebenv.SingleLoopEnv(loop=10)
 

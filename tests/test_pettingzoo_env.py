@@ -74,7 +74,7 @@ def test_rewards_infos_and_options():
     _, rew, term, trunc, infos = env.step({a: 1 for a in env.agents})
     for a in env.possible_agents:
         assert rew[a] == pytest.approx(-infos[a]["cost"] - 2.0)
-        assert set(infos[a]) == {"event", "delivered", "attempts", "delivery_slot", "collisions", "cost"}
+        assert set(infos[a]) == {"closed", "event", "delivered", "attempts", "delivery_slot", "collisions", "cost"}
         assert infos[a]["event"] and not term[a] and not trunc[a]
         assert infos[a]["delivered"] == (infos[a]["delivery_slot"] > 0)
     env = ebenv.parallel_env(reward="team")
@@ -100,9 +100,11 @@ def test_bad_options(kwargs, word):
         ebenv.parallel_env(**kwargs)
 
 
-def test_unknown_agent_and_step_after_end():
+def test_unknown_agent_bad_action_and_step_after_end():
     env = ebenv.parallel_env(max_cycles=1)
     env.reset(seed=0)
+    with pytest.raises(ValueError, match="must be 0 or 1"):
+        env.step({"loop_0": 2})
     with pytest.raises(ValueError, match="unknown agent"):
         env.step({"loop_99": 1})
     env.step({})

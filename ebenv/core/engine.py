@@ -58,7 +58,8 @@ class StepResult:
         cost: stage cost ``x'Q1x + u'Q2u`` of the closed period (0 where none closed).
         event: the closed period was an event (``gamma = 1``).
         delivered: it was delivered (``delta = 1``).
-        memory_index: ``m = min(d_{k-1}, F)`` at the decision.
+        decision_delay: ``d_{k-1}`` at the decision (periods since the last delivery); the
+            memory index is ``memory_index = min(decision_delay, F)``.
         delay: ``d_k`` after the period's outcome (0 on delivery).
         stage_attempts: ``(R, N)`` attempts in stage r during this frame, per network.
         stage_collisions: ``(R, N)`` collided attempts in stage r during this frame, per network.
@@ -71,11 +72,17 @@ class StepResult:
     cost: np.ndarray
     event: np.ndarray
     delivered: np.ndarray
-    memory_index: np.ndarray
+    decision_delay: np.ndarray
     delay: np.ndarray
     stage_attempts: np.ndarray
     stage_collisions: np.ndarray
     details: Callable[[], dict[str, np.ndarray]] = field(repr=False)
+    memory: int | None = None
+
+    @property
+    def memory_index(self) -> np.ndarray:
+        """``m = min(d_{k-1}, F)`` at the decision."""
+        return self.decision_delay if self.memory is None else np.minimum(self.decision_delay, self.memory)
 
     @property
     def attempts(self) -> np.ndarray:
@@ -221,7 +228,7 @@ class NetworkEngine:
         self.collisions = np.zeros((M, N), dtype=np.uint8)
         self.delivery_slot = np.zeros((M, N), dtype=np.uint8)
         self.busy_count = np.zeros((M, N), dtype=np.uint8)
-        self.mem_index = np.zeros((M, N), dtype=np.int64)
+        self.decision_delay = np.zeros((M, N), dtype=np.int64)
         self.w = np.zeros((M, N, n))  # the noise of the period in flight
         self.since = np.full((M, N), R, dtype=np.int64)  # slots since the sample (>= R: idle)
         self._details_stale = False
@@ -234,7 +241,8 @@ class NetworkEngine:
         """What every sensor knows before its next sample.
 
         In asynchronous mode a loop whose attempts are still in flight at the end of the frame
-        reports its state as if they all fail (it decides before it learns the outcome).
+        reports the outcome of the attempts made so far, as if its remaining ones (in the next
+        frame) fail: it decides its next sample before it learns their outcome.
         """
         fields = {
             "pred_error": self.s,
@@ -246,7 +254,10 @@ class NetworkEngine:
         if not self.synchronous:
             in_flight = self.since < self.R
             if in_flight.any():
-                self._closing_period = self.k - 1  # loops in flight after a frame started in it
+                # loops in flight at a frame end started in it (period k - 1 once k was advanced);
+                # during a frame (a callable deciding) the values of in-flight loops other than
+                # the ones sampling are provisional and unused.
+                self._closing_period = self.k - 1
                 new = self._close_values()
                 for key, name in (
                     ("s", "pred_error"),
@@ -276,7 +287,7 @@ class NetworkEngine:
             arr = arr.reshape(self.N, self.M) if arr.size == self.N * self.M else None
             if arr is None:
                 raise ValueError(f"decisions must have shape (N, M) = ({self.N}, {self.M}), got {np.shape(value)}")
-        return np.ascontiguousarray(arr.T, dtype=bool)
+        return np.array(arr.T, dtype=bool, order="C")  # a copy: the caller may reuse its array
 
     def step(self, decisions: Decisions) -> StepResult:
         """Advance every network by one frame.
@@ -292,21 +303,17 @@ class NetworkEngine:
 
     def _start(self, group: np.ndarray | None, dec: np.ndarray) -> None:
         """Sample: loops in ``group`` (None: all) start a period with decisions ``dec``."""
-        F = self.F
         if group is None:
             self.event = dec
             np.copyto(self.active, dec)
-            if F is None:
-                np.copyto(self.mem_index, self.d)
-            else:
-                np.minimum(self.d, F, out=self.mem_index)
+            np.copyto(self.decision_delay, self.d)
             for reg in (self.delivered, self.attempts, self.collisions, self.delivery_slot, self.busy_count):
                 reg.fill(0)
             self.since.fill(0)
         else:
             np.copyto(self.event, dec, where=group)
             np.copyto(self.active, dec, where=group)
-            np.copyto(self.mem_index, self.d if F is None else np.minimum(self.d, F), where=group)
+            np.copyto(self.decision_delay, self.d, where=group)
             for reg in (self.delivered, self.attempts, self.collisions, self.delivery_slot, self.busy_count):
                 np.copyto(reg, 0, where=group, casting="unsafe")
             np.copyto(self.since, 0, where=group)
@@ -359,10 +366,7 @@ class NetworkEngine:
         self._gauss(self._Wf, out=self.w)
         self.event = dec
         np.copyto(self.active, dec)
-        if self.F is None:
-            np.copyto(self.mem_index, self.d)
-        else:
-            np.minimum(self.d, self.F, out=self.mem_index)
+        np.copyto(self.decision_delay, self.d)
         if not hasattr(self, "_u"):
             self._u = np.empty((R, M, N), dtype=np.float32)
             self._u_loss = np.empty((R, M, N), dtype=np.float32) if self.p_loss > 0 else None
@@ -468,7 +472,7 @@ class NetworkEngine:
                 "attempts": zero.astype(np.uint8),
                 "collisions": zero.astype(np.uint8),
                 "delivery_slot": zero.astype(np.uint8),
-                "memory_index": zero.astype(np.int64),
+                "decision_delay": zero.astype(np.int64),
                 "delay": zero.astype(np.int64),
             }
         return self._result(closed_mask, closed_vals, stage_attempts, stage_collisions)
@@ -493,11 +497,12 @@ class NetworkEngine:
             cost=vals["cost"].T,
             event=vals["event"].T,
             delivered=vals["delivered"].T,
-            memory_index=vals["memory_index"].T,
+            decision_delay=vals["decision_delay"].T,
             delay=vals["delay"].T,
             stage_attempts=stage_attempts,
             stage_collisions=stage_collisions,
             details=details,
+            memory=self.F,
         )
 
     # ------------------------------------------------------------------ closing a period
@@ -650,7 +655,7 @@ class NetworkEngine:
             "attempts": self.attempts,
             "collisions": self.collisions,
             "delivery_slot": self.delivery_slot,
-            "memory_index": self.mem_index,
+            "decision_delay": self.decision_delay,
             "delay": delay,
         }
         if mask is not None:

@@ -95,7 +95,7 @@ class RunningStats:
         self.delay_sum[b] += delay if closed is None else delay * closed
         self.stage_attempts[b] += res.stage_attempts
         self.stage_collisions[b] += res.stage_collisions
-        mi = np.minimum(res.memory_index.T, self.K - 1)
+        mi = np.minimum(res.decision_delay.T, self.K - 1)
         for m in range(self.K):
             at_m = mi == m
             if closed is not None:

@@ -89,8 +89,10 @@ class EventNetworkParallelEnv(ParallelEnv):
     when every agent is removed from ``agents``.
 
     ## Info (per agent)
-    ``event``, ``delivered``, ``attempts`` (transmissions made), ``delivery_slot`` (1..R, 0 if
-    none), ``collisions`` (own attempts that collided), ``cost`` (stage cost).
+    ``closed`` (a period of this loop ended in this step: always in synchronous mode; in
+    asynchronous mode not in the first frame of a loop whose attempts spill over), and for that
+    period ``event``, ``delivered``, ``attempts`` (transmissions made), ``delivery_slot`` (1..R,
+    0 if none), ``collisions`` (own attempts that collided), ``cost`` (stage cost).
 
     ## Arguments
     * ``config``: a :class:`~ebenv.config.NetworkConfig` or a preset name (default
@@ -101,8 +103,9 @@ class EventNetworkParallelEnv(ParallelEnv):
       (slot timeline image, one row per loop).
 
     In asynchronous mode a step is one frame of ``T`` slots; a loop whose attempts are still
-    in flight at the frame end observes its state as if they all fail (it decides its next
-    sample before it learns their outcome).
+    in flight at the frame end observes the outcome of the attempts made so far, as if the
+    remaining ones fail (it decides its next sample before it learns their outcome). Rewards
+    and infos describe the periods that closed in the step.
 
     ## Version history
     * v0: initial release.
@@ -173,7 +176,12 @@ class EventNetworkParallelEnv(ParallelEnv):
                 raise ValueError(
                     f"unknown agent {a!r}; agents are {self.possible_agents[0]} .. {self.possible_agents[-1]}"
                 )
-            dec[0, j] = bool(act)
+            if act is None:
+                continue
+            value = np.asarray(act).reshape(-1)
+            if value.size != 1 or value[0] not in (0, 1):
+                raise ValueError(f"action of {a} must be 0 or 1, got {act!r}")
+            dec[0, j] = bool(value[0])
         res = self.engine.step(dec)
         self._t += 1
         rew = rewards_from(res, self.reward_mode, self.tx_cost)[0]
@@ -183,6 +191,7 @@ class EventNetworkParallelEnv(ParallelEnv):
         done = self._t >= self.horizon
         terminations = dict.fromkeys(agents, False)
         truncations = dict.fromkeys(agents, done)
+        closed = np.ones(self.config.M, dtype=bool) if res.closed is None else res.closed[0]
         ev, de, at, co, sl, cost = (
             res.event[0],
             res.delivered[0],
@@ -193,6 +202,7 @@ class EventNetworkParallelEnv(ParallelEnv):
         )
         infos = {
             a: {
+                "closed": bool(closed[j]),
                 "event": bool(ev[j]),
                 "delivered": bool(de[j]),
                 "attempts": int(at[j]),

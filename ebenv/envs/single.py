@@ -79,6 +79,7 @@ class SingleLoopEnv(gym.Env):
         self.engine.reset(seed=seed, offsets=(options or {}).get("offsets"))
         self._t = 0
         self._log.clear()
+        self._line = ""
         return self._obs(), {}
 
     def _decide(self, obs: Observation) -> np.ndarray:
@@ -87,6 +88,8 @@ class SingleLoopEnv(gym.Env):
         return dec
 
     def step(self, action: Any):
+        if self._t >= self.config.horizon:
+            raise RuntimeError("step() called after the episode was truncated; call reset() first")
         flat = np.asarray(action).reshape(-1)
         if flat.size != 1 or flat[0] not in (0, 1):
             raise ValueError(f"action must be 0 or 1, got {action!r}")
@@ -96,6 +99,7 @@ class SingleLoopEnv(gym.Env):
         j = self.loop
         reward = float(rewards_from(res, self.reward_mode, self.tx_cost)[0, j])
         info = {
+            "closed": True if res.closed is None else bool(res.closed[0, j]),
             "event": bool(res.event[0, j]),
             "delivered": bool(res.delivered[0, j]),
             "attempts": int(res.attempts[0, j]),

@@ -69,7 +69,6 @@ class NetworkVecEnv(VecEnv):
         self._actions = np.zeros(self.num_envs, dtype=bool)
         self._t = 0
         self.last_result = None
-        self._pending_seed = seed
 
     def _obs(self) -> np.ndarray:
         return self.engine.observation().array.reshape(self.num_envs, -1)
