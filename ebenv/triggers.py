@@ -135,21 +135,29 @@ class Random(Trigger):
 
 
 class Periodic(Trigger):
-    """Time-triggered: an event every ``period`` samples, at ``k = phase, phase + period, ...``."""
+    """Time-triggered: an event every ``period`` samples, at ``k = phase, phase + period, ...``.
 
-    def __init__(self, period: int, phase: int = 0) -> None:
+    With ``stagger=True`` loop ``j`` uses phase ``(phase + j) % period``, so the loops take turns
+    (a TDMA-like schedule) instead of all transmitting in the same periods.
+    """
+
+    def __init__(self, period: int, phase: int = 0, stagger: bool = False) -> None:
         if isinstance(period, bool) or not isinstance(period, int | np.integer) or period < 1:
             raise ValueError(f"Periodic.period must be an integer >= 1, got {period!r}")
         if isinstance(phase, bool) or not isinstance(phase, int | np.integer) or not 0 <= phase < period:
             raise ValueError(f"Periodic.phase must be an integer in [0, period = {period}), got {phase!r}")
         self.period = int(period)
         self.phase = int(phase)
+        self.stagger = bool(stagger)
 
     def __call__(self, obs: Observation) -> np.ndarray:
-        return np.full(obs.shape, (obs.step - self.phase) % self.period == 0)
+        if not self.stagger:
+            return np.full(obs.shape, (obs.step - self.phase) % self.period == 0)
+        loops = np.arange(obs.shape[1])
+        return np.broadcast_to((obs.step - self.phase - loops) % self.period == 0, obs.shape).copy()
 
     def to_dict(self) -> dict[str, Any]:
-        return {"trigger": "Periodic", "period": self.period, "phase": self.phase}
+        return {"trigger": "Periodic", "period": self.period, "phase": self.phase, "stagger": self.stagger}
 
 
 class Always(Trigger):

@@ -23,8 +23,11 @@ from ebenv.config import load_toml, preset
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("\n\n", 1)[1],
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument("--preset", default="paper_network", help="built-in network")
     g.add_argument("--config", type=Path, help="network configuration (TOML)")
@@ -52,8 +55,15 @@ def settings_from(args: argparse.Namespace) -> TrainSettings:
             raise ValueError(f"cannot read settings file {str(args.settings)!r}: {exc.strerror}") from None
         except tomllib.TOMLDecodeError as exc:
             raise ValueError(f"settings file {str(args.settings)!r} is not valid TOML: {exc}") from None
-    flags = {"reward": args.reward, "tx_cost": args.tx_cost, "total_steps": args.steps, "n_networks": args.networks,
-             "seed": args.seed, "max_cycles": args.max_cycles, "checkpoint_every": args.checkpoint_every}
+    flags = {
+        "reward": args.reward,
+        "tx_cost": args.tx_cost,
+        "total_steps": args.steps,
+        "n_networks": args.networks,
+        "seed": args.seed,
+        "max_cycles": args.max_cycles,
+        "checkpoint_every": args.checkpoint_every,
+    }
     data |= {k: v for k, v in flags.items() if v is not None}
     return TrainSettings.from_mapping(data)
 
@@ -64,9 +74,21 @@ def main(argv: list[str] | None = None) -> int:
         config = load_toml(args.config) if args.config else preset(args.preset)
         s = settings_from(args)
         t0 = time.perf_counter()
-        path = train(config, s.total_steps, reward=s.reward, seed=s.seed, out_dir=args.out, tx_cost=s.tx_cost,
-                     n_networks=s.n_networks, max_cycles=s.max_cycles, checkpoint_every=s.checkpoint_every, ppo=s.ppo,
-                     resume=args.resume, progress=not args.no_progress, env=args.env)
+        path = train(
+            config,
+            s.total_steps,
+            reward=s.reward,
+            seed=s.seed,
+            out_dir=args.out,
+            tx_cost=s.tx_cost,
+            n_networks=s.n_networks,
+            max_cycles=s.max_cycles,
+            checkpoint_every=s.checkpoint_every,
+            ppo=s.ppo,
+            resume=args.resume,
+            progress=not args.no_progress,
+            env=args.env,
+        )
     except ValueError as exc:
         print(f"train: error: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,401 @@
+"""Every trigger side by side on one network, with the same evaluator, seeds and intervals.
+
+Baselines: never, always, periodic (best period), random (best probability), the constant
+threshold with the lowest LQG cost (found with the analytic evaluator, confirmed by
+simulation), thresholds per memory index optimised with the analytic evaluator, and any
+learned PPO triggers. Each row is evaluated by :func:`ebenv.simulate` with the same seed and
+size; where the analysis applies, its prediction is shown next to the simulation.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ebenv.config import NetworkConfig
+from ebenv.simulate import SimulationResult, simulate
+from ebenv.triggers import Always, Never, Periodic, Random, Threshold
+
+__all__ = ["Budget", "Row", "compare", "threshold_sweep", "write_outputs"]
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How hard to look: Monte-Carlo size and search grids."""
+
+    n_networks: int = 128
+    n_periods: int = 2000
+    burn_in: int = 100
+    search_networks: int = 32
+    search_periods: int = 500
+    periods: tuple[int, ...] = tuple(range(1, 11))
+    probabilities: tuple[float, ...] = tuple(np.round(np.linspace(0.05, 1.0, 20), 2))
+    sweep: tuple[float, ...] = tuple(np.arange(0.0, 8.01, 0.5))
+    analytic_sweep: int = 33
+    per_memory: bool = True
+
+    @classmethod
+    def quick(cls) -> Budget:
+        return cls(
+            n_networks=16,
+            n_periods=200,
+            burn_in=20,
+            search_networks=8,
+            search_periods=100,
+            periods=(1, 2, 4),
+            probabilities=(0.2, 0.5, 1.0),
+            sweep=(0.5, 1.5, 4.0),
+            analytic_sweep=5,
+            per_memory=False,
+        )
+
+
+@dataclass
+class Row:
+    """One policy: its simulated statistics and, where one exists, the analytic prediction."""
+
+    name: str
+    params: str
+    sim: SimulationResult
+    analytic: Any = None
+    note: str = ""
+
+    def record(self) -> dict[str, Any]:
+        s, a = self.sim, self.analytic
+        return {
+            "policy": self.name,
+            "params": self.params,
+            "lqg_cost": s.lqg_cost,
+            "lqg_cost_ci": s.ci["lqg_cost"],
+            "reliability": s.reliability,
+            "reliability_ci": s.ci["reliability"],
+            "event_rate": s.event_rate,
+            "mean_delay": s.mean_delay,
+            "analytic_lqg_cost": None if a is None or a.lqg_cost is None else float(a.lqg_cost),
+            "analytic_reliability": None if a is None else float(a.reliability),
+            "note": self.note,
+        }
+
+
+@dataclass
+class Comparison:
+    config: NetworkConfig
+    rows: list[Row]
+    sweep: list[dict[str, float]] = field(default_factory=list)
+    analytic_curve: list[dict[str, float]] = field(default_factory=list)
+    best_delta: Any = None
+    learned: dict[str, Any] = field(default_factory=dict)
+
+
+def _evaluate(
+    config: NetworkConfig, trigger: Callable, budget: Budget, seed: int, search: bool = False, progress: bool = False
+) -> SimulationResult:
+    if search:
+        return simulate(
+            config,
+            trigger,
+            n_networks=budget.search_networks,
+            n_periods=budget.search_periods,
+            seed=seed,
+            burn_in=budget.burn_in,
+        )
+    return simulate(
+        config,
+        trigger,
+        n_networks=budget.n_networks,
+        n_periods=budget.n_periods,
+        seed=seed,
+        burn_in=budget.burn_in,
+        progress=progress,
+    )
+
+
+def _best_by_simulation(
+    config: NetworkConfig, make: Callable[[Any], Callable], values: Sequence[Any], budget: Budget, seed: int
+) -> Any:
+    costs = [_evaluate(config, make(v), budget, seed, search=True).lqg_cost for v in values]
+    return values[int(np.nanargmin(costs))]
+
+
+def threshold_sweep(
+    config: NetworkConfig, budget: Budget, seed: int, tick: Callable[[], None] | None = None
+) -> tuple[list[dict[str, float]], list[dict[str, float]]]:
+    """Simulated points (with CIs) and the analytic curve of cost and reliability against Delta."""
+    from ebenv.analysis import analyze
+
+    points = []
+    for delta in budget.sweep:
+        r = _evaluate(config, Threshold(float(delta)), budget, seed, search=True)
+        points.append(
+            {
+                "delta": float(delta),
+                "lqg_cost": r.lqg_cost,
+                "lqg_cost_ci": r.ci["lqg_cost"],
+                "reliability": r.reliability,
+                "reliability_ci": r.ci["reliability"],
+            }
+        )
+        if tick:
+            tick()
+    curve = []
+    lo, hi = min(budget.sweep), max(budget.sweep)
+    for delta in np.linspace(lo, hi, budget.analytic_sweep):
+        a = analyze(config, trigger=Threshold(float(delta)))
+        curve.append({"delta": float(delta), "lqg_cost": float(a.lqg_cost), "reliability": float(a.reliability)})
+        if tick:
+            tick()
+    return points, curve
+
+
+def compare(
+    config: NetworkConfig,
+    learned: Mapping[str, Callable] | None = None,
+    *,
+    budget: Budget | None = None,
+    seed: int = 0,
+    progress: bool = False,
+) -> Comparison:
+    """Evaluate every baseline and the ``learned`` triggers (name -> trigger) on ``config``."""
+    from ebenv.analysis import analyze, optimize_threshold
+
+    budget = budget or Budget()
+    learned = dict(learned or {})
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        total = 9 + len(learned) + len(budget.sweep) + budget.analytic_sweep
+        bar = tqdm(total=total, desc="compare", unit="policy")
+
+    def tick() -> None:
+        if bar is not None:
+            bar.update(1)
+
+    rows: list[Row] = []
+
+    def add(name: str, params: str, trigger: Callable, analytic: Any = None, note: str = "") -> None:
+        rows.append(Row(name, params, _evaluate(config, trigger, budget, seed), analytic, note))
+        tick()
+
+    add("never", "", Never(), note="open loop on the model")
+    add("always", "", Always(), analytic=analyze(config, event_probs=[1.0] * ((config.memory or 1) + 1)))
+    period = _best_by_simulation(config, lambda k: Periodic(k, stagger=True), budget.periods, budget, seed)
+    tick()
+    add(
+        "periodic",
+        f"period={period}, staggered",
+        Periodic(period, stagger=True),
+        note=f"best of periods {list(budget.periods)}; loop j sends at k = j mod period",
+    )
+    prob = _best_by_simulation(config, Random, budget.probabilities, budget, seed)
+    tick()
+    add("random", f"p={prob:g}", Random(prob), note="best Bernoulli probability")
+    best = optimize_threshold(config, "lqg_cost", grid=9 if budget.per_memory else 5)
+    tick()
+    # confirm the analytic optimum by simulation among its neighbours
+    candidates = [max(0.0, best.delta - 0.25), best.delta, best.delta + 0.25]
+    delta = _best_by_simulation(config, Threshold, candidates, budget, seed)
+    note = "analytic optimum" + ("" if delta == best.delta else f" {best.delta:.3f}, simulation preferred {delta:.3f}")
+    add(
+        "threshold",
+        f"Delta={delta:.3f}",
+        Threshold(delta),
+        analytic=analyze(config, trigger=Threshold(delta)),
+        note=note,
+    )
+    if budget.per_memory:
+        per = optimize_threshold(config, "lqg_cost", per_memory=True, grid=9)
+        tick()
+        add(
+            "threshold per memory",
+            "Delta=(" + ", ".join(f"{d:.2f}" for d in per.delta) + ")",
+            Threshold(per.delta),
+            analytic=per.analysis,
+            note="analytic optimum, one threshold per m",
+        )
+    for name, trigger in learned.items():
+        add(name, "", trigger, note="learned (deterministic policy)")
+    sweep, curve = threshold_sweep(config, budget, seed, tick)
+    if bar is not None:
+        bar.close()
+    return Comparison(config, rows, sweep, curve, best_delta=delta, learned=learned)
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def markdown_table(comp: Comparison) -> str:
+    lines = [
+        "| policy | parameters | LQG cost ± 95% CI | reliability ± 95% CI | event rate | mean delay "
+        "| analytic cost | analytic reliability |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for row in comp.rows:
+        r = row.record()
+        ac = "" if r["analytic_lqg_cost"] is None else f"{r['analytic_lqg_cost']:.3f}"
+        ar = "" if r["analytic_reliability"] is None else f"{r['analytic_reliability']:.4f}"
+        lines.append(
+            f"| {r['policy']} | {r['params']} | {r['lqg_cost']:.3f} ± {r['lqg_cost_ci']:.3f} "
+            f"| {r['reliability']:.4f} ± {r['reliability_ci']:.4f} | {r['event_rate']:.3f} "
+            f"| {r['mean_delay']:.2f} | {ac} | {ar} |"
+        )
+    return "\n".join(lines)
+
+
+def _atomic_write(path: Path, data: str | bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    if isinstance(data, bytes):
+        tmp.write_bytes(data)
+    else:
+        tmp.write_text(data)
+    os.replace(tmp, path)
+
+
+def _plots(comp: Comparison, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written: list[Path] = []
+    fig, (ax_cost, ax_rel) = plt.subplots(1, 2, figsize=(11, 4.2))
+    pts, curve = comp.sweep, comp.analytic_curve
+    d = [p["delta"] for p in pts]
+    ax_cost.errorbar(
+        d,
+        [p["lqg_cost"] for p in pts],
+        yerr=[p["lqg_cost_ci"] for p in pts],
+        fmt="o",
+        ms=4,
+        capsize=3,
+        label="threshold, simulation (95% CI)",
+    )
+    ax_rel.errorbar(
+        d,
+        [p["reliability"] for p in pts],
+        yerr=[p["reliability_ci"] for p in pts],
+        fmt="o",
+        ms=4,
+        capsize=3,
+        label="threshold, simulation (95% CI)",
+    )
+    if curve:
+        ax_cost.plot([c["delta"] for c in curve], [c["lqg_cost"] for c in curve], "-", label="threshold, analysis")
+        ax_rel.plot([c["delta"] for c in curve], [c["reliability"] for c in curve], "-", label="threshold, analysis")
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"][2:]
+    for row, colour in zip([r for r in comp.rows if r.name not in ("never", "always", "threshold")], colours * 3):
+        for ax, key in ((ax_cost, "lqg_cost"), (ax_rel, "reliability")):
+            ax.axhline(getattr(row.sim, key), color=colour, ls="--", lw=1.2, label=f"{row.name} {row.params}".strip())
+    ax_cost.set_xlabel("threshold Delta")
+    ax_cost.set_ylabel("LQG cost per loop (mean stage cost)")
+    ax_rel.set_xlabel("threshold Delta")
+    ax_rel.set_ylabel("reliability P(delta = 1)")
+    ax_cost.set_title(f"LQG cost, M = {comp.config.M}, R = {comp.config.channel.R}")
+    ax_rel.set_title("reliability")
+    ax_rel.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    for ext in ("png", "svg"):
+        path = out / f"cost_vs_threshold.{ext}"
+        fig.savefig(path, dpi=120)
+        written.append(path)
+    plt.close(fig)
+
+    if comp.learned:
+        name, trigger = next(iter(comp.learned.items()))
+        if hasattr(trigger, "transmit_probability"):
+            written += _policy_plot(comp, name, trigger, out, plt)
+    return written
+
+
+def _policy_plot(comp: Comparison, name: str, trigger: Any, out: Path, plt: Any) -> list[Path]:
+    """P(transmit) of the learned policy against prediction error and delay, beside the threshold."""
+    from ebenv.core.engine import NetworkEngine
+
+    spec = NetworkEngine(comp.config, 1).spec
+    errors = np.linspace(-4.0, 4.0, 161)
+    delays = np.arange(0, 11)
+    obs = np.zeros((len(delays), len(errors), spec.size), dtype=np.float32)
+    obs[..., spec.pred_error.start] = errors[None, :]
+    obs[..., spec.est_error.start] = errors[None, :]
+    obs[..., spec.delay] = (np.minimum(delays, spec.delay_cap) / spec.delay_cap)[:, None]
+    obs[..., spec.outcome] = np.where(delays == 0, 1.0, -1.0)[:, None]
+    obs[..., spec.busy] = 0.6
+    prob = trigger.transmit_probability(obs)
+    thresholds = float(comp.best_delta)
+    fig, (ax_l, ax_t) = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    im = ax_l.imshow(
+        prob,
+        origin="lower",
+        aspect="auto",
+        extent=(errors[0], errors[-1], -0.5, delays[-1] + 0.5),
+        vmin=0,
+        vmax=1,
+        cmap="viridis",
+    )
+    fig.colorbar(im, ax=ax_l, label="P(transmit)")
+    ax_l.set_title(f"{name}: P(transmit)")
+    ax_l.set_xlabel("prediction error x - xhat_F (estimation error set equal)")
+    ax_l.set_ylabel("delay since the last delivery (periods)")
+    region = (errors[None, :] ** 2 > thresholds).astype(float) * np.ones((len(delays), 1))
+    ax_t.imshow(
+        region,
+        origin="lower",
+        aspect="auto",
+        extent=(errors[0], errors[-1], -0.5, delays[-1] + 0.5),
+        vmin=0,
+        vmax=1,
+        cmap="viridis",
+    )
+    ax_t.set_title(f"best constant threshold, Delta = {thresholds:.2f}: event region")
+    ax_t.set_xlabel("prediction error x - xhat_F")
+    fig.tight_layout()
+    written = []
+    for ext in ("png", "svg"):
+        path = out / f"learned_policy.{ext}"
+        fig.savefig(path, dpi=120)
+        written.append(path)
+    plt.close(fig)
+    return written
+
+
+def write_outputs(comp: Comparison, out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
+    """Write ``table.md``, ``results.csv``, ``results.json`` and the plots (PNG and SVG)."""
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create output folder {str(out)!r}: {exc.strerror}") from None
+    records = [r.record() for r in comp.rows]
+    table = markdown_table(comp)
+    _atomic_write(out / "table.md", table + "\n")
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(records[0]))
+    writer.writeheader()
+    writer.writerows(records)
+    _atomic_write(out / "results.csv", buf.getvalue())
+    payload = {
+        "config": comp.config.to_dict(),
+        "rows": records,
+        "sweep": comp.sweep,
+        "analytic_curve": comp.analytic_curve,
+        "best_delta": comp.best_delta,
+        "evaluation": {
+            "n_networks": comp.rows[0].sim.n_networks,
+            "n_periods": comp.rows[0].sim.n_periods,
+            "seed": comp.rows[0].sim.seed,
+        },
+    }
+    _atomic_write(out / "results.json", json.dumps(payload, indent=2, default=float))
+    paths = {"table": out / "table.md", "csv": out / "results.csv", "json": out / "results.json"}
+    if plots:
+        for p in _plots(comp, out):
+            paths[p.name] = p
+    return paths

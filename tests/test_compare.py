@@ -1,0 +1,77 @@
+"""The baseline comparison runs end to end on a tiny budget and writes parseable outputs."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("matplotlib")
+pytest.importorskip("stable_baselines3")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_compare_baselines_quick(tmp_path):
+    from agents.ppo import train
+
+    model = train(
+        "paper_network",
+        total_steps=1280,
+        out_dir=tmp_path / "ppo",
+        n_networks=4,
+        max_cycles=32,
+        ppo={"n_steps": 32, "batch_size": 320, "n_epochs": 1},
+        progress=False,
+        tensorboard=False,
+    )
+    out = tmp_path / "cmp"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "compare_baselines.py"),
+            "--quick",
+            "--out",
+            str(out),
+            "--model",
+            f"PPO tiny={model}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "| policy |" in proc.stdout and "PPO tiny" in proc.stdout
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    names = [r["policy"] for r in rows]
+    assert names[:5] == ["never", "always", "periodic", "random", "threshold"] and names[-1] == "PPO tiny"
+    data = json.loads((out / "results.json").read_text())
+    assert len(data["sweep"]) == 3 and data["best_delta"] > 0
+    threshold = next(r for r in data["rows"] if r["policy"] == "threshold")
+    assert abs(threshold["analytic_lqg_cost"] - threshold["lqg_cost"]) < 0.3 * threshold["lqg_cost"]
+    from PIL import Image
+
+    for name in ("cost_vs_threshold.png", "learned_policy.png"):
+        with Image.open(out / name) as img:
+            assert img.size[0] > 400
+    assert (out / "cost_vs_threshold.svg").read_text().lstrip().startswith("<?xml")
+
+
+def test_compare_bad_model_path(tmp_path):
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "compare_baselines.py"),
+            "--quick",
+            "--out",
+            str(tmp_path),
+            "--model",
+            "x=/nonexistent.zip",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2 and "does not exist" in proc.stderr and "Traceback" not in proc.stderr
