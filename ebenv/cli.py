@@ -1,6 +1,8 @@
 """The ``ebenv`` command.
 
-Every subcommand takes ``--preset NAME`` or ``--config FILE.toml``, ``--seed`` and ``--json``
+Subcommands: ``presets``, ``analyze``, ``simulate``, ``sweep``, ``reproduce``, ``train``,
+``evaluate``, ``compare``, ``bench`` and ``demo`` (the built-in tour). Most take
+``--preset NAME`` or ``--config FILE.toml``, ``--seed``, ``--out DIR`` and ``--json``
 (machine-readable result on stdout). Bad input prints one line on stderr and exits with 2.
 """
 
@@ -8,16 +10,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import subprocess
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
 from ebenv.config import NetworkConfig, load_toml, preset, preset_description, presets
 
-__all__ = ["main", "parse_trigger"]
+__all__ = ["main", "parse_deltas", "parse_trigger"]
 
 EXIT_USAGE = 2
 
@@ -26,34 +31,60 @@ class UsageError(Exception):
     """Bad input from the user: reported as one line, exit code 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"{self.prog}: error: {message} (see --help)", file=sys.stderr)
+        sys.exit(EXIT_USAGE)
+
+
+# --------------------------------------------------------------------------- parsing helpers
+
+
 def parse_trigger(text: str) -> Any:
     """Build a trigger from ``NAME[:ARGS]``: ``threshold:1.0``, ``threshold:0.5,1,2``,
-    ``prob:0.3,0.5``, ``periodic:4``, ``random:0.3``, ``always``, ``never``."""
+    ``prob:0.3,0.5``, ``periodic:4``, ``periodic:4,0,stagger``, ``random:0.3``, ``always``, ``never``."""
     from ebenv import triggers
 
     name, _, args = text.partition(":")
     name = name.strip().lower()
+    parts = [a.strip() for a in args.split(",") if a.strip()]
+    stagger = "stagger" in parts
+    parts = [a for a in parts if a != "stagger"]
     try:
-        values = [float(v) for v in args.split(",")] if args.strip() else []
+        values = [float(v) for v in parts]
     except ValueError:
         raise UsageError(f"--trigger {text!r}: arguments must be numbers separated by commas") from None
     makers: dict[str, Callable[[], Any]] = {
         "threshold": lambda: triggers.Threshold(values[0] if len(values) == 1 else values),
         "prob": lambda: triggers.EventProbability(values),
-        "periodic": lambda: triggers.Periodic(*(int(v) for v in values)),
+        "periodic": lambda: triggers.Periodic(*(int(v) for v in values), stagger=stagger),
         "random": lambda: triggers.Random(values[0]),
         "always": triggers.Always,
         "never": triggers.Never,
     }
     if name not in makers:
         raise UsageError(f"--trigger {text!r}: unknown trigger; use one of {', '.join(makers)}")
-    needs_args = name in ("threshold", "prob", "periodic", "random")
-    if needs_args and not values:
+    if name in ("threshold", "prob", "periodic", "random") and not values:
         raise UsageError(f"--trigger {text!r}: {name} needs arguments, e.g. {name}:1.0")
     try:
         return makers[name]()
     except (ValueError, TypeError) as exc:
         raise UsageError(f"--trigger {text!r}: {exc}") from None
+
+
+def parse_deltas(text: str) -> list[float]:
+    """``START:STOP:STEP`` (inclusive) or a comma-separated list of thresholds."""
+    try:
+        if ":" in text:
+            start, stop, step = (float(v) for v in text.split(":"))
+            if step <= 0 or stop < start:
+                raise ValueError
+            return [round(v, 10) for v in np.arange(start, stop + step / 2, step)]
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"--deltas {text!r}: use START:STOP:STEP with STEP > 0, or a list like 0,1,2") from None
 
 
 def _config(args: argparse.Namespace) -> NetworkConfig:
@@ -62,80 +93,552 @@ def _config(args: argparse.Namespace) -> NetworkConfig:
     return preset(args.preset)
 
 
-def _common(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_mutually_exclusive_group()
-    group.add_argument("--preset", default="paper_network", help="built-in network (see `ebenv presets`)")
-    group.add_argument("--config", type=Path, help="network configuration file (TOML)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the run's random generator")
-    parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+def _network_name(args: argparse.Namespace) -> str:
+    return str(args.config) if getattr(args, "config", None) else args.preset
+
+
+def _out_dir(path: Path) -> Path:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".ebenv-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise UsageError(f"cannot write to output folder {str(path)!r}: {exc.strerror}") from None
+    return path
+
+
+def _positive(name: str, value: int) -> int:
+    if value < 1:
+        raise UsageError(f"{name} must be >= 1, got {value}")
+    return value
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.floating | np.integer | np.bool_):
+        return value.item()
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _print_json(data: Any) -> None:
+    print(json.dumps(_plain(data), indent=2, default=str))
+
+
+def _progress(args: argparse.Namespace) -> bool:
+    return not getattr(args, "json", False) and sys.stderr.isatty()
+
+
+def _fmt(value: float, half: float | None = None) -> str:
+    if half is None or (isinstance(half, float) and math.isnan(half)):
+        return f"{value:.4f}"
+    return f"{value:.4f} ± {half:.4f}"
+
+
+# --------------------------------------------------------------------------- subcommands
 
 
 def _cmd_presets(args: argparse.Namespace) -> int:
     rows = [{"name": name, "description": preset_description(name)} for name in presets()]
     if args.json:
-        print(json.dumps(rows, indent=2))
+        _print_json(rows)
     else:
         for row in rows:
             print(f"{row['name']:24s} {row['description']}")
     return 0
 
 
-def _fmt(value: float, half: float) -> str:
-    return f"{value:.4f} ± {half:.4f}"
-
-
-def _cmd_simulate(args: argparse.Namespace) -> int:
-    from ebenv.simulate import simulate
-
-    config = _config(args)
-    trigger = parse_trigger(args.trigger)
-    res = simulate(config, trigger, n_networks=args.networks, n_periods=args.periods, seed=args.seed,
-                   burn_in=args.burn_in, progress=not args.json and sys.stderr.isatty())
-    if args.json:
-        print(res.to_json())
-        return 0
+def _simulation_table(res: Any) -> str:
     ci = res.ci
-    print(f"network: {args.config or args.preset}   trigger: {trigger!r}   "
-          f"{args.networks} networks x {args.periods} periods, seed {args.seed}")
-    print("| statistic | value ± 95% CI |")
-    print("|---|---|")
-    print(f"| reliability P(delta=1) | {_fmt(res.reliability, ci['reliability'])} |")
-    print(f"| LQG cost per loop | {_fmt(res.lqg_cost, ci['lqg_cost'])} |")
-    print(f"| event rate | {_fmt(res.event_rate, ci['event_rate'])} |")
-    print(f"| mean delay (periods) | {_fmt(res.mean_delay, ci['mean_delay'])} |")
+    lines = [
+        "| statistic | value ± 95% CI |",
+        "|---|---|",
+        f"| reliability P(delta=1) | {_fmt(res.reliability, ci['reliability'])} |",
+        f"| LQG cost per loop | {_fmt(res.lqg_cost, ci['lqg_cost'])} |",
+        f"| event rate | {_fmt(res.event_rate, ci['event_rate'])} |",
+        f"| mean delay (periods) | {_fmt(res.mean_delay, ci['mean_delay'])} |",
+    ]
     for r, (p, h) in enumerate(zip(res.busy_prob, ci["busy_prob"]), start=1):
-        print(f"| busy probability, stage {r} | {_fmt(p, h)} |")
+        lines.append(f"| busy probability, stage {r} | {_fmt(p, h)} |")
     for m, (p, h) in enumerate(zip(res.event_prob, ci["event_prob"])):
         label = f"p_gamma,{m + 1}" if m < len(res.event_prob) - 1 else "p_gamma,f"
         if not np.isnan(p):
-            print(f"| event probability {label} (m={m}) | {_fmt(p, h)} |")
+            lines.append(f"| event probability {label} (m={m}) | {_fmt(p, h)} |")
+    return "\n".join(lines)
+
+
+def _run_simulation(args: argparse.Namespace, trigger: Any, label: str) -> int:
+    from ebenv.simulate import simulate
+
+    config = _config(args)
+    res = simulate(
+        config,
+        trigger,
+        n_networks=_positive("--networks", args.networks),
+        n_periods=_positive("--periods", args.periods),
+        seed=args.seed,
+        burn_in=args.burn_in,
+        progress=_progress(args),
+    )
+    if args.out:
+        out = _out_dir(args.out)
+        (out / "simulation.json").write_text(res.to_json())
+    if args.json:
+        print(res.to_json())
+        return 0
+    print(
+        f"network: {_network_name(args)}   trigger: {label}   {args.networks} networks x {args.periods} periods, "
+        f"seed {args.seed}"
+    )
+    print(_simulation_table(res))
     return 0
 
 
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    trigger = parse_trigger(args.trigger)
+    return _run_simulation(args, trigger, repr(trigger))
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from agents.ppo import load_trigger
+
+    config = _config(args)
+    trigger = load_trigger(args.model, config, deterministic=not args.stochastic)
+    return _run_simulation(args, trigger, f"{trigger!r} from {args.model}")
+
+
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from ebenv.analysis import analyze
+
+    config = _config(args)
+    if args.event_probs:
+        try:
+            probs = [float(v) for v in args.event_probs.split(",")]
+        except ValueError:
+            raise UsageError(f"--event-probs {args.event_probs!r}: numbers separated by commas") from None
+        res = analyze(config, event_probs=probs, contention=args.contention)
+        label = f"event probabilities {probs}"
+    else:
+        trigger = parse_trigger(args.trigger)
+        res = analyze(config, trigger=trigger, contention=args.contention)
+        label = repr(trigger)
+    if args.json:
+        _print_json(res.to_dict())
+        return 0
+    print(
+        f"network: {_network_name(args)}   trigger: {label}   (analysis: Markov chain, {res.mode}, "
+        f"contention {res.extra.get('contention', args.contention)})"
+    )
+    print("| statistic | value |\n|---|---|")
+    print(f"| reliability P(delta=1) | {res.reliability:.4f} |")
+    print(f"| P(delivery given event) | {res.delivery_prob:.4f} |")
+    print(f"| event rate | {res.event_rate:.4f} |")
+    print(f"| mean delay (periods) | {res.mean_delay:.4f} |")
+    if res.lqg_cost is not None:
+        print(f"| LQG cost per loop | {res.lqg_cost:.4f} |")
+    for r, p in enumerate(np.atleast_1d(res.busy_prob), start=1):
+        print(f"| busy probability, stage {r} | {p:.4f} |")
+    for m, p in enumerate(np.atleast_1d(res.event_prob)):
+        print(f"| event probability, m={m} | {p:.4f} |")
+    print(
+        f"| fixed point | {'converged' if res.converged else 'NOT converged'} in {res.iterations} iterations, "
+        f"residual {res.residual:.1e} |"
+    )
+    return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from ebenv.analysis import analyze
+    from ebenv.simulate import simulate
+    from ebenv.triggers import Threshold
+
+    config = _config(args)
+    deltas = parse_deltas(args.deltas)
+    for d in deltas:
+        if d < 0:
+            raise UsageError(f"--deltas: thresholds must be >= 0, got {d}")
+    rows = []
+    iterator: Any = deltas
+    if _progress(args):
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(deltas, desc="sweep", unit="Delta")
+    for d in iterator:
+        a = analyze(config, trigger=Threshold(d))
+        s = simulate(
+            config,
+            Threshold(d),
+            n_networks=_positive("--networks", args.networks),
+            n_periods=_positive("--periods", args.periods),
+            seed=args.seed,
+            burn_in=args.burn_in,
+        )
+        rows.append(
+            {
+                "delta": d,
+                "analysis_reliability": a.reliability,
+                "simulation_reliability": s.reliability,
+                "simulation_reliability_ci": s.ci["reliability"],
+                "analysis_lqg_cost": a.lqg_cost,
+                "simulation_lqg_cost": s.lqg_cost,
+                "simulation_lqg_cost_ci": s.ci["lqg_cost"],
+                "simulation_event_rate": s.event_rate,
+            }
+        )
+    files = []
+    if args.out:
+        out = _out_dir(args.out)
+        files = _write_sweep(rows, out, f"{_network_name(args)}: threshold sweep")
+    if args.json:
+        _print_json({"rows": rows, "files": [str(f) for f in files]})
+        return 0
+    print("| Delta | reliability: analysis | simulation ± CI | LQG cost: analysis | simulation ± CI |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['delta']:g} | {r['analysis_reliability']:.4f} | "
+            f"{_fmt(r['simulation_reliability'], r['simulation_reliability_ci'])} | {r['analysis_lqg_cost']:.3f} | "
+            f"{r['simulation_lqg_cost']:.3f} ± {r['simulation_lqg_cost_ci']:.3f} |"
+        )
+    if files:
+        print(f"\nwritten: {', '.join(str(f) for f in files)}")
+    return 0
+
+
+def _write_sweep(rows: list[dict[str, Any]], out: Path, title: str) -> list[Path]:
+    import csv
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with (out / "sweep.csv").open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    (out / "sweep.json").write_text(json.dumps(_plain(rows), indent=2))
+    d = [r["delta"] for r in rows]
+    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(10, 4))
+    ax_r.plot(d, [r["analysis_reliability"] for r in rows], "-", label="analysis")
+    ax_r.errorbar(
+        d,
+        [r["simulation_reliability"] for r in rows],
+        yerr=[r["simulation_reliability_ci"] for r in rows],
+        fmt="o",
+        capsize=3,
+        label="simulation (95% CI)",
+    )
+    ax_c.plot(d, [r["analysis_lqg_cost"] for r in rows], "-", label="analysis")
+    ax_c.errorbar(
+        d,
+        [r["simulation_lqg_cost"] for r in rows],
+        yerr=[r["simulation_lqg_cost_ci"] for r in rows],
+        fmt="o",
+        capsize=3,
+        label="simulation (95% CI)",
+    )
+    ax_r.set_xlabel("threshold Delta")
+    ax_r.set_ylabel("reliability P(delta = 1)")
+    ax_c.set_xlabel("threshold Delta")
+    ax_c.set_ylabel("LQG cost per loop")
+    ax_r.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    paths = [out / "sweep.csv", out / "sweep.json"]
+    for ext in ("png", "svg"):
+        fig.savefig(out / f"sweep.{ext}", dpi=110)
+        paths.append(out / f"sweep.{ext}")
+    plt.close(fig)
+    return paths
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from ebenv.reproduce import reproduce
+
+    out = _out_dir(args.out)
+    files = reproduce(out, quick=args.quick, seed=args.seed, progress=_progress(args))
+    if args.json:
+        _print_json({"out": str(out), "files": sorted(str(p) for p in files.values())})
+        return 0
+    print((out / "table1.md").read_text())
+    print(f"results in {out}/ (open report.md): {', '.join(sorted(files))}")
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from agents.ppo import TrainSettings, train
+
+    config = _config(args)
+    data: dict[str, Any] = {}
+    if args.settings is not None:
+        import tomllib
+
+        try:
+            data = tomllib.loads(args.settings.read_text())
+        except OSError as exc:
+            raise UsageError(f"cannot read settings file {str(args.settings)!r}: {exc.strerror}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise UsageError(f"settings file {str(args.settings)!r} is not valid TOML: {exc}") from None
+    flags = {
+        "reward": args.reward,
+        "tx_cost": args.tx_cost,
+        "total_steps": args.steps,
+        "n_networks": args.networks,
+        "seed": args.seed,
+        "max_cycles": args.max_cycles,
+        "checkpoint_every": args.checkpoint_every,
+    }
+    data |= {k: v for k, v in flags.items() if v is not None}
+    s = TrainSettings.from_mapping(data)
+    if args.resume is not None and not args.resume.is_file():
+        raise UsageError(f"checkpoint {str(args.resume)!r} does not exist")
+    out = _out_dir(args.out)
+    path = train(
+        config,
+        s.total_steps,
+        reward=s.reward,
+        seed=s.seed,
+        out_dir=out,
+        tx_cost=s.tx_cost,
+        n_networks=s.n_networks,
+        max_cycles=s.max_cycles,
+        checkpoint_every=s.checkpoint_every,
+        ppo=s.ppo,
+        resume=args.resume,
+        progress=_progress(args),
+        env=args.env,
+    )
+    if args.json:
+        _print_json({"model": str(path)})
+    else:
+        print(f"saved {path}; evaluate with: ebenv evaluate --model {path}")
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from agents.compare import Budget, compare, markdown_table, write_outputs
+    from agents.ppo import load_trigger
+
+    config = _config(args)
+    learned = {}
+    for item in args.model:
+        name, sep, path = item.partition("=")
+        if not sep:
+            name, path = Path(item).stem, item
+        learned[name] = load_trigger(path, config)
+    budget = Budget.quick() if args.quick else Budget()
+    if args.networks or args.periods:
+        budget = replace(
+            budget, n_networks=args.networks or budget.n_networks, n_periods=args.periods or budget.n_periods
+        )
+    out = _out_dir(args.out)
+    comp = compare(config, learned, budget=budget, seed=args.seed, progress=_progress(args))
+    files = write_outputs(comp, out)
+    if args.json:
+        _print_json({"rows": [r.record() for r in comp.rows], "files": sorted(str(p) for p in files.values())})
+        return 0
+    print(markdown_table(comp))
+    print(f"\nresults in {out}/: {', '.join(sorted(files))}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    # a fresh interpreter, so that numpy starts single-threaded (see ebenv.bench)
+    cmd = [sys.executable, "-c", "import sys, ebenv.bench as b; b.main(sys.argv[1:])"]
+    if args.quick:
+        cmd.append("--quick")
+    if args.out:
+        cmd += ["--out", str(args.out)]
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    return subprocess.call(cmd, env=env)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    """The tour: the paper reproduced (quick), a small PPO trigger, and every policy compared."""
+    from agents.compare import Budget, compare, markdown_table, write_outputs
+    from agents.ppo import load_trigger, train
+    from ebenv.reproduce import reproduce
+
+    out = _out_dir(args.out)
+    progress = _progress(args)
+    print("1/3 reproducing the paper (quick) ...", flush=True)
+    reproduce(out / "reproduce", quick=True, seed=args.seed, progress=progress)
+    print((out / "reproduce" / "table1.md").read_text())
+    print(f"2/3 training a small PPO trigger ({args.steps:,} agent-steps, team reward) ...", flush=True)
+    model = train(
+        "paper_network",
+        args.steps,
+        reward="team",
+        seed=args.seed,
+        out_dir=out / "ppo",
+        checkpoint_every=max(args.steps // 2, 1),
+        progress=progress,
+    )
+    print("3/3 comparing every policy on paper_network ...", flush=True)
+    comp = compare(
+        preset("paper_network"),
+        {"PPO (demo)": load_trigger(model)},
+        budget=Budget.quick(),
+        seed=args.seed,
+        progress=progress,
+    )
+    write_outputs(comp, out / "compare")
+    print(markdown_table(comp))
+    print(f"\nresults in {out}/: reproduce/report.md, compare/table.md and plots, ppo/model.zip")
+    return 0
+
+
+# --------------------------------------------------------------------------- parser
+
+
+def _network_options(p: argparse.ArgumentParser, out_default: str | None = None) -> None:
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--preset", default="paper_network", help="built-in network (see `ebenv presets`)")
+    group.add_argument("--config", type=Path, help="network configuration file (TOML)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the run's random generator (default 0)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path(out_default) if out_default else None,
+        help=f"output folder{f' (default {out_default})' if out_default else ''}",
+    )
+
+
+def _mc_options(p: argparse.ArgumentParser, networks: int = 256, periods: int = 2000) -> None:
+    p.add_argument("--networks", type=int, default=networks, help=f"independent networks (default {networks})")
+    p.add_argument("--periods", type=int, default=periods, help=f"recorded periods per network (default {periods})")
+    p.add_argument("--burn-in", type=int, default=100, help="periods discarded first (default 100)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ebenv",
         description="Networks of event-triggered control loops on a shared CSMA channel.",
-        epilog="Example: ebenv simulate --preset paper_network --trigger threshold:1.0",
+        epilog="Example: ebenv reproduce --quick",
     )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
+    triggers_help = "threshold:D[,D..] | prob:P[,P..] | periodic:K[,PHASE][,stagger] | random:P | always | never"
 
     p = sub.add_parser("presets", help="list the built-in networks", epilog="Example: ebenv presets --json")
     p.add_argument("--json", action="store_true", help="print the list as JSON")
     p.set_defaults(func=_cmd_presets)
 
     p = sub.add_parser(
+        "analyze",
+        help="analytic evaluation (Markov chain + Bianchi), no simulation",
+        epilog="Example: ebenv analyze --preset paper_network --event-probs 0.3171,0.5138",
+    )
+    _network_options(p)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--trigger", default="threshold:1.0", help=f"threshold or prob trigger: {triggers_help}")
+    g.add_argument("--event-probs", help="p_gamma,1..F then p_gamma,f, comma-separated")
+    p.add_argument(
+        "--contention",
+        choices=["auto", "bianchi", "exact"],
+        default="auto",
+        help="busy-channel model: the paper's per-stage Bianchi decoupling, or exact per-period "
+        "contention of independent loops (auto: exact where it applies)",
+    )
+    p.set_defaults(func=_cmd_analyze)
+
+    p = sub.add_parser(
         "simulate",
-        help="Monte-Carlo evaluation of a trigger, with 95%% confidence intervals",
+        help="Monte-Carlo evaluation of a trigger with 95%% confidence intervals",
         epilog="Example: ebenv simulate --preset two_loops_no_retx --trigger threshold:2 --periods 5000",
     )
-    _common(p)
-    p.add_argument("--trigger", default="threshold:1.0",
-                   help="threshold:D[,D..] | prob:P[,P..] | periodic:K[,PHASE] | random:P | always | never")
-    p.add_argument("--networks", type=int, default=256, help="independent networks simulated together")
-    p.add_argument("--periods", type=int, default=2000, help="recorded periods per network")
-    p.add_argument("--burn-in", type=int, default=100, help="periods discarded first")
+    _network_options(p)
+    _mc_options(p)
+    p.add_argument("--trigger", default="threshold:1.0", help=triggers_help)
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser(
+        "sweep",
+        help="threshold sweep: analysis and simulation side by side (table, CSV, plots)",
+        epilog="Example: ebenv sweep --preset paper_network --deltas 0:8:1 --out results/sweep",
+    )
+    _network_options(p)
+    _mc_options(p, networks=64, periods=1000)
+    p.add_argument("--deltas", default="0:8:1", help="START:STOP:STEP or a list (default 0:8:1)")
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser(
+        "reproduce",
+        help="the paper's Table 1 and Section VI figures, with a report",
+        epilog="Example: ebenv reproduce --quick --out results/paper",
+    )
+    p.add_argument("--quick", action="store_true", help="small budget (about 30 s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print the list of files as JSON")
+    p.add_argument("--out", type=Path, default=Path("results/reproduce"), help="output folder")
+    p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser(
+        "train",
+        help="train a PPO trigger shared by all loops (checkpoints, resume, TensorBoard)",
+        epilog="Example: ebenv train --preset paper_network --reward team --steps 2000000 --out runs/team",
+    )
+    _network_options(p, out_default="runs/ppo")
+    p.add_argument("--settings", type=Path, help="training settings (TOML); flags override it")
+    p.add_argument("--reward", choices=["team", "individual"])
+    p.add_argument("--tx-cost", type=float, help="reward penalty per event (>= 0)")
+    p.add_argument("--steps", type=int, help="total agent-steps (default 2000000)")
+    p.add_argument("--networks", type=int, help="networks in parallel (default 64)")
+    p.add_argument("--max-cycles", type=int, help="training episode length (default 500)")
+    p.add_argument("--checkpoint-every", type=int, help="agent-steps between checkpoints")
+    p.add_argument("--env", choices=["vec", "single"], default="vec", help="all loops learn (vec) or one (single)")
+    p.add_argument("--resume", type=Path, help="checkpoint (.zip) to continue from")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser(
+        "evaluate",
+        help="Monte-Carlo evaluation of a trained model",
+        epilog="Example: ebenv evaluate --model runs/team/model.zip --networks 128",
+    )
+    _network_options(p)
+    _mc_options(p, networks=128)
+    p.add_argument("--model", type=Path, required=True, help="model saved by `ebenv train`")
+    p.add_argument("--stochastic", action="store_true", help="sample actions instead of taking the most likely")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser(
+        "compare",
+        help="every baseline and learned trigger side by side (table, CSV, JSON, plots)",
+        epilog='Example: ebenv compare --model "PPO team=runs/team/model.zip" --out results/compare',
+    )
+    _network_options(p, out_default="results/compare")
+    p.add_argument("--model", action="append", default=[], metavar="NAME=PATH", help="learned trigger (repeatable)")
+    p.add_argument("--quick", action="store_true", help="tiny budget")
+    p.add_argument("--networks", type=int, help="networks per evaluation (default 128)")
+    p.add_argument("--periods", type=int, help="periods per evaluation (default 2000)")
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser(
+        "bench",
+        help="benchmarks of the engine and the environments",
+        epilog="Example: ebenv bench --quick --out bench.json",
+    )
+    p.add_argument("--quick", action="store_true", help="small sizes (about 20 s)")
+    p.add_argument("--out", type=Path, help="JSON file for the results")
+    p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser(
+        "demo",
+        help="the tour: reproduce (quick), train a small PPO trigger, compare everything",
+        epilog="Example: ebenv demo --out results/demo",
+    )
+    p.add_argument("--out", type=Path, default=Path("results/demo"), help="output folder (default results/demo)")
+    p.add_argument("--steps", type=int, default=1_000_000, help="PPO agent-steps (default 1000000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cmd_demo, json=False)
     return parser
 
 
@@ -145,8 +648,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
+    except BrokenPipeError:  # the reader went away (e.g. `| head`)
+        sys.stderr.close()
+        return 0
     except (UsageError, ValueError, OSError) as exc:
-        print(f"ebenv {args.command}: error: {exc}", file=sys.stderr)
+        message = " ".join(str(exc).split())
+        print(f"ebenv {args.command}: error: {message}", file=sys.stderr)
+        return EXIT_USAGE
+    except ImportError as exc:
+        print(
+            f"ebenv {args.command}: error: {exc.name or exc} is not installed; install the extras: "
+            'pip install -e ".[rl,plot]"',
+            file=sys.stderr,
+        )
         return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"ebenv {args.command}: interrupted", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""Smoke test of ``scripts/bench.py --quick``: it runs, and its JSON has the documented keys.
+"""Smoke test of ``ebenv bench --quick`` (``scripts/bench.py``): it runs, and its JSON has the documented keys.
 
 No timing assertions: only that every reported rate is a positive number.
 """
@@ -9,11 +9,8 @@ import json
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench.py"
 
 
 def _positive(value: object) -> bool:
@@ -24,7 +21,7 @@ def _positive(value: object) -> bool:
 def quick_results(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, str]:
     out = tmp_path_factory.mktemp("bench") / "bench.json"
     proc = subprocess.run(
-        [sys.executable, str(SCRIPT), "--quick", "--out", str(out)],
+        [sys.executable, "-m", "ebenv.cli", "bench", "--quick", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=120,

@@ -1,0 +1,300 @@
+"""The paper's results, reproduced: Table 1 and the reliability-vs-threshold examples of Section VI.
+
+:func:`reproduce` writes a results folder:
+
+* ``table1.md`` / ``table1.json``: both columns of Table 1 from our code next to the paper's
+  numbers, with the differences;
+* ``<preset>.png`` / ``.svg``: per example, reliability and LQG cost against the threshold
+  Delta, analysis as lines, simulation as points with 95% confidence bars;
+* ``curves.json``: every number behind the figures;
+* ``report.md``: the table and figures with a short reading of each, written from the numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ebenv.config import preset
+from ebenv.simulate import simulate
+from ebenv.triggers import Threshold
+
+__all__ = ["EXAMPLES", "PAPER_TABLE1", "ReproduceBudget", "reproduce", "table1"]
+
+#: Table 1 of the paper (``Ex:Setup2``: paper_network, Delta = 1).
+PAPER_TABLE1 = {
+    "simulation": {"reliability": 0.1840, "busy_prob": [0.5937, 0.5655, 0.5367, 0.5076, 0.4778]},
+    "analysis": {"reliability": 0.1872, "busy_prob": [0.5944, 0.5620, 0.5277, 0.4917, 0.4542]},
+    "event_probs": [0.3171, 0.5138],
+}
+
+#: The reliability-vs-threshold examples of Section VI: (preset, paper example, what it shows).
+EXAMPLES = [
+    ("two_loops_no_retx", "Ex:NoRetx", "two loops, no retransmissions (R = 1, p_alpha = 0.5)"),
+    ("paper_network", "Ex:Retx", "ten synchronised loops, R = 5 retransmissions"),
+    ("two_loops_unsaturated", "Ex:Unsat", "two loops, five slots: unsaturated traffic"),
+    ("async_five_loops", "Ex:Async", "five asynchronous loops, T = 3, R = 2, offsets drawn per reset"),
+]
+
+
+@dataclass(frozen=True)
+class ReproduceBudget:
+    """Sizes of the run (the default takes about a minute or two on 2 cores)."""
+
+    table_networks: int = 512
+    table_periods: int = 2000
+    sim_deltas: tuple[float, ...] = tuple(np.arange(0.0, 8.01, 0.5))
+    analysis_points: int = 33
+    sim_networks: int = 128
+    sim_periods: int = 1000
+    burn_in: int = 100
+
+    @classmethod
+    def quick(cls) -> ReproduceBudget:
+        return cls(
+            table_networks=512,
+            table_periods=2000,
+            sim_deltas=(0.0, 1.0, 2.0, 4.0, 8.0),
+            analysis_points=9,
+            sim_networks=32,
+            sim_periods=400,
+            burn_in=50,
+        )
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def table1(budget: ReproduceBudget, seed: int = 0) -> dict[str, Any]:
+    """Both columns of Table 1 from our code (simulation of Threshold(1); analysis of the
+    paper's event probabilities), with the paper's numbers and the differences."""
+    from ebenv.analysis import analyze
+
+    cfg = preset("paper_network")
+    sim = simulate(
+        cfg, Threshold(1.0), n_networks=budget.table_networks, n_periods=budget.table_periods, seed=seed, memory_bins=1
+    )
+    ana = analyze(cfg, event_probs=PAPER_TABLE1["event_probs"], contention="bianchi")
+    ours_sim = [sim.reliability, *sim.busy_prob.tolist()]
+    ours_sim_ci = [sim.ci["reliability"], *np.asarray(sim.ci["busy_prob"]).tolist()]
+    ours_ana = [ana.reliability, *np.asarray(ana.busy_prob).tolist()]
+    paper_sim = [PAPER_TABLE1["simulation"]["reliability"], *PAPER_TABLE1["simulation"]["busy_prob"]]
+    paper_ana = [PAPER_TABLE1["analysis"]["reliability"], *PAPER_TABLE1["analysis"]["busy_prob"]]
+    names = ["p_delta"] + [f"p_{r}" for r in range(1, len(ours_sim))]
+    rows = [
+        {
+            "parameter": n,
+            "paper_simulation": ps,
+            "ebenv_simulation": s,
+            "ebenv_simulation_ci": c,
+            "simulation_difference": s - ps,
+            "paper_analysis": pa,
+            "ebenv_analysis": a,
+            "analysis_difference": a - pa,
+        }
+        for n, ps, s, c, pa, a in zip(names, paper_sim, ours_sim, ours_sim_ci, paper_ana, ours_ana)
+    ]
+    return {
+        "rows": rows,
+        "memory": cfg.memory,
+        "event_probs_simulated": sim.event_prob.tolist(),
+        "event_probs_paper": PAPER_TABLE1["event_probs"],
+        "n_networks": budget.table_networks,
+        "n_periods": budget.table_periods,
+        "seed": seed,
+    }
+
+
+def table1_markdown(t: dict[str, Any]) -> str:
+    lines = [
+        "| parameter | paper simulation | ebenv simulation (95% CI) | difference | paper analysis | ebenv analysis "
+        "| difference |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in t["rows"]:
+        lines.append(
+            f"| {r['parameter']} | {r['paper_simulation']:.4f} | {r['ebenv_simulation']:.4f} ± "
+            f"{r['ebenv_simulation_ci']:.4f} | {r['simulation_difference']:+.4f} | {r['paper_analysis']:.4f} "
+            f"| {r['ebenv_analysis']:.4f} | {r['analysis_difference']:+.4f} |"
+        )
+    ev = t["event_probs_simulated"]
+    lines += [
+        "",
+        f"Simulation: `paper_network` (memory F = {t['memory']}), `Threshold(1.0)`, {t['n_networks']} networks x "
+        f"{t['n_periods']} periods, seed {t['seed']}; event probabilities measured "
+        f"{ev[0]:.4f}, {ev[1]:.4f} (paper: {t['event_probs_paper'][0]}, {t['event_probs_paper'][1]}).",
+        "Analysis: the Markov chain with Bianchi's decoupling fed with the paper's event probabilities.",
+    ]
+    return "\n".join(lines)
+
+
+def curve(name: str, budget: ReproduceBudget, seed: int, tick: Callable[[], None]) -> dict[str, Any]:
+    """Analysis and simulation of reliability and LQG cost against Delta for one preset."""
+    from ebenv.analysis import analyze
+
+    cfg = preset(name)
+    cache: dict[float, Any] = {}
+
+    def analysis(delta: float) -> Any:
+        if delta not in cache:
+            cache[delta] = analyze(cfg, trigger=Threshold(delta))
+        return cache[delta]
+
+    sim = []
+    for delta in budget.sim_deltas:
+        r = simulate(
+            cfg,
+            Threshold(float(delta)),
+            n_networks=budget.sim_networks,
+            n_periods=budget.sim_periods,
+            seed=seed,
+            burn_in=budget.burn_in,
+        )
+        sim.append(
+            {
+                "delta": float(delta),
+                "reliability": r.reliability,
+                "reliability_ci": r.ci["reliability"],
+                "lqg_cost": r.lqg_cost,
+                "lqg_cost_ci": r.ci["lqg_cost"],
+            }
+        )
+        tick()
+    ana = []
+    lo, hi = min(budget.sim_deltas), max(budget.sim_deltas)
+    for delta in np.linspace(lo, hi, budget.analysis_points):
+        a = analysis(round(float(delta), 10))
+        ana.append({"delta": float(delta), "reliability": float(a.reliability), "lqg_cost": float(a.lqg_cost)})
+        tick()
+    # analysis at the simulated points, for the agreement figures in the report
+    at_sim = {d["delta"]: analysis(round(d["delta"], 10)) for d in sim}
+    rel_err = max(abs(at_sim[d["delta"]].reliability - d["reliability"]) for d in sim)
+    cost_err = max(abs(at_sim[d["delta"]].lqg_cost - d["lqg_cost"]) / d["lqg_cost"] for d in sim)
+    return {
+        "preset": name,
+        "simulation": sim,
+        "analysis": ana,
+        "max_reliability_difference": rel_err,
+        "max_cost_relative_difference": cost_err,
+    }
+
+
+def _figure(c: dict[str, Any], title: str, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(10.5, 4))
+    sim, ana = c["simulation"], c["analysis"]
+    for ax, key, label in (
+        (ax_r, "reliability", "reliability P(delta = 1)"),
+        (ax_c, "lqg_cost", "LQG cost per loop (mean stage cost)"),
+    ):
+        ax.plot([a["delta"] for a in ana], [a[key] for a in ana], "-", label="analysis (Markov chain + Bianchi)")
+        ax.errorbar(
+            [s["delta"] for s in sim],
+            [s[key] for s in sim],
+            yerr=[s[f"{key}_ci"] for s in sim],
+            fmt="o",
+            ms=4,
+            capsize=3,
+            label="simulation (95% CI)",
+        )
+        ax.set_xlabel("threshold Delta")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    ax_r.legend(fontsize=8)
+    ax_c.set_yscale("log")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    paths = []
+    for ext in ("png", "svg"):
+        p = out / f"{c['preset']}.{ext}"
+        fig.savefig(p, dpi=110)
+        paths.append(p)
+    plt.close(fig)
+    return paths
+
+
+def _reading(c: dict[str, Any]) -> str:
+    sim = c["simulation"]
+    best_r = max(sim, key=lambda s: s["reliability"])
+    best_c = min(sim, key=lambda s: s["lqg_cost"])
+    first, last = sim[0], sim[-1]
+    trend = (
+        ("falls" if last["reliability"] < first["reliability"] else "rises")
+        + " from "
+        + (
+            f"{first['reliability']:.3f} at Delta = {first['delta']:g} to {last['reliability']:.3f} at "
+            f"Delta = {last['delta']:g}"
+        )
+    )
+    return (
+        f"Reliability {trend}; it peaks at {best_r['reliability']:.3f} (Delta = {best_r['delta']:g}), the LQG cost is "
+        f"lowest, {best_c['lqg_cost']:.3f}, at Delta = {best_c['delta']:g}. Analysis and simulation differ by at most "
+        f"{c['max_reliability_difference']:.4f} in reliability and {100 * c['max_cost_relative_difference']:.1f}% in "
+        f"LQG cost over the simulated thresholds."
+    )
+
+
+def reproduce(out_dir: str | Path, *, quick: bool = False, seed: int = 0, progress: bool = False) -> dict[str, Path]:
+    """Write the results folder (see the module docstring); return the files written."""
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"cannot write to output folder {str(out)!r}: {exc.strerror}") from None
+    budget = ReproduceBudget.quick() if quick else ReproduceBudget()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=1 + len(EXAMPLES) * (len(budget.sim_deltas) + budget.analysis_points), desc="reproduce")
+
+    def tick() -> None:
+        if bar is not None:
+            bar.update(1)
+
+    written: dict[str, Path] = {}
+    t1 = table1(budget, seed)
+    tick()
+    _atomic_write(out / "table1.md", table1_markdown(t1) + "\n")
+    _atomic_write(out / "table1.json", json.dumps(t1, indent=2))
+    written["table1.md"] = out / "table1.md"
+    curves = []
+    sections = ["# The paper reproduced by ebenv", "", "## Table 1 (Ex:Setup2, Delta = 1)", "", table1_markdown(t1), ""]
+    for name, label, what in EXAMPLES:
+        c = curve(name, budget, seed, tick)
+        curves.append(c)
+        _atomic_write(out / "curves.json", json.dumps(curves, indent=2))  # never lose a finished curve
+        for p in _figure(c, f"{label}: {what}  [{name}]", out):
+            written[p.name] = p
+        sections += [f"## Section VI, {label}: {what}", "", f"![{name}]({name}.png)", "", _reading(c), ""]
+    if bar is not None:
+        bar.close()
+    sections += [
+        "## How these were made",
+        "",
+        f"`ebenv reproduce{' --quick' if quick else ''} --seed {seed}`. Simulation: {budget.sim_networks} networks x "
+        f"{budget.sim_periods} periods per point after {budget.burn_in} burn-in periods; analysis: the Markov chain "
+        "with Bianchi's decoupling from the threshold alone (no simulation). Asynchronous curves average over "
+        "sampling offsets drawn uniformly at every reset.",
+    ]
+    _atomic_write(out / "report.md", "\n".join(sections) + "\n")
+    written["report.md"] = out / "report.md"
+    written["curves.json"] = out / "curves.json"
+    written["table1.json"] = out / "table1.json"
+    return written

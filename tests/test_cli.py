@@ -1,0 +1,148 @@
+"""The ``ebenv`` command, run as a user would: subprocesses, exit codes, outputs that parse."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from ebenv.reproduce import PAPER_TABLE1
+
+
+def ebenv(*args, timeout=300):
+    proc = subprocess.run(
+        [sys.executable, "-m", "ebenv.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout
+    )
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+SUBCOMMANDS = ["presets", "analyze", "simulate", "sweep", "reproduce", "train", "evaluate", "compare", "bench", "demo"]
+
+
+@pytest.mark.parametrize("command", SUBCOMMANDS)
+def test_help_has_an_example(command):
+    code, out, _ = ebenv(command, "--help")
+    assert code == 0 and "Example:" in out
+
+
+def test_presets_json():
+    code, out, _ = ebenv("presets", "--json")
+    assert code == 0
+    assert [p["name"] for p in json.loads(out)] == [
+        "paper_network",
+        "two_loops_no_retx",
+        "two_loops_unsaturated",
+        "async_five_loops",
+    ]
+
+
+def test_analyze_json_gives_table1_analysis_column():
+    code, out, _ = ebenv("analyze", "--event-probs", "0.3171,0.5138", "--contention", "bianchi", "--json")
+    assert code == 0
+    data = json.loads(out)
+    assert {
+        "reliability",
+        "busy_prob",
+        "tx_prob",
+        "delay_pmf",
+        "event_prob",
+        "lqg_cost",
+        "converged",
+        "iterations",
+    } <= set(data)
+    assert data["reliability"] == pytest.approx(PAPER_TABLE1["analysis"]["reliability"], abs=1e-4)
+    assert data["busy_prob"] == pytest.approx(PAPER_TABLE1["analysis"]["busy_prob"], abs=1e-4)
+
+
+def test_simulate_json_and_table():
+    code, out, _ = ebenv("simulate", "--preset", "two_loops_no_retx", "--networks", 8, "--periods", 100, "--json")
+    assert code == 0
+    data = json.loads(out)
+    assert {"reliability", "busy_prob", "event_prob", "delay_pmf", "lqg_cost", "event_rate", "ci"} <= set(data)
+    assert 0 < data["reliability"] < 1 and len(data["busy_prob"]) == 1
+    code, out, _ = ebenv("simulate", "--trigger", "periodic:2,0,stagger", "--networks", 4, "--periods", 50)
+    assert code == 0 and "| reliability P(delta=1) |" in out
+
+
+def test_sweep_writes_csv_json_and_plots(tmp_path):
+    code, out, _ = ebenv("sweep", "--deltas", "0,2", "--networks", 8, "--periods", 100, "--out", tmp_path, "--json")
+    assert code == 0
+    data = json.loads(out)
+    assert [r["delta"] for r in data["rows"]] == [0.0, 2.0]
+    assert (tmp_path / "sweep.csv").read_text().startswith("delta,")
+    from PIL import Image
+
+    with Image.open(tmp_path / "sweep.png") as img:
+        assert img.size[0] > 300
+
+
+def test_reproduce_quick_reproduces_table1(tmp_path):
+    code, out, err = ebenv("reproduce", "--quick", "--out", tmp_path)
+    assert code == 0, err
+    t = json.loads((tmp_path / "table1.json").read_text())
+    for row in t["rows"]:
+        assert abs(row["simulation_difference"]) <= 0.003  # the tolerance of tests/test_paper_table1.py
+        assert abs(row["analysis_difference"]) <= 1e-4
+    report = (tmp_path / "report.md").read_text()
+    for name in ("two_loops_no_retx", "paper_network", "two_loops_unsaturated", "async_five_loops"):
+        assert f"({name}.png)" in report and (tmp_path / f"{name}.svg").is_file()
+    assert "p_delta" in out and "report.md" in out
+
+
+def test_train_evaluate_compare(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    code, out, err = ebenv(
+        "train", "--steps", 1280, "--networks", 4, "--max-cycles", 32, "--out", tmp_path / "run", "--json"
+    )
+    assert code == 0, err
+    model = json.loads(out)["model"]
+    code, out, err = ebenv("evaluate", "--model", model, "--networks", 4, "--periods", 50, "--json")
+    assert code == 0, err
+    assert 0 <= json.loads(out)["reliability"] <= 1
+    code, out, err = ebenv("compare", "--quick", "--model", f"tiny={model}", "--out", tmp_path / "cmp", "--json")
+    assert code == 0, err
+    rows = json.loads(out)["rows"]
+    assert rows[-1]["policy"] == "tiny" and (tmp_path / "cmp" / "results.csv").is_file()
+
+
+def test_demo_runs_the_tour(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    code, out, err = ebenv("demo", "--steps", 1280, "--out", tmp_path, timeout=600)
+    assert code == 0, err
+    assert (tmp_path / "reproduce" / "report.md").is_file() and (tmp_path / "compare" / "table.md").is_file()
+    assert str(tmp_path) in out
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["simulate", "--preset", "nope"], "unknown preset"),
+        (["simulate", "--config", "{bad}"], "not valid TOML"),
+        (["simulate", "--config", "{invalid}"], "p_alpha"),
+        (["simulate", "--trigger", "threshold:-1"], ">= 0"),
+        (["simulate", "--networks", "0"], "--networks"),
+        (["sweep", "--deltas", "3:1:1"], "--deltas"),
+        (["analyze", "--event-probs", "0.3,1.7"], "[0, 1]"),
+        (["reproduce", "--out", "{unwritable}"], "cannot write"),
+        (["evaluate", "--model", "{missing}"], "does not exist"),
+        (["compare", "--model", "x={missing}", "--quick"], "does not exist"),
+        (["train", "--reward", "selfish"], "invalid choice"),
+        (["simulate", "--colour", "red"], "unrecognized arguments"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, words):
+    (tmp_path / "bad.toml").write_text("[channel\nR = 1")
+    (tmp_path / "invalid.toml").write_text('preset = "paper_network"\n[channel]\np_alpha = 1.5\n')
+    (tmp_path / "file").write_text("")
+    values = {
+        "{bad}": tmp_path / "bad.toml",
+        "{invalid}": tmp_path / "invalid.toml",
+        "{unwritable}": tmp_path / "file" / "sub",
+        "{missing}": tmp_path / "missing.zip",
+    }
+    args = [str(values.get(a, a)).replace("{missing}", str(tmp_path / "missing.zip")) for a in args]
+    code, out, err = ebenv(*args)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert words in lines[0] and "Traceback" not in err
