@@ -8,12 +8,14 @@ The main entry points:
   :class:`~ebenv.core.engine.NetworkEngine`;
 * environments: :func:`parallel_env` and :func:`env` (PettingZoo), the Gymnasium id
   ``"ebenv/EventLoop-v0"``, and ``ebenv.envs.vec.NetworkVecEnv`` (stable-baselines3);
+* analysis: :func:`analyze` (the Markov chain with Bianchi's decoupling, ``ebenv.analysis``);
 * triggers: :mod:`ebenv.triggers`.
 """
 
 import gymnasium as _gym
 
 from ebenv import triggers
+from ebenv.analysis import AnalysisResult, analyze
 from ebenv.config import ChannelConfig, LoopConfig, NetworkConfig, load_toml, preset, presets, save_toml
 from ebenv.core.engine import NetworkEngine
 from ebenv.envs.parallel import env, parallel_env
@@ -27,6 +29,8 @@ if ENV_ID not in _gym.registry:
 
 __all__ = [
     "ENV_ID",
+    "AnalysisResult",
+    "analyze",
     "ChannelConfig",
     "LoopConfig",
     "NetworkConfig",

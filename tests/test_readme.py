@@ -13,8 +13,9 @@ def test_readme_has_examples():
     assert len(BLOCKS) >= 3
 
 
-def test_readme_examples_run_in_order():
+def test_readme_examples_run_in_order(tmp_path, monkeypatch):
     pytest.importorskip("stable_baselines3")
+    monkeypatch.chdir(tmp_path)  # the examples write runs/ under the working directory
     namespace: dict = {}
     for block in BLOCKS:
         exec(compile(block, str(README), "exec"), namespace)  # noqa: S102 - our own documentation

@@ -139,7 +139,7 @@ def solve_fixed_point(
         x[b] = best_x
         residual[b] = best_r
         method[b] = "root"
-        converged[b] = best_r <= max(tol, 1e-10)
+        converged[b] = best_r <= tol
     if raise_on_failure and not np.all(converged):
         bad = np.flatnonzero(~converged)
         raise RuntimeError(

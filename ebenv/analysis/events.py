@@ -1,0 +1,615 @@
+"""Event probabilities and estimation-error moments of one loop, given its delivery probability.
+
+Under Bianchi's assumption every event of a loop is delivered independently with the same
+probability ``c = P(delivery | event)``. Given ``c``, a trigger turns into the event
+probabilities ``g[m] = P(event | m)``, ``m = 0..F`` (the paper's ``p_gamma,1..F, p_gamma,f``)
+and into the second moment ``E[xtilde' M xtilde]`` of the estimation error after the period's
+outcome, which the LQG cost needs. Three models do this (all take ``c`` as an array and
+return arrays with ``c``'s shape in front):
+
+* :class:`ProbabilityModel` -- a trigger given as event probabilities (``EventProbability``):
+  events are coin flips, independent of the state, so the error after ``d`` undelivered
+  periods is the unconditioned sum of ``d`` noises;
+* :class:`GridModel` -- a :class:`~ebenv.triggers.Threshold` on a scalar plant with memory
+  ``F <= 3``: deterministic integration on a grid of the last ``F`` noises (exact in the newest
+  noise, midpoint in the older ones; error ``O(h^2)``);
+* :class:`MonteCarloModel` -- any plant, any memory (``None`` included): decoupled single-loop
+  paths after a delivery, reweighted by ``(1 - c)^(events so far)``, so one set of paths
+  serves every ``c``; it reports the standard error of the event probabilities.
+
+The derivation is in ``docs/analysis.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import scipy.sparse.linalg
+from scipy.special import ndtr
+
+from ebenv.config import LoopConfig
+from ebenv.control import lqr, noise_factor
+
+__all__ = [
+    "EventModel",
+    "GridModel",
+    "InterpolatedModel",
+    "MonteCarloModel",
+    "ProbabilityModel",
+    "error_weight",
+]
+
+
+def error_weight(loop: LoopConfig) -> np.ndarray:
+    """``M = L'(B'PB + Q2)L``: the LQG cost is ``tr(P W) + E[xtilde' M xtilde]`` (separation)."""
+    P, L = lqr(loop)
+    S = loop.B.T @ P @ loop.B + loop.Q2
+    return L.T @ S @ L
+
+
+def _per_memory(values: float | Sequence[float], F: int) -> np.ndarray:
+    """Thresholds for ``m = 0..F`` (the last given value repeats, as in ``Threshold``)."""
+    vals = np.atleast_1d(np.asarray(values, dtype=np.float64)).ravel()
+    if vals.size == 0 or np.any(~np.isfinite(vals)) or np.any(vals < 0):
+        raise ValueError(f"thresholds must be finite and >= 0, got {vals.tolist()}")
+    return vals[np.minimum(np.arange(F + 1), vals.size - 1)]
+
+
+def _gmres(
+    mv: Callable[[np.ndarray], np.ndarray],
+    rhs: np.ndarray,
+    rtol: float = 1e-11,
+    restart: int = 30,
+    max_restarts: int = 40,
+    x0: np.ndarray | None = None,
+) -> np.ndarray:
+    """Restarted GMRES for a batch of systems ``mv(x) = rhs`` (``rhs`` is ``(nc, N)``).
+
+    ``mv`` maps a ``(nc, N)`` batch to ``(nc, N)``; every system runs the same iterations
+    and has its own Krylov basis and least-squares problem. Only element-wise reductions are
+    used (level-1 BLAS calls with a threaded BLAS on a busy machine can be much slower).
+    """
+    nc = rhs.shape[0]
+    x = np.zeros_like(rhs) if x0 is None else np.array(x0, dtype=np.float64).reshape(rhs.shape)
+    bnorm = np.sqrt((rhs * rhs).sum(axis=1))
+    if np.all(bnorm == 0.0):
+        return x
+    for _ in range(max_restarts):
+        r = rhs - mv(x)
+        beta = np.sqrt((r * r).sum(axis=1))
+        if np.all(beta <= rtol * bnorm):
+            return x
+        V = [r / np.where(beta > 0, beta, 1.0)[:, None]]
+        H = np.zeros((nc, restart + 1, restart))
+        for k in range(restart):
+            w = mv(V[k])
+            for j in range(k + 1):
+                h = (w * V[j]).sum(axis=1)
+                H[:, j, k] = h
+                w = w - h[:, None] * V[j]
+            hn = np.sqrt((w * w).sum(axis=1))
+            H[:, k + 1, k] = hn
+            V.append(w / np.where(hn > 1e-300, hn, 1.0)[:, None])
+            # least-squares solution and residual of every system so far
+            ys, done = [], True
+            for i in range(nc):
+                e1 = np.zeros(k + 2)
+                e1[0] = beta[i]
+                y, *_ = np.linalg.lstsq(H[i, : k + 2, : k + 1], e1, rcond=None)
+                res = float(np.sqrt(((H[i, : k + 2, : k + 1] @ y - e1) ** 2).sum()))
+                done = done and (res <= rtol * bnorm[i] or hn[i] <= 1e-14 * bnorm[i])
+                ys.append(y)
+            if done:
+                break
+        for i in range(nc):
+            if beta[i] > rtol * bnorm[i]:
+                x[i] = x[i] + sum(ys[i][j] * V[j][i] for j in range(len(ys[i])))
+    return x
+
+
+class EventModel:
+    """Base class: ``F``, :meth:`event_probs`, :meth:`error_moment`."""
+
+    #: memory of the chain: :meth:`event_probs` returns ``F + 1`` values
+    F: int
+    #: standard errors of the last event probabilities (Monte Carlo), else ``None``
+    event_probs_se: np.ndarray | None = None
+
+    def event_probs(self, c: np.ndarray | float) -> np.ndarray:
+        """``g[..., m] = P(event | m)`` for delivery probability ``c``: shape ``c.shape + (F+1,)``."""
+        raise NotImplementedError
+
+    def error_moment(self, c: float) -> float:
+        """Stationary ``E[xtilde_k' M xtilde_k]`` (``M`` from :func:`error_weight`), ``inf`` if unbounded."""
+        raise NotImplementedError
+
+    def lqg_cost(self, c: float) -> float:
+        """Stationary mean stage cost ``tr(P W) + E[xtilde' M xtilde]``."""
+        return float(np.trace(lqr(self.loop)[0] @ self.loop.W)) + self.error_moment(c)
+
+    loop: LoopConfig
+
+
+# --------------------------------------------------------------------------- event probabilities
+
+
+class ProbabilityModel(EventModel):
+    """Events as coin flips with probability ``p[m]`` (an ``EventProbability`` trigger)."""
+
+    def __init__(self, loop: LoopConfig, p: Sequence[float], max_delay: int = 20000) -> None:
+        self.loop = loop
+        self.p = np.asarray(p, dtype=np.float64)
+        if self.p.ndim != 1 or self.p.size < 1 or np.any((self.p < 0) | (self.p > 1)):
+            raise ValueError(f"event probabilities must be a list of values in [0, 1], got {self.p.tolist()}")
+        self.F = self.p.size - 1
+        self.max_delay = max_delay
+
+    def event_probs(self, c: np.ndarray | float) -> np.ndarray:
+        c = np.asarray(c, dtype=np.float64)
+        return np.broadcast_to(self.p, c.shape + self.p.shape).copy()
+
+    def error_moment(self, c: float) -> float:
+        # xtilde_k = sum of the d_k noises since the last delivery, independent of the events:
+        # E = sum_{d>=1} P(d_k = d) tr(M V_d), V_d = sum_{i<d} A^i W A^i'.
+        from ebenv.analysis.chain import delay_pmf
+
+        A, W = self.loop.A, self.loop.W
+        Mw = error_weight(self.loop)
+        total, V = 0.0, np.zeros_like(W)
+        block = 512
+        pmf = delay_pmf(self.p, c, self.max_delay + 1)
+        for d in range(1, self.max_delay + 1):
+            V = A @ V @ A.T + W
+            term = pmf[d] * float(np.trace(Mw @ V))
+            total += term
+            if d % block == 0 and (term < 1e-14 * max(total, 1e-300) or not math.isfinite(total)):
+                break
+        else:
+            if pmf[-1] > 0 and term > 1e-10 * total:
+                return math.inf
+        return total if math.isfinite(total) else math.inf
+
+
+# --------------------------------------------------------------------------- grid (scalar plants)
+
+
+def _gauss_moments(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``int_lo^hi t^k phi(t) dt`` for ``k = 0, 1, 2`` (``lo <= hi``, infinite ends allowed)."""
+    pl = np.where(np.isfinite(lo), np.exp(-0.5 * np.where(np.isfinite(lo), lo, 0.0) ** 2), 0.0)
+    ph = np.where(np.isfinite(hi), np.exp(-0.5 * np.where(np.isfinite(hi), hi, 0.0) ** 2), 0.0)
+    pl, ph = pl / math.sqrt(2 * math.pi), ph / math.sqrt(2 * math.pi)
+    m0 = ndtr(hi) - ndtr(lo)
+    m1 = pl - ph
+    lo_t = np.where(np.isfinite(lo), lo, 0.0)
+    hi_t = np.where(np.isfinite(hi), hi, 0.0)
+    m2 = m0 + lo_t * pl - hi_t * ph
+    return m0, m1, m2
+
+
+def _event_moments(b: np.ndarray, a: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``E[(b+z)^k 1{|b+z| > a}]``, ``z ~ N(0,1)``, ``k = 0, 1, 2``."""
+    lo, hi = -a - b, a - b  # no event for z in (lo, hi)
+    m0, m1, m2 = _gauss_moments(lo, hi)
+    # moments of u = b + z over the no-event interval
+    in0 = m0
+    in1 = m1 + b * m0
+    in2 = m2 + 2 * b * m1 + b * b * m0
+    return 1.0 - in0, b - in1, (1.0 + b * b) - in2
+
+
+class GridModel(EventModel):
+    """Threshold trigger on a scalar plant, memory ``1 <= F <= 3``, by grid integration.
+
+    The state of the window stage is the vector of the last ``F`` noises; its newest entry is
+    always a fresh ``N(0, W)`` noise and is integrated exactly (Gaussian CDF), the ``F - 1``
+    older ones live on a grid of ``cells`` cells over ``[-span, span]`` standard deviations.
+
+    Args:
+        loop: a scalar loop (``n = 1``).
+        delta: threshold, or one per memory index ``m = 0..F``.
+        F: the trigger memory.
+        cells: grid cells per older noise (default 240 for ``F = 2``, 112 for ``F = 3``).
+        span: half-width of the grid in standard deviations.
+    """
+
+    def __init__(
+        self,
+        loop: LoopConfig,
+        delta: float | Sequence[float],
+        F: int,
+        cells: int | None = None,
+        span: float = 7.5,
+    ) -> None:
+        if loop.n != 1:
+            raise ValueError("GridModel needs a scalar plant (n = 1); use MonteCarloModel")
+        if not isinstance(F, int) or not 1 <= F <= 3:
+            raise ValueError(f"GridModel supports memory F in 1..3, got {F!r}; use MonteCarloModel")
+        self.loop = loop
+        self.F = F
+        self.A = float(loop.A[0, 0])
+        self.W = float(loop.W[0, 0])
+        self.delta = _per_memory(delta, F)
+        self.Mw = float(error_weight(loop)[0, 0])
+        if self.W <= 0.0:
+            raise ValueError("GridModel needs W > 0 (with W = 0 the error is always 0: no events)")
+        a = np.sqrt(self.delta / self.W)  # thresholds on |s| / sigma
+        self.a = a
+        D = F - 1
+        self.D = D
+        n = cells if cells is not None else (1 if D == 0 else 240 if D == 1 else 112)
+        self.n = n
+        edges = np.linspace(-span, span, n + 1)
+        centers = 0.5 * (edges[:-1] + edges[1:])
+        self.x = centers
+        phi = np.diff(ndtr(edges))
+        self.phi = phi
+        A = self.A
+        # b_m over the older grid: sum_{i=1}^{k_m - 1} A^i * (older axis D - i), k_m = min(m+1, F)
+        self.b: list[np.ndarray] = []
+        for m in range(F + 1):
+            k = min(m + 1, F)
+            b = np.zeros((n,) * D) if D else np.zeros(())
+            for i in range(1, k):
+                shape = [1] * D
+                shape[D - i] = n
+                b = b + A**i * centers.reshape(shape)
+            self.b.append(b)
+        # per stage: event probability and cost moments given the older coordinates, and the
+        # event part of the transition over the newest noise's cells
+        self.pev = []
+        self.q1ev = []
+        self.q2ev = []
+        self.kev: list[np.ndarray | None] = []
+        self.cdf_idx: list[tuple[np.ndarray, ...] | None] = []
+        # representative point of each cell of the newest noise: its Gaussian mean in the cell
+        pdf = np.exp(-0.5 * edges**2) / math.sqrt(2 * math.pi)
+        rep = (pdf[:-1] - pdf[1:]) / np.where(phi > 0, phi, 1.0)
+        rep = np.where(phi > 1e-300, rep, centers)
+        h = edges[1] - edges[0]
+        for m in range(F + 1):
+            b = self.b[m]
+            p0, p1, p2 = _event_moments(b, a[m])
+            self.pev.append(p0)
+            self.q1ev.append(p1)
+            self.q2ev.append(p2)
+            k = min(m + 1, F)
+            if D == 0:
+                self.kev.append(None)
+                self.cdf_idx.append(None)
+            elif D == 1 or k < F or A == 0.0:
+                # b does not depend on the oldest coordinate (or there is one older noise):
+                # integrate the newest noise exactly over each of its cells
+                bb = b if D == 1 else (b if b.ndim == 0 else b[0])  # D = 2: b depends on z2 only
+                bb = np.broadcast_to(np.asarray(bb, dtype=np.float64), (n,) if D == 2 else np.shape(bb))
+                lo = np.maximum(edges[:-1], -a[m] - bb[..., None])
+                hi = np.minimum(edges[1:], a[m] - bb[..., None])
+                inside = np.where(hi > lo, ndtr(hi) - ndtr(np.minimum(lo, hi)), 0.0)
+                self.kev.append(phi - inside)
+                self.cdf_idx.append(None)
+            else:
+                # D = 2, b = A^2 z1 + A z2: no event iff z1 in [lo, hi] (bounds from z2 and the
+                # newest noise); read the mass there off the piecewise-linear cumulative of z1
+                base = A * centers[:, None] + rep[None, :]  # (z2, j)
+                t1 = (-a[m] - base) / (A * A)
+                t2 = (a[m] - base) / (A * A)
+                lo_t, hi_t = np.minimum(t1, t2), np.maximum(t1, t2)
+                parts = []
+                for t in (lo_t, hi_t):
+                    pos = np.clip((t - edges[0]) / h, 0.0, float(n))
+                    i0 = np.minimum(np.floor(pos).astype(np.int64), n - 1)
+                    frac = pos - i0
+                    z2 = np.arange(n)[:, None]
+                    parts.append((i0 * n + z2, (i0 + 1) * n + z2, frac))
+                self.kev.append(None)
+                # one gather: C at (lo, lo+1, hi, hi+1) with interpolation weights (signed)
+                (a0, a1, fa), (b0, b1, fb) = parts
+                idx = np.stack([a0, a1, b0, b1])
+                wts = np.stack([-(1.0 - fa), -fa, 1.0 - fb, fb])
+                self.cdf_idx.append((idx, wts))
+
+    # -- transitions -------------------------------------------------------------------
+
+    def _step(self, X: np.ndarray, m: int, c: np.ndarray, weight: np.ndarray | None = None) -> np.ndarray:
+        """Drop the oldest noise, append the newest (weighted by no delivery at stage ``m``).
+
+        ``X`` is ``(nc,) + (n,)*D`` masses; ``weight`` multiplies ``X`` by a function of the
+        oldest coordinate first (for the moment recursions).
+        """
+        if weight is not None:
+            X = X * weight.reshape((1, -1) + (1,) * (self.D - 1))
+        cc = c.reshape((-1,) + (1,) * self.D)
+        if self.D == 1:
+            base = X.sum(axis=1)[:, None] * self.phi
+            return base - cc * (X @ self.kev[m])
+        S = X.sum(axis=1)  # (nc, z2)
+        if self.cdf_idx[m] is None:
+            return S[..., None] * (self.phi - cc * self.kev[m])
+        nc, n = X.shape[0], self.n
+        C = np.zeros((nc, n + 1, n))
+        np.cumsum(X, axis=1, out=C[:, 1:, :])
+        idx, wts = self.cdf_idx[m]
+        inside = np.einsum("ckab,kab->cab", np.take(C.reshape(nc, -1), idx, axis=1), wts)
+        return self.phi * (S[..., None] * (1.0 - cc) + cc * inside)
+
+    def _solve_window(self, rhs: np.ndarray, c: np.ndarray, scale: float = 1.0) -> np.ndarray:
+        """Solve ``X = scale * T_F(X) + rhs`` for each ``c``."""
+        n, D, F = self.n, self.D, self.F
+        if D == 1:
+            K = self.phi[None, :] - c[:, None, None] * self.kev[F][None]  # X_next = X @ K
+            mat = np.eye(n)[None] - scale * np.transpose(K, (0, 2, 1))
+            return np.linalg.solve(mat, rhs[..., None])[..., 0]
+        out = np.empty_like(rhs)
+        prev = None
+        # one system at a time (a batch waits for its slowest member), in order of c, each
+        # started from the previous solution
+        for i in np.argsort(c):
+            ci = c[i : i + 1]
+            shape = (1,) + rhs.shape[1:]
+
+            def mv(v: np.ndarray, ci: np.ndarray = ci, shape: tuple[int, ...] = shape) -> np.ndarray:
+                X = v.reshape(shape)
+                return (X - scale * self._step(X, F, ci)).reshape(1, -1)
+
+            sol = _gmres(mv, rhs[i].reshape(1, -1), x0=prev)
+            out[i] = sol.reshape(rhs.shape[1:])
+            prev = sol
+        return out
+
+    def _masses(self, c: np.ndarray) -> list[np.ndarray]:
+        """Unnormalised masses ``X_m`` (stage 0 has mass 1) for every stage, ``(nc,) + (n,)*D``."""
+        F, D, n = self.F, self.D, self.n
+        nc = c.size
+        X0 = np.ones((nc,) + (n,) * D)
+        for axis in range(D):
+            shape = [1] * (D + 1)
+            shape[axis + 1] = n
+            X0 = X0 * self.phi.reshape(shape)
+        X = [X0]
+        for m in range(1, F):
+            X.append(self._step(X[-1], m - 1, c))
+        inflow = self._step(X[F - 1], F - 1, c)
+        X.append(self._solve_window(inflow, c))
+        return X
+
+    def event_probs(self, c: np.ndarray | float) -> np.ndarray:
+        c_arr = np.asarray(c, dtype=np.float64)
+        flat = np.clip(c_arr.ravel(), 0.0, 1.0)
+        out = np.empty((flat.size, self.F + 1))
+        if self.D == 0:
+            out[:] = np.array([float(self.pev[0]), float(self.pev[1])])
+            return out.reshape(c_arr.shape + (2,))
+        tiny = flat < 1e-10
+        X = self._masses(np.where(tiny, 1e-10, flat))
+        axes = tuple(range(1, self.D + 1))
+        for m in range(self.F + 1):
+            mass = X[m].sum(axis=axes)
+            ev = (X[m] * self.pev[m]).sum(axis=axes)
+            reach = mass > 1e-300
+            # an unreachable stage (e.g. every event delivered with c = 1 and delta = 0) gets
+            # its unconditioned event probability
+            out[:, m] = np.where(reach, ev / np.where(reach, mass, 1.0), self._unconditioned(m))
+        if np.any(tiny):
+            # c -> 0: nothing is ever delivered, the window noises are unconditioned
+            out[tiny, self.F] = self._unconditioned_window()
+        return np.clip(out, 0.0, 1.0).reshape(c_arr.shape + (self.F + 1,))
+
+    def _unconditioned(self, m: int) -> float:
+        """Event probability at stage ``m`` without conditioning on the past."""
+        var = sum(self.A ** (2 * i) for i in range(min(m + 1, self.F)))
+        return float(2.0 * ndtr(-self.a[m] / math.sqrt(var)))
+
+    def _unconditioned_window(self) -> float:
+        return self._unconditioned(self.F)
+
+    def error_moment(self, c: float) -> float:
+        F, D = self.F, self.D
+        A = self.A
+        cval = float(np.clip(c, 0.0, 1.0))
+        if cval <= 0.0:
+            return math.inf
+        carr = np.array([cval])
+        if D == 0:
+            P0, P1 = float(self.pev[0]), float(self.pev[1])
+            E0, E1 = float(self.q2ev[0]), float(self.q2ev[1])
+            XF = (1.0 - cval * P0) / (cval * P1) if P1 > 0 else math.inf
+            rho = A * A * (1.0 - cval * P1)
+            if not math.isfinite(XF) or rho >= 1.0:
+                return math.inf
+            # G2 = A^2 (1 - c P1) G2 + A^2 XF (1 - c E1) + A^2 (1 - c E0)
+            G2 = A * A * (XF * (1.0 - cval * E1) + (1.0 - cval * E0)) / (1.0 - rho)
+            total = (1.0 - cval * E0) + XF * (1.0 - cval * E1) + G2 * (1.0 - cval * P1)
+            mass = 1.0 + XF
+            return self.W * self.Mw * total / mass
+        X = self._masses(carr)
+        # spectral radius check: the second moment exists iff A^2 rho(T_F) < 1; T_F is
+        # sub-stochastic, so rho(T_F) < 1 whenever c > 0 and it only matters for |A| > 1
+        if abs(A) <= 1.0:
+            rho = 0.0
+        elif D == 1:
+            K = self.phi[None, :] - cval * self.kev[F]
+            rho = float(np.max(np.abs(np.linalg.eigvals(K))))
+        else:
+            rho = self._spectral_radius(carr)
+        if A * A * rho >= 1.0 - 1e-12:
+            return math.inf
+        z = self.x
+        # older part y of the error in the window stage: y' = A y + A^F z_oldest
+        inflow1 = A**F * self._step(X[F - 1], F - 1, carr, weight=z)
+        rhs1 = inflow1 + A**F * self._step(X[F], F, carr, weight=z)
+        G1 = self._solve_window(rhs1, carr, scale=A)
+        inflow2 = A ** (2 * F) * self._step(X[F - 1], F - 1, carr, weight=z * z)
+        rhs2 = (
+            inflow2
+            + A ** (2 * F) * self._step(X[F], F, carr, weight=z * z)
+            + 2 * A ** (F + 1) * self._step(G1, F, carr, weight=z)
+        )
+        G2 = self._solve_window(rhs2, carr, scale=A * A)
+        axes = tuple(range(1, D + 1))
+        total = 0.0
+        mass = 0.0
+        for m in range(F + 1):
+            b = self.b[m]
+            q0 = 1.0 - cval * self.pev[m]
+            q1 = b - cval * self.q1ev[m]
+            q2 = (1.0 + b * b) - cval * self.q2ev[m]
+            part = X[m] * q2
+            if m == F:
+                part = part + 2.0 * G1 * q1 + G2 * q0
+            total += float(part.sum(axis=axes)[0])
+            mass += float(X[m].sum(axis=axes)[0])
+        return self.W * self.Mw * total / mass
+
+    def _spectral_radius(self, c: np.ndarray) -> float:
+        n, D, F = self.n, self.D, self.F
+
+        def mv(v: np.ndarray) -> np.ndarray:
+            return self._step(v.reshape((1,) + (n,) * D), F, c).ravel()
+
+        op = scipy.sparse.linalg.LinearOperator((n**D, n**D), matvec=mv, dtype=np.float64)
+        try:
+            vals = scipy.sparse.linalg.eigs(op, k=1, which="LM", return_eigenvectors=False, tol=1e-8)
+            return float(np.abs(vals[0]))
+        except scipy.sparse.linalg.ArpackNoConvergence:
+            return 1.0
+
+
+# --------------------------------------------------------------------------- Monte Carlo
+
+
+class MonteCarloModel(EventModel):
+    """Threshold trigger on any plant and memory, by decoupled single-loop Monte Carlo.
+
+    ``paths`` independent error paths start right after a delivery and run ``horizon``
+    periods without delivery. Under Bianchi's assumption a path survives each of its events
+    undelivered with probability ``1 - c``, so a path that has had ``K_d`` events before its
+    ``d``-th period carries weight ``(1 - c)^K_d``: the histograms of ``K_d`` by memory index
+    give the event probabilities and the error moment for every ``c`` at once.
+
+    Args:
+        loop: the loop.
+        delta: threshold, or one per memory index.
+        F: the trigger memory, or ``None`` (unlimited; the chain lumps ``m >= lump``).
+        paths: number of paths.
+        horizon: periods per path (the window estimate uses periods ``F .. horizon - 1``).
+        seed: seed of the paths' noise.
+        lump: chain memory used for ``F = None``.
+    """
+
+    def __init__(
+        self,
+        loop: LoopConfig,
+        delta: float | Sequence[float],
+        F: int | None,
+        paths: int = 20000,
+        horizon: int = 400,
+        seed: int | None = 0,
+        lump: int = 16,
+    ) -> None:
+        self.loop = loop
+        self.memory = F
+        Fc = F if F is not None else lump
+        self.F = Fc
+        self.horizon = horizon = max(int(horizon), Fc + 2)
+        self.paths = paths
+        deltas = _per_memory(delta, horizon if F is None else Fc)
+        n = loop.n
+        A = loop.A
+        AF = np.linalg.matrix_power(A, F) if F is not None else None
+        Wf = noise_factor(loop.W)
+        Mw = error_weight(loop)
+        rng = np.random.default_rng(seed)
+        K = np.zeros(paths, dtype=np.int64)
+        ks = np.empty((horizon, paths), dtype=np.int32)
+        evs = np.empty((horizon, paths), dtype=bool)
+        qs = np.empty((horizon, paths))
+        eps = np.zeros((paths, n))
+        ring = np.zeros((F + 1 if F is not None else 1, paths, n))
+        for d in range(horizon):
+            eps = eps @ A.T + rng.standard_normal((paths, n)) @ Wf.T
+            if F is not None:
+                ring[d % (F + 1)] = eps
+            s = eps if F is None or d < F else eps - ring[(d - F) % (F + 1)] @ AF.T
+            ev = np.einsum("pi,pi->p", s, s) > deltas[d if F is None else min(d, Fc)]
+            ks[d] = K
+            evs[d] = ev
+            qs[d] = np.einsum("pi,ij,pj->p", eps, Mw, eps)
+            K += ev
+        self._ks, self._evs, self._qs = ks, evs, qs
+        self._K_end = K
+        self._q_end = qs[-1]
+        self.event_probs_se = None
+
+    def _stage_rows(self, m: int) -> slice:
+        return slice(m, m + 1) if m < self.F else slice(self.F, self.horizon)
+
+    def event_probs(self, c: np.ndarray | float) -> np.ndarray:
+        c_arr = np.asarray(c, dtype=np.float64)
+        flat = np.clip(c_arr.ravel(), 0.0, 1.0)
+        out = np.empty((flat.size, self.F + 1))
+        ses = np.empty_like(out)
+        for i, ci in enumerate(flat):
+            for m in range(self.F + 1):
+                rows = self._stage_rows(m)
+                w = (1.0 - ci) ** self._ks[rows]
+                x = (w * self._evs[rows]).sum(axis=0)
+                y = w.sum(axis=0)
+                ybar = y.mean()
+                g = x.sum() / y.sum() if ybar > 0 else float(self._evs[rows].mean())
+                out[i, m] = g
+                resid = x - g * y
+                ses[i, m] = math.sqrt(resid.var() / resid.size) / ybar if ybar > 0 else math.nan
+        self.event_probs_se = ses[-1] if flat.size else None
+        return out.reshape(c_arr.shape + (self.F + 1,))
+
+    def error_moment(self, c: float) -> float:
+        ci = float(np.clip(c, 0.0, 1.0))
+        if ci <= 0.0:
+            return math.inf
+        g = self.event_probs(np.array([ci]))[0]
+        w = (1.0 - ci) ** self._ks
+        q = self._qs * (1.0 - ci * self._evs)
+        total = (w * q).mean(axis=1).sum()
+        mass = w.mean(axis=1).sum()
+        # geometric tail beyond the horizon, at the last period's moment (a lower bound)
+        w_end = ((1.0 - ci) ** self._K_end).mean()
+        if g[-1] > 0:
+            tail = w_end / (ci * g[-1])
+            mass += tail
+            total += ((1.0 - ci) ** self._K_end * self._q_end).mean() / (ci * g[-1]) * (1.0 - ci * g[-1])
+        return float(total / mass)
+
+
+class InterpolatedModel(EventModel):
+    """A model whose event probabilities are a Chebyshev interpolant in ``c`` on ``[0, 1]``.
+
+    The event probabilities of a threshold trigger are analytic in ``c``; with ``nodes = 9``
+    the interpolant of :class:`GridModel` agrees with it to about ``1e-6`` for ``c > 0.05``. The error moment
+    is not interpolated (it has a ``1/c`` singularity at 0): it is computed by the wrapped
+    model and memoised.
+    """
+
+    def __init__(self, model: EventModel, nodes: int = 9) -> None:
+        from numpy.polynomial import chebyshev
+
+        self.model = model
+        self.loop = model.loop
+        self.F = model.F
+        self._cheb = chebyshev
+        x = np.cos(np.pi * (np.arange(nodes) + 0.5) / nodes)
+        g = model.event_probs(0.5 + 0.5 * x)
+        self.event_probs_se = model.event_probs_se
+        self._coef = chebyshev.chebfit(x, g, nodes - 1)
+        self._moments: dict[float, float] = {}
+
+    def event_probs(self, c: np.ndarray | float) -> np.ndarray:
+        c_arr = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
+        vals = self._cheb.chebval(2.0 * c_arr - 1.0, self._coef)  # (F+1, ...)
+        return np.clip(np.moveaxis(np.asarray(vals), 0, -1), 0.0, 1.0)
+
+    def error_moment(self, c: float) -> float:
+        key = round(float(c), 12)
+        if key not in self._moments:
+            self._moments[key] = self.model.error_moment(key)
+        return self._moments[key]
