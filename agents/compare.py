@@ -22,7 +22,7 @@ import numpy as np
 
 from ebenv.config import NetworkConfig
 from ebenv.simulate import SimulationResult, simulate
-from ebenv.triggers import Always, Never, Periodic, Random, Threshold
+from ebenv.triggers import Always, EventProbability, Never, Periodic, Random, Threshold
 
 __all__ = ["Budget", "Row", "compare", "threshold_sweep", "write_outputs"]
 
@@ -185,8 +185,13 @@ def compare(
         rows.append(Row(name, params, _evaluate(config, trigger, budget, seed), analytic, note))
         tick()
 
-    add("never", "", Never(), note="open loop on the model")
-    add("always", "", Always(), analytic=analyze(config, event_probs=[1.0] * ((config.memory or 1) + 1)))
+    slots = (config.memory or 1) + 1
+
+    def coin(p: float) -> Any:  # a memoryless Bernoulli trigger, as the chain models it
+        return analyze(config, trigger=EventProbability([p] * slots))
+
+    add("never", "", Never(), note="open loop: the cost grows with time when A is not stable")
+    add("always", "", Always(), analytic=coin(1.0))
     period = _best_by_simulation(config, lambda k: Periodic(k, stagger=True), budget.periods, budget, seed)
     tick()
     add(
@@ -197,7 +202,7 @@ def compare(
     )
     prob = _best_by_simulation(config, Random, budget.probabilities, budget, seed)
     tick()
-    add("random", f"p={prob:g}", Random(prob), note="best Bernoulli probability")
+    add("random", f"p={prob:g}", Random(prob), analytic=coin(prob), note="best Bernoulli probability")
     best = optimize_threshold(config, "lqg_cost", grid=9 if budget.per_memory else 5)
     tick()
     # confirm the analytic optimum by simulation among its neighbours
@@ -266,7 +271,7 @@ def _plots(comp: Comparison, out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     written: list[Path] = []
-    fig, (ax_cost, ax_rel) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (ax_cost, ax_rel) = plt.subplots(1, 2, figsize=(11, 5))
     pts, curve = comp.sweep, comp.analytic_curve
     d = [p["delta"] for p in pts]
     ax_cost.errorbar(
@@ -300,8 +305,9 @@ def _plots(comp: Comparison, out: Path) -> list[Path]:
     ax_rel.set_ylabel("reliability P(delta = 1)")
     ax_cost.set_title(f"LQG cost, M = {comp.config.M}, R = {comp.config.channel.R}")
     ax_rel.set_title("reliability")
-    ax_rel.legend(fontsize=7, loc="best")
-    fig.tight_layout()
+    handles, labels = ax_rel.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     for ext in ("png", "svg"):
         path = out / f"cost_vs_threshold.{ext}"
         fig.savefig(path, dpi=120)

@@ -446,7 +446,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         _print_json({"rows": [r.record() for r in comp.rows], "files": sorted(str(p) for p in files.values())})
         return 0
     print(markdown_table(comp))
-    print(f"\nresults in {out}/: {', '.join(sorted(files))}")
+    print(f"\nresults in {out}/: {', '.join(sorted(p.name for p in files.values()))}")
     return 0
 
 

@@ -47,7 +47,7 @@ def measure(make: Any, networks: int, steps: int, repeats: int) -> dict[str, Any
     from agents.ppo import DEFAULT_PPO
 
     vec = make(networks)
-    model = PPO("MlpPolicy", vec, seed=0, device="cpu", verbose=0, **DEFAULT_PPO)
+    model = PPO("MlpPolicy", vec, device="cpu", verbose=0, **DEFAULT_PPO)  # SuperSuit envs cannot be seeded
     rollout = DEFAULT_PPO["n_steps"] * vec.num_envs
     model.learn(rollout)  # warm-up: one rollout and one update
     rates = []

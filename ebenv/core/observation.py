@@ -136,15 +136,10 @@ class Observation:
         """The ``(N, M, d)`` float32 observation array."""
         if self._array is None:
             f = self._field
-            N, M = f("delay").shape
             s = self.spec
-            out = np.empty((N, M, s.size), dtype=np.float32)
-            out[..., s.pred_error] = f("pred_error")
-            out[..., s.est_error] = f("est_error")
-            np.minimum(f("delay"), s.delay_cap, out=out[..., s.delay], casting="unsafe")
-            out[..., s.delay] /= s.delay_cap
-            out[..., s.outcome] = f("outcome")
-            out[..., s.busy] = f("busy")
+            delay = np.minimum(f("delay"), s.delay_cap) * (1.0 / s.delay_cap)
+            parts = (f("pred_error"), f("est_error"), delay[..., None], f("outcome")[..., None], f("busy")[..., None])
+            out = np.concatenate(parts, axis=-1, dtype=np.float32, casting="unsafe")
             self._array = out
         return self._array
 

@@ -170,47 +170,39 @@ class EventNetworkParallelEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("step() called after the episode ended; call reset() first")
         dec = np.zeros((1, self.config.M), dtype=bool)
+        row = dec[0]
+        mapping = self.agent_name_mapping
         for a, act in actions.items():
-            j = self.agent_name_mapping.get(a)
+            j = mapping.get(a)
             if j is None:
                 raise ValueError(
                     f"unknown agent {a!r}; agents are {self.possible_agents[0]} .. {self.possible_agents[-1]}"
                 )
             if act is None:
                 continue
-            value = np.asarray(act).reshape(-1)
-            if value.size != 1 or value[0] not in (0, 1):
+            try:
+                value = int(act)
+            except (TypeError, ValueError):
+                value = -1
+            if value not in (0, 1) or value != act:
                 raise ValueError(f"action of {a} must be 0 or 1, got {act!r}")
-            dec[0, j] = bool(value[0])
+            row[j] = value
         res = self.engine.step(dec)
         self._t += 1
-        rew = rewards_from(res, self.reward_mode, self.tx_cost)[0]
-        obs = self._observations()
         agents = self.possible_agents
-        rewards = {a: float(rew[j]) for j, a in enumerate(agents)}
+        rewards = dict(zip(agents, rewards_from(res, self.reward_mode, self.tx_cost)[0].tolist()))
+        obs = self._observations()
         done = self._t >= self.horizon
         terminations = dict.fromkeys(agents, False)
         truncations = dict.fromkeys(agents, done)
-        closed = np.ones(self.config.M, dtype=bool) if res.closed is None else res.closed[0]
-        ev, de, at, co, sl, cost = (
-            res.event[0],
-            res.delivered[0],
-            res.attempts[0],
-            res.collisions[0],
-            res.delivery_slot[0],
-            res.cost[0],
-        )
+        closed = [True] * len(agents) if res.closed is None else res.closed[0].tolist()
+        ev, de, cost = res.event[0], res.delivered[0], res.cost[0]
+        at, co, sl = res.attempts[0], res.collisions[0], res.delivery_slot[0]
         infos = {
-            a: {
-                "closed": bool(closed[j]),
-                "event": bool(ev[j]),
-                "delivered": bool(de[j]),
-                "attempts": int(at[j]),
-                "delivery_slot": int(sl[j]),
-                "collisions": int(co[j]),
-                "cost": float(cost[j]),
-            }
-            for j, a in enumerate(agents)
+            a: {"closed": c, "event": e, "delivered": d, "attempts": n, "delivery_slot": s, "collisions": k, "cost": x}
+            for a, c, e, d, n, s, k, x in zip(
+                agents, closed, ev.tolist(), de.tolist(), at.tolist(), sl.tolist(), co.tolist(), cost.tolist()
+            )
         }
         if self.render_mode is not None:
             self._log.push(self.engine.slot_codes)
