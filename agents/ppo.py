@@ -26,12 +26,14 @@ from ebenv.core.observation import ObservationSpec
 
 __all__ = ["DEFAULT_PPO", "TrainSettings", "load_trigger", "train"]
 
-#: PPO hyper-parameters used unless overridden (tuned for N*M ~ 640 parallel loops).
+#: PPO hyper-parameters used unless overridden, tuned for N*M = 640 parallel loops: four
+#: minibatches of 10240 per rollout and epoch learn as well per sample as sixteen of 2560 at a
+#: third of the update time (docs/learning.md).
 DEFAULT_PPO: dict[str, Any] = {
     "n_steps": 64,
-    "batch_size": 4096,
+    "batch_size": 10240,
     "n_epochs": 4,
-    "learning_rate": 3e-4,
+    "learning_rate": 1e-3,
     "gamma": 0.95,
     "gae_lambda": 0.9,
     "clip_range": 0.2,
@@ -166,6 +168,7 @@ def train(
     tensorboard: bool = True,
     device: str = "cpu",
     env: str = "vec",
+    torch_threads: int | None = 1,
 ) -> Path:
     """Train a PPO trigger shared by all loops; return the path of the saved model (.zip).
 
@@ -187,11 +190,17 @@ def train(
         env: ``"vec"`` (all loops of ``n_networks`` networks learn, one shared policy) or
             ``"single"`` (``n_networks`` copies of the single-loop Gymnasium env: one loop
             learns while the others run ``Threshold(1.0)``).
+        torch_threads: torch's intra-op threads (``None``: leave torch's default). One is
+            fastest for this small network on 2 cores: the simulator runs on the same core
+            and extra threads only contend (measured in ``BENCHMARKS.md``).
     """
+    import torch
     from stable_baselines3 import PPO
 
     from ebenv.envs.vec import NetworkVecEnv
 
+    if torch_threads is not None:
+        torch.set_num_threads(torch_threads)
     if config is None or isinstance(config, str):
         config = preset(config or "paper_network")
     settings = TrainSettings(

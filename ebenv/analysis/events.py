@@ -23,7 +23,9 @@ The derivation is in ``docs/analysis.md``.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import scipy.sparse.linalg
@@ -57,6 +59,19 @@ def _per_memory(values: float | Sequence[float], F: int) -> np.ndarray:
     return vals[np.minimum(np.arange(F + 1), vals.size - 1)]
 
 
+_local = threading.local()
+
+
+def _workspace(shape: tuple[int, ...]) -> np.ndarray:
+    """A per-thread scratch array of ``shape`` (GMRES' basis), kept between calls: a fresh
+    array of a few MB costs its page faults at every solve."""
+    buf = getattr(_local, "buf", None)
+    size = math.prod(shape)
+    if buf is None or buf.size < size:
+        buf = _local.buf = np.empty(size)
+    return buf[:size].reshape(shape)
+
+
 def _gmres(
     mv: Callable[[np.ndarray], np.ndarray],
     rhs: np.ndarray,
@@ -68,44 +83,76 @@ def _gmres(
     """Restarted GMRES for a batch of systems ``mv(x) = rhs`` (``rhs`` is ``(nc, N)``).
 
     ``mv`` maps a ``(nc, N)`` batch to ``(nc, N)``; every system runs the same iterations
-    and has its own Krylov basis and least-squares problem. Only element-wise reductions are
-    used (level-1 BLAS calls with a threaded BLAS on a busy machine can be much slower).
+    and has its own Krylov basis and least-squares problem. The basis is orthogonalised by
+    classical Gram-Schmidt applied twice (two BLAS-2 products per pass instead of ``2k``
+    vector operations; one pass loses orthogonality here) and the small least-squares
+    problems are updated by Givens rotations in scalar arithmetic, so an iteration costs one
+    ``mv`` and four matrix-vector products with the basis.
     """
-    nc = rhs.shape[0]
+    nc, N = rhs.shape
     x = np.zeros_like(rhs) if x0 is None else np.array(x0, dtype=np.float64).reshape(rhs.shape)
-    bnorm = np.sqrt((rhs * rhs).sum(axis=1))
-    if np.all(bnorm == 0.0):
+    bnorm = np.sqrt(np.einsum("ij,ij->i", rhs, rhs)).tolist()
+    if all(b == 0.0 for b in bnorm):
         return x
+    tol = [rtol * b for b in bnorm]
+    start_zero = x0 is None
     for _ in range(max_restarts):
-        r = rhs - mv(x)
-        beta = np.sqrt((r * r).sum(axis=1))
-        if np.all(beta <= rtol * bnorm):
+        r = rhs.copy() if start_zero else rhs - mv(x)
+        start_zero = False
+        beta = np.sqrt(np.einsum("ij,ij->i", r, r)).tolist()
+        active = [beta[i] > tol[i] for i in range(nc)]
+        if not any(active):
             return x
-        V = [r / np.where(beta > 0, beta, 1.0)[:, None]]
-        H = np.zeros((nc, restart + 1, restart))
+        V = _workspace((nc, restart + 1, N))
+        for i in range(nc):
+            np.multiply(r[i], 1.0 / beta[i] if beta[i] > 0 else 1.0, out=V[i, 0])
+        Rm = [[[0.0] * restart for _ in range(restart + 1)] for _ in range(nc)]  # rotated Hessenberg
+        cs = [[0.0] * restart for _ in range(nc)]
+        sn = [[0.0] * restart for _ in range(nc)]
+        g = [[beta[i]] + [0.0] * restart for i in range(nc)]
+        kk = restart
         for k in range(restart):
-            w = mv(V[k])
-            for j in range(k + 1):
-                h = (w * V[j]).sum(axis=1)
-                H[:, j, k] = h
-                w = w - h[:, None] * V[j]
-            hn = np.sqrt((w * w).sum(axis=1))
-            H[:, k + 1, k] = hn
-            V.append(w / np.where(hn > 1e-300, hn, 1.0)[:, None])
-            # least-squares solution and residual of every system so far
-            ys, done = [], True
+            w = mv(V[:, k])
+            done = True
             for i in range(nc):
-                e1 = np.zeros(k + 2)
-                e1[0] = beta[i]
-                y, *_ = np.linalg.lstsq(H[i, : k + 2, : k + 1], e1, rcond=None)
-                res = float(np.sqrt(((H[i, : k + 2, : k + 1] @ y - e1) ** 2).sum()))
-                done = done and (res <= rtol * bnorm[i] or hn[i] <= 1e-14 * bnorm[i])
-                ys.append(y)
+                Vk, wi = V[i, : k + 1], w[i]
+                h = Vk @ wi
+                wi -= h @ Vk
+                h2 = Vk @ wi  # second pass: orthogonal to rounding
+                wi -= h2 @ Vk
+                h += h2
+                hn = math.sqrt(float(wi @ wi))
+                np.multiply(wi, 1.0 / hn if hn > 1e-300 else 1.0, out=V[i, k + 1])
+                col = h.tolist() + [hn]
+                ci, si = cs[i], sn[i]
+                for j in range(k):
+                    t = ci[j] * col[j] + si[j] * col[j + 1]
+                    col[j + 1] = -si[j] * col[j] + ci[j] * col[j + 1]
+                    col[j] = t
+                d = math.hypot(col[k], col[k + 1])
+                ck, sk = (col[k] / d, col[k + 1] / d) if d > 0.0 else (1.0, 0.0)
+                ci[k], si[k] = ck, sk
+                col[k] = d
+                Ri = Rm[i]
+                for j in range(k + 1):
+                    Ri[j][k] = col[j]
+                gi = g[i]
+                gi[k + 1] = -sk * gi[k]
+                gi[k] = ck * gi[k]
+                done = done and (abs(gi[k + 1]) <= tol[i] or hn <= 1e-14 * bnorm[i])
             if done:
+                kk = k + 1
                 break
         for i in range(nc):
-            if beta[i] > rtol * bnorm[i]:
-                x[i] = x[i] + sum(ys[i][j] * V[j][i] for j in range(len(ys[i])))
+            if not active[i]:
+                continue
+            # back substitution R y = g on the kk x kk upper triangle
+            y = [0.0] * kk
+            Ri, gi = Rm[i], g[i]
+            for j in range(kk - 1, -1, -1):
+                s = gi[j] - sum(Ri[j][q] * y[q] for q in range(j + 1, kk))
+                y[j] = s / Ri[j][j] if Ri[j][j] != 0.0 else 0.0
+            x[i] += np.asarray(y) @ V[i, :kk]
     return x
 
 
@@ -214,6 +261,11 @@ class GridModel(EventModel):
         span: half-width of the grid in standard deviations.
     """
 
+    #: relative residual of the window solves (GMRES, ``F = 3``): the event probabilities
+    #: and the cost move by about ``1e-11`` relative against ``1e-11`` (measured on
+    #: paper_network), far below the grid's ``O(h^2)`` error
+    rtol: float = 1e-9
+
     def __init__(
         self,
         loop: LoopConfig,
@@ -270,11 +322,17 @@ class GridModel(EventModel):
         h = edges[1] - edges[0]
         for m in range(F + 1):
             b = self.b[m]
+            k = min(m + 1, F)
+            if m > 0 and k == min(m, F) and a[m] == a[m - 1]:
+                # same window length and threshold as the previous stage (m = F with a
+                # constant threshold): the same per-stage arrays
+                for lst in (self.pev, self.q1ev, self.q2ev, self.kev, self.cdf_idx):
+                    lst.append(lst[-1])
+                continue
             p0, p1, p2 = _event_moments(b, a[m])
             self.pev.append(p0)
             self.q1ev.append(p1)
             self.q2ev.append(p2)
-            k = min(m + 1, F)
             if D == 0:
                 self.kev.append(None)
                 self.cdf_idx.append(None)
@@ -303,11 +361,19 @@ class GridModel(EventModel):
                     z2 = np.arange(n)[:, None]
                     parts.append((i0 * n + z2, (i0 + 1) * n + z2, frac))
                 self.kev.append(None)
-                # one gather: C at (lo, lo+1, hi, hi+1) with interpolation weights (signed)
+                # one gather: C at (lo, lo+1, hi, hi+1) with interpolation weights (signed),
+                # as a sparse matrix from the flattened cumulative (n+1, n) to the (z2, j) cells
                 (a0, a1, fa), (b0, b1, fb) = parts
-                idx = np.stack([a0, a1, b0, b1])
-                wts = np.stack([-(1.0 - fa), -fa, 1.0 - fb, fb])
-                self.cdf_idx.append((idx, wts))
+                idx = np.stack([a0, a1, b0, b1]).reshape(4, -1)
+                wts = np.stack([-(1.0 - fa), -fa, 1.0 - fb, fb]).reshape(4, -1)
+                gather = scipy.sparse.csr_matrix(
+                    (wts.T.ravel(), idx.T.ravel(), np.arange(0, 4 * n * n + 1, 4)), shape=(n * n, (n + 1) * n)
+                )
+                self.cdf_idx.append((gather, idx, wts))
+        self._window_template: tuple[Any, ...] | None = None
+        # window masses of the last solve at several c (the interpolant's nodes), as c * X_F
+        # (smooth in c): their polynomial interpolant starts a later solve at one c
+        self._window_nodes: tuple[np.ndarray, np.ndarray] | None = None
 
     # -- transitions -------------------------------------------------------------------
 
@@ -329,32 +395,90 @@ class GridModel(EventModel):
         nc, n = X.shape[0], self.n
         C = np.zeros((nc, n + 1, n))
         np.cumsum(X, axis=1, out=C[:, 1:, :])
-        idx, wts = self.cdf_idx[m]
-        inside = np.einsum("ckab,kab->cab", np.take(C.reshape(nc, -1), idx, axis=1), wts)
+        gather = self.cdf_idx[m][0]
+        if nc == 1:
+            inside = (gather @ C.reshape(-1)).reshape(1, n, n)
+        else:
+            inside = (gather @ C.reshape(nc, -1).T).T.reshape(nc, n, n)
         return self.phi * (S[..., None] * (1.0 - cc) + cc * inside)
 
-    def _solve_window(self, rhs: np.ndarray, c: np.ndarray, scale: float = 1.0) -> np.ndarray:
-        """Solve ``X = scale * T_F(X) + rhs`` for each ``c``."""
+    def _window_operator(self, c: float, scale: float) -> Callable[[np.ndarray], np.ndarray]:
+        """``v -> v - scale * T_F(v)`` for one delivery probability ``c`` (``v`` is ``(1, n**D)``).
+
+        The arithmetic of :meth:`_step` at stage ``F`` (``D = 2``) folded into one sparse
+        matrix from the cumulative mass ``C`` (``(n+1, n)``, its last row is the marginal
+        ``S``) to the next masses: per output cell, the four interpolation weights times
+        ``c * phi``, and ``(1 - c) * phi`` on ``S``. This is GMRES' matrix-vector product.
+        """
+        n = self.n
+        N = n * n
+        if self._window_template is None:
+            _, idx, wts = self.cdf_idx[self.F]
+            phi_row = np.ascontiguousarray(np.broadcast_to(self.phi, (n, n)).reshape(-1))  # newest noise per row
+            cols = np.empty((N, 5), dtype=np.int32)
+            cols[:, :4] = idx.T
+            cols[:, 4] = N + np.repeat(np.arange(n), n)  # C[n, z2] = S[z2]
+            base = np.empty((N, 5))
+            base[:, :4] = wts.T * phi_row[:, None]
+            base[:, 4] = phi_row
+            indptr = np.arange(0, 5 * N + 1, 5, dtype=np.int32)
+            op = scipy.sparse.csr_matrix((base.reshape(-1).copy(), cols.reshape(-1), indptr), shape=(N, N + n))
+            self._window_template = (op, base)
+        # the matrix is shared: its values are those of the latest operator (the solves that
+        # use it run one after the other)
+        op, base = self._window_template
+        np.multiply(base, np.array([c * scale] * 4 + [(1.0 - c) * scale]), out=op.data.reshape(N, 5))
+        C = np.zeros((n + 1, n))
+        Cflat = C.reshape(-1)
+
+        def mv(v: np.ndarray) -> np.ndarray:
+            np.cumsum(v.reshape(n, n), axis=0, out=C[1:])
+            return v - op @ Cflat
+
+        return mv
+
+    def _solve_window(self, rhs: np.ndarray, c: np.ndarray, scale: float = 1.0, masses: bool = False) -> np.ndarray:
+        """Solve ``X = scale * T_F(X) + rhs`` for each ``c``.
+
+        ``masses``: the system is the window mass equation of :meth:`_masses` (``scale = 1``);
+        solutions at several ``c`` are kept, and a later single ``c`` inside their range
+        starts from their interpolant (the error moment at the fixed point: ~1e-9 accurate).
+        """
         n, D, F = self.n, self.D, self.F
         if D == 1:
             K = self.phi[None, :] - c[:, None, None] * self.kev[F][None]  # X_next = X @ K
             mat = np.eye(n)[None] - scale * np.transpose(K, (0, 2, 1))
             return np.linalg.solve(mat, rhs[..., None])[..., 0]
         out = np.empty_like(rhs)
-        prev = None
-        # one system at a time (a batch waits for its slowest member), in order of c, each
-        # started from the previous solution
-        for i in np.argsort(c):
-            ci = c[i : i + 1]
-            shape = (1,) + rhs.shape[1:]
+        # one system at a time (a batch waits for its slowest member), each from zero (the
+        # solution at another c is no better a start: measured)
+        x0 = None
+        if masses and c.size == 1 and self._window_nodes is not None:
+            nodes, cX = self._window_nodes
+            ci = float(c[0])
+            if nodes[0] <= ci <= nodes[-1]:
+                lag = np.array(
+                    [
+                        np.prod([(ci - nodes[j]) / (nodes[i] - nodes[j]) for j in range(nodes.size) if j != i])
+                        for i in range(nodes.size)
+                    ]
+                )
+                x0 = (lag @ cX / ci)[None, :]
+        for i in range(c.size):
+            if self.cdf_idx[F] is None:
+                ci = c[i : i + 1]
+                shape = (1,) + rhs.shape[1:]
 
-            def mv(v: np.ndarray, ci: np.ndarray = ci, shape: tuple[int, ...] = shape) -> np.ndarray:
-                X = v.reshape(shape)
-                return (X - scale * self._step(X, F, ci)).reshape(1, -1)
+                def mv(v: np.ndarray, ci: np.ndarray = ci, shape: tuple[int, ...] = shape) -> np.ndarray:
+                    X = v.reshape(shape)
+                    return (X - scale * self._step(X, F, ci)).reshape(1, -1)
 
-            sol = _gmres(mv, rhs[i].reshape(1, -1), x0=prev)
-            out[i] = sol.reshape(rhs.shape[1:])
-            prev = sol
+            else:
+                mv = self._window_operator(float(c[i]), scale)
+            out[i] = _gmres(mv, rhs[i].reshape(1, -1), rtol=self.rtol, x0=x0).reshape(rhs.shape[1:])
+        if masses and c.size >= 4:
+            order = np.argsort(c)
+            self._window_nodes = (c[order].copy(), (c[order, None] * out.reshape(c.size, -1)[order]).copy())
         return out
 
     def _masses(self, c: np.ndarray) -> list[np.ndarray]:
@@ -370,7 +494,7 @@ class GridModel(EventModel):
         for m in range(1, F):
             X.append(self._step(X[-1], m - 1, c))
         inflow = self._step(X[F - 1], F - 1, c)
-        X.append(self._solve_window(inflow, c))
+        X.append(self._solve_window(inflow, c, masses=True))
         return X
 
     def event_probs(self, c: np.ndarray | float) -> np.ndarray:
