@@ -200,7 +200,7 @@ def _figure(c: dict[str, Any], title: str, out: Path) -> list[Path]:
         (ax_r, "reliability", "reliability P(delta = 1)"),
         (ax_c, "lqg_cost", "LQG cost per loop (mean stage cost)"),
     ):
-        ax.plot([a["delta"] for a in ana], [a[key] for a in ana], "-", label="analysis (Markov chain + Bianchi)")
+        ax.plot([a["delta"] for a in ana], [a[key] for a in ana], "-", label="analysis (Markov chain, no simulation)")
         ax.errorbar(
             [s["delta"] for s in sim],
             [s[key] for s in sim],
@@ -290,8 +290,9 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, seed: int = 0, progre
         "",
         f"`ebenv reproduce{' --quick' if quick else ''} --seed {seed}`. Simulation: {budget.sim_networks} networks x "
         f"{budget.sim_periods} periods per point after {budget.burn_in} burn-in periods; analysis: the Markov chain "
-        "with Bianchi's decoupling from the threshold alone (no simulation). Asynchronous curves average over "
-        "sampling offsets drawn uniformly at every reset.",
+        "from the threshold alone (no simulation), with exact per-period contention for the synchronous networks "
+        "and Bianchi's per-stage decoupling for the asynchronous one, whose curves average the per-offset fixed "
+        "points over the sampling offsets drawn uniformly at every reset (docs/analysis.md).",
     ]
     _atomic_write(out / "report.md", "\n".join(sections) + "\n")
     written["report.md"] = out / "report.md"
