@@ -26,19 +26,20 @@ from ebenv.core.observation import ObservationSpec
 
 __all__ = ["DEFAULT_PPO", "TrainSettings", "load_trigger", "train"]
 
-#: PPO hyper-parameters used unless overridden, tuned for N*M = 640 parallel loops: four
-#: minibatches of 10240 per rollout and epoch learn as well per sample as sixteen of 2560 at a
-#: third of the update time (docs/learning.md).
+#: PPO hyper-parameters used unless overridden, tuned on ``paper_network`` with 640 parallel
+#: loops: minibatches of 10240, three epochs and a 16-16 MLP learn as well per sample as
+#: minibatches of 4096, four epochs and a 64-64 MLP (LQG cost 2.55 +- 0.03 against 2.53 +- 0.01
+#: after 10M agent-steps) at a third of the update time (docs/learning.md, BENCHMARKS.md).
 DEFAULT_PPO: dict[str, Any] = {
     "n_steps": 64,
     "batch_size": 10240,
-    "n_epochs": 4,
+    "n_epochs": 3,
     "learning_rate": 1e-3,
     "gamma": 0.95,
     "gae_lambda": 0.9,
     "clip_range": 0.2,
     "ent_coef": 0.0,
-    "policy_kwargs": {"net_arch": [64, 64]},
+    "policy_kwargs": {"net_arch": [16, 16]},
 }
 
 

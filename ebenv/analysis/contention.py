@@ -26,7 +26,20 @@ import numpy as np
 from scipy.signal import fftconvolve
 from scipy.stats import binom
 
+try:  # the ufunc behind binom.pmf, without the distribution machinery's per-call overhead
+    from scipy.special._ufuncs import _binom_pmf
+except ImportError:  # pragma: no cover - private scipy name
+    _binom_pmf = None
+
 __all__ = ["exact_contention", "others_pmf"]
+
+
+def _binom(n: int, p: float) -> np.ndarray:
+    """``binom.pmf(arange(n + 1), n, p)`` (the same numbers, by the same ufunc)."""
+    k = np.arange(n + 1)
+    if _binom_pmf is not None and n >= 0 and 0.0 <= p <= 1.0:
+        return _binom_pmf(k.astype(np.float64), float(n), float(p))
+    return binom.pmf(k, n, p)
 
 
 def _conv(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -49,7 +62,7 @@ def others_pmf(e: np.ndarray, counts: np.ndarray) -> np.ndarray:
     counts = np.asarray(counts).astype(np.int64)
     M = int(counts.sum())
     K = counts.size
-    parts = [binom.pmf(np.arange(n + 1), n, p) for n, p in zip(counts, e, strict=True)]
+    parts = [_binom(int(n), float(p)) for n, p in zip(counts, e, strict=True)]
     prefix = [np.ones(1)]
     for a in range(K - 1):
         prefix.append(_conv(prefix[-1], parts[a]))
@@ -60,7 +73,7 @@ def others_pmf(e: np.ndarray, counts: np.ndarray) -> np.ndarray:
     for a in range(K):
         if counts[a] == 0:
             continue
-        own = binom.pmf(np.arange(counts[a]), counts[a] - 1, e[a])
+        own = _binom(int(counts[a]) - 1, float(e[a]))
         pmf = _conv(_conv(prefix[a], suffix[a]), own)[:M]
         out[a, : pmf.size] = pmf / pmf.sum()
     return out

@@ -22,6 +22,7 @@ The derivation is in ``docs/analysis.md``.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 from collections.abc import Callable, Sequence
@@ -60,6 +61,11 @@ def _per_memory(values: float | Sequence[float], F: int) -> np.ndarray:
 
 
 _local = threading.local()
+
+try:  # the kernel of scipy's CSR matrix-vector product (y += A x)
+    from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
+except ImportError:  # pragma: no cover - private scipy name
+    _csr_matvec = None
 
 
 def _workspace(shape: tuple[int, ...]) -> np.ndarray:
@@ -224,6 +230,11 @@ class ProbabilityModel(EventModel):
 
 def _gauss_moments(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``int_lo^hi t^k phi(t) dt`` for ``k = 0, 1, 2`` (``lo <= hi``, infinite ends allowed)."""
+    if np.isfinite(lo).all() and np.isfinite(hi).all():  # the same arithmetic, without the masks
+        pl = np.exp(-0.5 * lo**2) / math.sqrt(2 * math.pi)
+        ph = np.exp(-0.5 * hi**2) / math.sqrt(2 * math.pi)
+        m0 = ndtr(hi) - ndtr(lo)
+        return m0, pl - ph, m0 + lo * pl - hi * ph
     pl = np.where(np.isfinite(lo), np.exp(-0.5 * np.where(np.isfinite(lo), lo, 0.0) ** 2), 0.0)
     ph = np.where(np.isfinite(hi), np.exp(-0.5 * np.where(np.isfinite(hi), hi, 0.0) ** 2), 0.0)
     pl, ph = pl / math.sqrt(2 * math.pi), ph / math.sqrt(2 * math.pi)
@@ -244,6 +255,50 @@ def _event_moments(b: np.ndarray, a: float) -> tuple[np.ndarray, np.ndarray, np.
     in1 = m1 + b * m0
     in2 = m2 + 2 * b * m1 + b * b * m0
     return 1.0 - in0, b - in1, (1.0 + b * b) - in2
+
+
+@functools.lru_cache(maxsize=16)
+def _grid_base(
+    A: float, F: int, n: int, span: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, tuple[np.ndarray, ...]]:
+    """The threshold-independent part of :class:`GridModel`: cell edges and centres, the cells'
+    Gaussian masses ``phi`` and representative points (their Gaussian means), the step ``h``
+    and the arrays ``b_m`` (``m = 0..F``), kept between models (a threshold curve builds one
+    model per threshold on the same grid). The arrays are read-only: they are shared."""
+    D = F - 1
+    edges = np.linspace(-span, span, n + 1)
+    centers = 0.5 * (edges[:-1] + edges[1:])
+    phi = np.diff(ndtr(edges))
+    bs = []
+    for m in range(F + 1):
+        k = min(m + 1, F)
+        b = np.zeros((n,) * D) if D else np.zeros(())
+        for i in range(1, k):
+            shape = [1] * D
+            shape[D - i] = n
+            b = b + A**i * centers.reshape(shape)
+        bs.append(b)
+    pdf = np.exp(-0.5 * edges**2) / math.sqrt(2 * math.pi)
+    rep = (pdf[:-1] - pdf[1:]) / np.where(phi > 0, phi, 1.0)
+    rep = np.where(phi > 1e-300, rep, centers)
+    h = edges[1] - edges[0]
+    for arr in (edges, centers, phi, rep, *bs):
+        arr.flags.writeable = False
+    return edges, centers, phi, rep, h, tuple(bs)
+
+
+@functools.lru_cache(maxsize=8)
+def _window_structure(A: float, F: int, n: int, span: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Threshold-independent parts of the window operator (``D = 2``): the newest noise's mass
+    per output row, the column of ``S`` per row and the row pointers (read-only, shared)."""
+    N = n * n
+    phi = _grid_base(A, F, n, span)[2]
+    phi_row = np.ascontiguousarray(np.broadcast_to(phi, (n, n)).reshape(-1))
+    s_col = (N + np.repeat(np.arange(n), n)).astype(np.int32)  # C[n, z2] = S[z2]
+    indptr = np.arange(0, 5 * N + 1, 5, dtype=np.int32)
+    for arr in (phi_row, s_col, indptr):
+        arr.flags.writeable = False
+    return phi_row, s_col, indptr
 
 
 class GridModel(EventModel):
@@ -292,22 +347,13 @@ class GridModel(EventModel):
         self.D = D
         n = cells if cells is not None else (1 if D == 0 else 240 if D == 1 else 112)
         self.n = n
-        edges = np.linspace(-span, span, n + 1)
-        centers = 0.5 * (edges[:-1] + edges[1:])
+        self._grid_key = (self.A, F, n, float(span))
+        edges, centers, phi, rep, h, bs = _grid_base(*self._grid_key)
         self.x = centers
-        phi = np.diff(ndtr(edges))
         self.phi = phi
         A = self.A
         # b_m over the older grid: sum_{i=1}^{k_m - 1} A^i * (older axis D - i), k_m = min(m+1, F)
-        self.b: list[np.ndarray] = []
-        for m in range(F + 1):
-            k = min(m + 1, F)
-            b = np.zeros((n,) * D) if D else np.zeros(())
-            for i in range(1, k):
-                shape = [1] * D
-                shape[D - i] = n
-                b = b + A**i * centers.reshape(shape)
-            self.b.append(b)
+        self.b: list[np.ndarray] = list(bs)
         # per stage: event probability and cost moments given the older coordinates, and the
         # event part of the transition over the newest noise's cells
         self.pev = []
@@ -315,11 +361,6 @@ class GridModel(EventModel):
         self.q2ev = []
         self.kev: list[np.ndarray | None] = []
         self.cdf_idx: list[tuple[np.ndarray, ...] | None] = []
-        # representative point of each cell of the newest noise: its Gaussian mean in the cell
-        pdf = np.exp(-0.5 * edges**2) / math.sqrt(2 * math.pi)
-        rep = (pdf[:-1] - pdf[1:]) / np.where(phi > 0, phi, 1.0)
-        rep = np.where(phi > 1e-300, rep, centers)
-        h = edges[1] - edges[0]
         for m in range(F + 1):
             b = self.b[m]
             k = min(m + 1, F)
@@ -364,10 +405,11 @@ class GridModel(EventModel):
                 # one gather: C at (lo, lo+1, hi, hi+1) with interpolation weights (signed),
                 # as a sparse matrix from the flattened cumulative (n+1, n) to the (z2, j) cells
                 (a0, a1, fa), (b0, b1, fb) = parts
-                idx = np.stack([a0, a1, b0, b1]).reshape(4, -1)
-                wts = np.stack([-(1.0 - fa), -fa, 1.0 - fb, fb]).reshape(4, -1)
+                # (cells, 4): built row-major, as the CSR arrays want them
+                idx = np.stack([a0, a1, b0, b1], axis=-1).reshape(-1, 4)
+                wts = np.stack([-(1.0 - fa), -fa, 1.0 - fb, fb], axis=-1).reshape(-1, 4)
                 gather = scipy.sparse.csr_matrix(
-                    (wts.T.ravel(), idx.T.ravel(), np.arange(0, 4 * n * n + 1, 4)), shape=(n * n, (n + 1) * n)
+                    (wts.reshape(-1), idx.reshape(-1), np.arange(0, 4 * n * n + 1, 4)), shape=(n * n, (n + 1) * n)
                 )
                 self.cdf_idx.append((gather, idx, wts))
         self._window_template: tuple[Any, ...] | None = None
@@ -414,14 +456,13 @@ class GridModel(EventModel):
         N = n * n
         if self._window_template is None:
             _, idx, wts = self.cdf_idx[self.F]
-            phi_row = np.ascontiguousarray(np.broadcast_to(self.phi, (n, n)).reshape(-1))  # newest noise per row
+            phi_row, s_col, indptr = _window_structure(*self._grid_key)
             cols = np.empty((N, 5), dtype=np.int32)
-            cols[:, :4] = idx.T
-            cols[:, 4] = N + np.repeat(np.arange(n), n)  # C[n, z2] = S[z2]
+            cols[:, :4] = idx
+            cols[:, 4] = s_col
             base = np.empty((N, 5))
-            base[:, :4] = wts.T * phi_row[:, None]
+            base[:, :4] = wts * phi_row[:, None]
             base[:, 4] = phi_row
-            indptr = np.arange(0, 5 * N + 1, 5, dtype=np.int32)
             op = scipy.sparse.csr_matrix((base.reshape(-1).copy(), cols.reshape(-1), indptr), shape=(N, N + n))
             self._window_template = (op, base)
         # the matrix is shared: its values are those of the latest operator (the solves that
@@ -430,10 +471,23 @@ class GridModel(EventModel):
         np.multiply(base, np.array([c * scale] * 4 + [(1.0 - c) * scale]), out=op.data.reshape(N, 5))
         C = np.zeros((n + 1, n))
         Cflat = C.reshape(-1)
+        if _csr_matvec is None or op.indices.dtype != np.int32 or op.indptr.dtype != np.int32:  # pragma: no cover
+
+            def mv(v: np.ndarray) -> np.ndarray:
+                np.cumsum(v.reshape(n, n), axis=0, out=C[1:])
+                return v - op @ Cflat
+
+            return mv
+        # op @ Cflat by the kernel scipy's product calls, without its per-call dispatch (the
+        # same arithmetic: a zeroed output accumulated row by row)
+        indptr_, indices_, data_ = op.indptr, op.indices, op.data
+        y = np.empty(N)
 
         def mv(v: np.ndarray) -> np.ndarray:
             np.cumsum(v.reshape(n, n), axis=0, out=C[1:])
-            return v - op @ Cflat
+            y.fill(0.0)
+            _csr_matvec(N, N + n, indptr_, indices_, data_, Cflat, y)
+            return v - y
 
         return mv
 
