@@ -28,8 +28,9 @@ __all__ = ["DEFAULT_PPO", "TrainSettings", "load_trigger", "train"]
 
 #: PPO hyper-parameters used unless overridden, tuned on ``paper_network`` with 640 parallel
 #: loops: minibatches of 10240, three epochs and a 16-16 MLP learn as well per sample as
-#: minibatches of 4096, four epochs and a 64-64 MLP (LQG cost 2.55 +- 0.03 against 2.53 +- 0.01
-#: after 10M agent-steps) at a third of the update time (docs/learning.md, BENCHMARKS.md).
+#: minibatches of 4096, four epochs and a 64-64 MLP (after 10M agent-steps the team trigger's
+#: LQG cost is 2.539 +- 0.012 against 2.528 +- 0.011) with a third of the update work
+#: (docs/learning.md, BENCHMARKS.md).
 DEFAULT_PPO: dict[str, Any] = {
     "n_steps": 64,
     "batch_size": 10240,

@@ -87,7 +87,16 @@ def main() -> None:
     )
 
     deltas = np.linspace(0.0, 8.0, 50)
-    t, curve = _time(lambda: [analyze(paper, trigger=Threshold(float(d))) for d in deltas], 1)
+    t, curve_r = _time(lambda: [analyze(paper, trigger=Threshold(float(d)), lqg=False) for d in deltas], 3)
+    rows.append(
+        (
+            "50-point threshold curve, paper_network (F = 3), reliability (lqg=False)",
+            t,
+            "2 s",
+            f"max reliability {max(r.reliability for r in curve_r):.4f}",
+        )
+    )
+    t, curve = _time(lambda: [analyze(paper, trigger=Threshold(float(d))) for d in deltas], 3)
     best = max(curve, key=lambda r: r.reliability)
     rows.append(
         (

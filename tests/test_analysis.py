@@ -442,3 +442,16 @@ def test_optimize_threshold_reliability():
     cost = optimize_threshold(cfg, "lqg_cost", bounds=(0.0, 4.0), grid=9)
     for d in (0.0, 1.0, 2.0, 4.0):
         assert analyze(cfg, trigger=Threshold(d)).lqg_cost >= cost.value - 1e-9
+
+
+def test_lqg_cost_can_be_skipped_without_changing_the_rest():
+    import ebenv as _ebenv
+    from ebenv.analysis import analyze as _analyze
+    from ebenv.triggers import Threshold as _Threshold
+
+    cfg = _ebenv.preset("paper_network")
+    full = _analyze(cfg, trigger=_Threshold(1.5))
+    fast = _analyze(cfg, trigger=_Threshold(1.5), lqg=False)
+    assert fast.lqg_cost is None and full.lqg_cost is not None
+    assert fast.reliability == full.reliability
+    assert np.array_equal(fast.busy_prob, full.busy_prob)

@@ -240,6 +240,7 @@ def analyze(
     tol: float = 1e-12,
     max_iter: int = 300,
     contention: str = "auto",
+    lqg: bool = True,
 ) -> AnalysisResult:
     """Analyse ``config`` in steady state under Bianchi's assumption.
 
@@ -269,6 +270,10 @@ def analyze(
             (``"exact"`` for synchronous networks of at most 64 distinct loop classes, else
             ``"bianchi"``). ``result.extra["contention"]`` says which was used.
 
+        lqg: compute the analytic LQG cost (``False``: ``lqg_cost`` is ``None``). For scalar
+            plants with memory ``F >= 2`` it is a large part of the time of a threshold
+            analysis; reliability curves can skip it.
+
     Raises:
         ValueError: invalid inputs. RuntimeError: the fixed point did not converge.
     """
@@ -282,7 +287,7 @@ def analyze(
     ch = config.channel
     R = ch.R
     # ---- per-loop event models
-    with_cost = True
+    with_cost = bool(lqg)
     if event_probs is not None:
         g = np.asarray(event_probs, dtype=np.float64)
         if g.ndim == 1:
