@@ -636,7 +636,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Example: ebenv demo --out results/demo",
     )
     p.add_argument("--out", type=Path, default=Path("results/demo"), help="output folder (default results/demo)")
-    p.add_argument("--steps", type=int, default=1_000_000, help="PPO agent-steps (default 1000000)")
+    p.add_argument("--steps", type=int, default=6_000_000, help="PPO agent-steps (default 6000000, about 30 s)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_cmd_demo, json=False)
     return parser
