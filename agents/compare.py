@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ebenv.config import NetworkConfig
+from ebenv.outputs import atomic_write, save_figure, writable_dir
 from ebenv.simulate import SimulationResult, simulate
 from ebenv.triggers import Always, EventProbability, Never, Periodic, Random, Threshold
 
@@ -255,15 +255,6 @@ def markdown_table(comp: Comparison) -> str:
     return "\n".join(lines)
 
 
-def _atomic_write(path: Path, data: str | bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    if isinstance(data, bytes):
-        tmp.write_bytes(data)
-    else:
-        tmp.write_text(data)
-    os.replace(tmp, path)
-
-
 def _plots(comp: Comparison, out: Path) -> list[Path]:
     import matplotlib
 
@@ -308,11 +299,7 @@ def _plots(comp: Comparison, out: Path) -> list[Path]:
     handles, labels = ax_rel.get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.12, 1, 1))
-    for ext in ("png", "svg"):
-        path = out / f"cost_vs_threshold.{ext}"
-        fig.savefig(path, dpi=120)
-        written.append(path)
-    plt.close(fig)
+    written += save_figure(fig, out, "cost_vs_threshold", dpi=120)
 
     if comp.learned:
         name, trigger = next(iter(comp.learned.items()))
@@ -363,30 +350,20 @@ def _policy_plot(comp: Comparison, name: str, trigger: Any, out: Path, plt: Any)
     ax_t.set_title(f"best constant threshold, Delta = {thresholds:.2f}: event region")
     ax_t.set_xlabel("prediction error x - xhat_F")
     fig.tight_layout()
-    written = []
-    for ext in ("png", "svg"):
-        path = out / f"learned_policy.{ext}"
-        fig.savefig(path, dpi=120)
-        written.append(path)
-    plt.close(fig)
-    return written
+    return save_figure(fig, out, "learned_policy", dpi=120)
 
 
 def write_outputs(comp: Comparison, out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
     """Write ``table.md``, ``results.csv``, ``results.json`` and the plots (PNG and SVG)."""
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ValueError(f"cannot create output folder {str(out)!r}: {exc.strerror}") from None
+    out = writable_dir(out_dir)
     records = [r.record() for r in comp.rows]
     table = markdown_table(comp)
-    _atomic_write(out / "table.md", table + "\n")
+    atomic_write(out / "table.md", table + "\n")
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(records[0]))
     writer.writeheader()
     writer.writerows(records)
-    _atomic_write(out / "results.csv", buf.getvalue())
+    atomic_write(out / "results.csv", buf.getvalue())
     payload = {
         "config": comp.config.to_dict(),
         "rows": records,
@@ -399,7 +376,7 @@ def write_outputs(comp: Comparison, out_dir: str | Path, plots: bool = True) -> 
             "seed": comp.rows[0].sim.seed,
         },
     }
-    _atomic_write(out / "results.json", json.dumps(payload, indent=2, default=float))
+    atomic_write(out / "results.json", json.dumps(payload, indent=2, default=float))
     paths = {"table": out / "table.md", "csv": out / "results.csv", "json": out / "results.json"}
     if plots:
         for p in _plots(comp, out):

@@ -23,6 +23,7 @@ import numpy as np
 from agents.policy import FORMAT, LearnedTrigger, ModelMismatchError, metadata_path, read_metadata
 from ebenv.config import NetworkConfig, preset
 from ebenv.core.observation import ObservationSpec
+from ebenv.outputs import atomic_write, writable_dir
 
 __all__ = ["DEFAULT_PPO", "TrainSettings", "load_trigger", "train"]
 
@@ -79,18 +80,12 @@ class TrainSettings:
         return cls(**dict(data))
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _save(model: Any, path: Path, meta: dict[str, Any]) -> Path:
     """Save ``model`` to ``path`` (.zip) and its metadata next to it, both atomically."""
     tmp = path.with_name(path.stem + ".partial.zip")
     model.save(tmp)
     os.replace(tmp, path)
-    _atomic_write_text(metadata_path(path), json.dumps(meta | {"num_timesteps": int(model.num_timesteps)}, indent=2))
+    atomic_write(metadata_path(path), json.dumps(meta | {"num_timesteps": int(model.num_timesteps)}, indent=2))
     return path
 
 
@@ -215,14 +210,7 @@ def train(
         checkpoint_every=checkpoint_every,
         ppo=dict(ppo or {}),
     )
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise ValueError(f"cannot write to output folder {str(out)!r}: {exc.strerror}") from None
+    out = writable_dir(out_dir)
     if env == "vec":
         vec = NetworkVecEnv(config, n_networks, seed=seed, reward=reward, tx_cost=tx_cost, max_cycles=max_cycles)
         spec = vec.engine.spec

@@ -21,6 +21,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from ebenv.config import NetworkConfig, load_toml, preset, preset_description, presets
+from ebenv.outputs import plain, save_figure, writable_dir
 
 __all__ = ["main", "parse_deltas", "parse_trigger"]
 
@@ -98,14 +99,7 @@ def _network_name(args: argparse.Namespace) -> str:
 
 
 def _out_dir(path: Path) -> Path:
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".ebenv-write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise UsageError(f"cannot write to output folder {str(path)!r}: {exc.strerror}") from None
-    return path
+    return writable_dir(path)
 
 
 def _positive(name: str, value: int) -> int:
@@ -114,20 +108,8 @@ def _positive(name: str, value: int) -> int:
     return value
 
 
-def _plain(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.floating | np.integer | np.bool_):
-        return value.item()
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    return value
-
-
 def _print_json(data: Any) -> None:
-    print(json.dumps(_plain(data), indent=2, default=str))
+    print(json.dumps(plain(data), indent=2, default=str))
 
 
 def _progress(args: argparse.Namespace) -> bool:
@@ -322,7 +304,7 @@ def _write_sweep(rows: list[dict[str, Any]], out: Path, title: str) -> list[Path
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    (out / "sweep.json").write_text(json.dumps(_plain(rows), indent=2))
+    (out / "sweep.json").write_text(json.dumps(plain(rows), indent=2))
     d = [r["delta"] for r in rows]
     fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(10, 4))
     ax_r.plot(d, [r["analysis_reliability"] for r in rows], "-", label="analysis")
@@ -350,12 +332,7 @@ def _write_sweep(rows: list[dict[str, Any]], out: Path, title: str) -> list[Path
     ax_r.legend()
     fig.suptitle(title)
     fig.tight_layout()
-    paths = [out / "sweep.csv", out / "sweep.json"]
-    for ext in ("png", "svg"):
-        fig.savefig(out / f"sweep.{ext}", dpi=110)
-        paths.append(out / f"sweep.{ext}")
-    plt.close(fig)
-    return paths
+    return [out / "sweep.csv", out / "sweep.json", *save_figure(fig, out, "sweep")]
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:

@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ebenv.config import preset
+from ebenv.outputs import atomic_write, save_figure, writable_dir
 from ebenv.simulate import simulate
 from ebenv.triggers import Threshold
 
@@ -66,12 +66,6 @@ class ReproduceBudget:
             sim_periods=400,
             burn_in=50,
         )
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def table1(budget: ReproduceBudget, seed: int = 0) -> dict[str, Any]:
@@ -217,13 +211,7 @@ def _figure(c: dict[str, Any], title: str, out: Path) -> list[Path]:
     ax_c.set_yscale("log")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    paths = []
-    for ext in ("png", "svg"):
-        p = out / f"{c['preset']}.{ext}"
-        fig.savefig(p, dpi=110)
-        paths.append(p)
-    plt.close(fig)
-    return paths
+    return save_figure(fig, out, c["preset"])
 
 
 def _reading(c: dict[str, Any]) -> str:
@@ -249,14 +237,7 @@ def _reading(c: dict[str, Any]) -> str:
 
 def reproduce(out_dir: str | Path, *, quick: bool = False, seed: int = 0, progress: bool = False) -> dict[str, Path]:
     """Write the results folder (see the module docstring); return the files written."""
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise ValueError(f"cannot write to output folder {str(out)!r}: {exc.strerror}") from None
+    out = writable_dir(out_dir)
     budget = ReproduceBudget.quick() if quick else ReproduceBudget()
     bar = None
     if progress:
@@ -271,15 +252,15 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, seed: int = 0, progre
     written: dict[str, Path] = {}
     t1 = table1(budget, seed)
     tick()
-    _atomic_write(out / "table1.md", table1_markdown(t1) + "\n")
-    _atomic_write(out / "table1.json", json.dumps(t1, indent=2))
+    atomic_write(out / "table1.md", table1_markdown(t1) + "\n")
+    atomic_write(out / "table1.json", json.dumps(t1, indent=2))
     written["table1.md"] = out / "table1.md"
     curves = []
     sections = ["# The paper reproduced by ebenv", "", "## Table 1 (Ex:Setup2, Delta = 1)", "", table1_markdown(t1), ""]
     for name, label, what in EXAMPLES:
         c = curve(name, budget, seed, tick)
         curves.append(c)
-        _atomic_write(out / "curves.json", json.dumps(curves, indent=2))  # never lose a finished curve
+        atomic_write(out / "curves.json", json.dumps(curves, indent=2))  # never lose a finished curve
         for p in _figure(c, f"{label}: {what}  [{name}]", out):
             written[p.name] = p
         sections += [f"## Section VI, {label}: {what}", "", f"![{name}]({name}.png)", "", _reading(c), ""]
@@ -294,7 +275,7 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, seed: int = 0, progre
         "and Bianchi's per-stage decoupling for the asynchronous one, whose curves average the per-offset fixed "
         "points over the sampling offsets drawn uniformly at every reset (docs/analysis.md).",
     ]
-    _atomic_write(out / "report.md", "\n".join(sections) + "\n")
+    atomic_write(out / "report.md", "\n".join(sections) + "\n")
     written["report.md"] = out / "report.md"
     written["curves.json"] = out / "curves.json"
     written["table1.json"] = out / "table1.json"

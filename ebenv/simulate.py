@@ -13,6 +13,7 @@ from ebenv.config import NetworkConfig
 from ebenv.core.engine import NetworkEngine
 from ebenv.core.observation import Observation
 from ebenv.core.stats import RunningStats
+from ebenv.outputs import plain
 
 __all__ = ["SimulationResult", "simulate"]
 
@@ -55,16 +56,6 @@ class SimulationResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary: every statistic, its ``ci`` half-width and the run settings."""
-
-        def plain(v: Any) -> Any:
-            if isinstance(v, np.ndarray):
-                return v.tolist()
-            if isinstance(v, np.floating | np.integer):
-                return v.item()
-            if isinstance(v, dict):
-                return {k: plain(x) for k, x in v.items()}
-            return v
-
         return {k: plain(getattr(self, k)) for k in self.__dataclass_fields__}
 
     def to_json(self) -> str:

@@ -19,6 +19,7 @@ from ebenv.analysis import chain
 from ebenv.analysis.events import EventModel, GridModel, InterpolatedModel, MonteCarloModel, ProbabilityModel
 from ebenv.analysis.network import solve_network
 from ebenv.config import NetworkConfig
+from ebenv.outputs import plain
 
 __all__ = ["AnalysisResult", "analyze", "event_models"]
 
@@ -86,18 +87,6 @@ class AnalysisResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (arrays as lists, ``inf``/``nan`` kept as floats)."""
-
-        def plain(v: Any) -> Any:
-            if isinstance(v, np.ndarray):
-                return v.tolist()
-            if isinstance(v, np.floating | np.integer | np.bool_):
-                return v.item()
-            if isinstance(v, dict):
-                return {k: plain(x) for k, x in v.items()}
-            if isinstance(v, list | tuple):
-                return [plain(x) for x in v]
-            return v
-
         return {f.name: plain(getattr(self, f.name)) for f in fields(self)}
 
 
