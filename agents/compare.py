@@ -21,6 +21,7 @@ import numpy as np
 
 from ebenv.config import NetworkConfig
 from ebenv.outputs import atomic_write, save_figure, writable_dir
+from ebenv.plots import threshold_panels, threshold_point
 from ebenv.simulate import SimulationResult, simulate
 from ebenv.triggers import Always, EventProbability, Never, Periodic, Random, Threshold
 
@@ -134,15 +135,7 @@ def threshold_sweep(
     points = []
     for delta in budget.sweep:
         r = _evaluate(config, Threshold(float(delta)), budget, seed, search=True)
-        points.append(
-            {
-                "delta": float(delta),
-                "lqg_cost": r.lqg_cost,
-                "lqg_cost_ci": r.ci["lqg_cost"],
-                "reliability": r.reliability,
-                "reliability_ci": r.ci["reliability"],
-            }
-        )
+        points.append(threshold_point(delta, r))
         if tick:
             tick()
     curve = []
@@ -262,38 +255,11 @@ def _plots(comp: Comparison, out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     written: list[Path] = []
-    fig, (ax_cost, ax_rel) = plt.subplots(1, 2, figsize=(11, 5))
-    pts, curve = comp.sweep, comp.analytic_curve
-    d = [p["delta"] for p in pts]
-    ax_cost.errorbar(
-        d,
-        [p["lqg_cost"] for p in pts],
-        yerr=[p["lqg_cost_ci"] for p in pts],
-        fmt="o",
-        ms=4,
-        capsize=3,
-        label="threshold, simulation (95% CI)",
-    )
-    ax_rel.errorbar(
-        d,
-        [p["reliability"] for p in pts],
-        yerr=[p["reliability_ci"] for p in pts],
-        fmt="o",
-        ms=4,
-        capsize=3,
-        label="threshold, simulation (95% CI)",
-    )
-    if curve:
-        ax_cost.plot([c["delta"] for c in curve], [c["lqg_cost"] for c in curve], "-", label="threshold, analysis")
-        ax_rel.plot([c["delta"] for c in curve], [c["reliability"] for c in curve], "-", label="threshold, analysis")
+    fig, ax_rel, ax_cost = threshold_panels(comp.sweep, comp.analytic_curve, label="threshold, ", figsize=(11, 5))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"][2:]
     for row, colour in zip([r for r in comp.rows if r.name not in ("never", "always", "threshold")], colours * 3):
         for ax, key in ((ax_cost, "lqg_cost"), (ax_rel, "reliability")):
             ax.axhline(getattr(row.sim, key), color=colour, ls="--", lw=1.2, label=f"{row.name} {row.params}".strip())
-    ax_cost.set_xlabel("threshold Delta")
-    ax_cost.set_ylabel("LQG cost per loop (mean stage cost)")
-    ax_rel.set_xlabel("threshold Delta")
-    ax_rel.set_ylabel("reliability P(delta = 1)")
     ax_cost.set_title(f"LQG cost, M = {comp.config.M}, R = {comp.config.channel.R}")
     ax_rel.set_title("reliability")
     handles, labels = ax_rel.get_legend_handles_labels()

@@ -21,7 +21,8 @@ from typing import Any, NoReturn
 import numpy as np
 
 from ebenv.config import NetworkConfig, load_toml, preset, preset_description, presets
-from ebenv.outputs import plain, save_figure, writable_dir
+from ebenv.outputs import atomic_write, plain, save_figure, writable_dir
+from ebenv.plots import threshold_panels
 
 __all__ = ["main", "parse_deltas", "parse_trigger"]
 
@@ -294,43 +295,27 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 def _write_sweep(rows: list[dict[str, Any]], out: Path, title: str) -> list[Path]:
     import csv
+    import io
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    with (out / "sweep.csv").open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    (out / "sweep.json").write_text(json.dumps(plain(rows), indent=2))
-    d = [r["delta"] for r in rows]
-    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(10, 4))
-    ax_r.plot(d, [r["analysis_reliability"] for r in rows], "-", label="analysis")
-    ax_r.errorbar(
-        d,
-        [r["simulation_reliability"] for r in rows],
-        yerr=[r["simulation_reliability_ci"] for r in rows],
-        fmt="o",
-        capsize=3,
-        label="simulation (95% CI)",
-    )
-    ax_c.plot(d, [r["analysis_lqg_cost"] for r in rows], "-", label="analysis")
-    ax_c.errorbar(
-        d,
-        [r["simulation_lqg_cost"] for r in rows],
-        yerr=[r["simulation_lqg_cost_ci"] for r in rows],
-        fmt="o",
-        capsize=3,
-        label="simulation (95% CI)",
-    )
-    ax_r.set_xlabel("threshold Delta")
-    ax_r.set_ylabel("reliability P(delta = 1)")
-    ax_c.set_xlabel("threshold Delta")
-    ax_c.set_ylabel("LQG cost per loop")
-    ax_r.legend()
-    fig.suptitle(title)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write(out / "sweep.csv", buf.getvalue())
+    atomic_write(out / "sweep.json", json.dumps(plain(rows), indent=2))
+    sim = [
+        {
+            "delta": r["delta"],
+            **{k: r[f"simulation_{k}"] for k in ("reliability", "reliability_ci", "lqg_cost", "lqg_cost_ci")},
+        }
+        for r in rows
+    ]
+    ana = [
+        {"delta": r["delta"], "reliability": r["analysis_reliability"], "lqg_cost": r["analysis_lqg_cost"]}
+        for r in rows
+    ]
+    fig, ax_rel, _ = threshold_panels(sim, ana, title, figsize=(10, 4))
+    ax_rel.legend()
     fig.tight_layout()
     return [out / "sweep.csv", out / "sweep.json", *save_figure(fig, out, "sweep")]
 

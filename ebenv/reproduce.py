@@ -22,6 +22,7 @@ import numpy as np
 
 from ebenv.config import preset
 from ebenv.outputs import atomic_write, save_figure, writable_dir
+from ebenv.plots import threshold_panels, threshold_point
 from ebenv.simulate import simulate
 from ebenv.triggers import Threshold
 
@@ -153,15 +154,7 @@ def curve(name: str, budget: ReproduceBudget, seed: int, tick: Callable[[], None
             seed=seed,
             burn_in=budget.burn_in,
         )
-        sim.append(
-            {
-                "delta": float(delta),
-                "reliability": r.reliability,
-                "reliability_ci": r.ci["reliability"],
-                "lqg_cost": r.lqg_cost,
-                "lqg_cost_ci": r.ci["lqg_cost"],
-            }
-        )
+        sim.append(threshold_point(delta, r))
         tick()
     ana = []
     lo, hi = min(budget.sim_deltas), max(budget.sim_deltas)
@@ -183,33 +176,9 @@ def curve(name: str, budget: ReproduceBudget, seed: int, tick: Callable[[], None
 
 
 def _figure(c: dict[str, Any], title: str, out: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(10.5, 4))
-    sim, ana = c["simulation"], c["analysis"]
-    for ax, key, label in (
-        (ax_r, "reliability", "reliability P(delta = 1)"),
-        (ax_c, "lqg_cost", "LQG cost per loop (mean stage cost)"),
-    ):
-        ax.plot([a["delta"] for a in ana], [a[key] for a in ana], "-", label="analysis (Markov chain, no simulation)")
-        ax.errorbar(
-            [s["delta"] for s in sim],
-            [s[key] for s in sim],
-            yerr=[s[f"{key}_ci"] for s in sim],
-            fmt="o",
-            ms=4,
-            capsize=3,
-            label="simulation (95% CI)",
-        )
-        ax.set_xlabel("threshold Delta")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    ax_r.legend(fontsize=8)
-    ax_c.set_yscale("log")
-    fig.suptitle(title, fontsize=10)
+    fig, ax_rel, _ = threshold_panels(c["simulation"], c["analysis"], title, log_cost=True)
+    ax_rel.get_lines()[0].set_label("analysis (Markov chain, no simulation)")
+    ax_rel.legend(fontsize=8)
     fig.tight_layout()
     return save_figure(fig, out, c["preset"])
 
