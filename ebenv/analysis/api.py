@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -17,9 +18,12 @@ import numpy as np
 
 from ebenv.analysis import chain
 from ebenv.analysis.events import EventModel, GridModel, InterpolatedModel, MonteCarloModel, ProbabilityModel
+from ebenv.analysis.fixedpoint import check_solver_settings
 from ebenv.analysis.network import solve_network
+from ebenv.analysis.stability import Stability
 from ebenv.config import NetworkConfig
 from ebenv.outputs import plain
+from ebenv.triggers import Always, Never
 
 __all__ = ["AnalysisResult", "analyze", "event_models"]
 
@@ -48,9 +52,20 @@ class AnalysisResult:
         mean_delay: ``E[d_k]``; ``mean_delay_per_loop``.
         lqg_cost: mean stage cost ``tr(PW) + E[xtilde' M xtilde]`` (mean over loops), or
             ``None`` when the trigger is given only as event probabilities;
-            ``lqg_cost_per_loop``.
+            ``lqg_cost_per_loop``. ``inf`` for a loop that is not mean-square stable (and
+            then for the network); never ``nan``.
+        stable_per_loop: per loop, whether its estimation error has a finite stationary
+            second moment, ``rho(A)^2 lambda_F < 1`` (``docs/analysis.md``, "Stability and
+            the ends of the range"); ``None`` when the trigger is given only as event
+            probabilities (they do not fix ``lambda_F`` for a threshold). With random
+            offsets a loop is unstable if it is in any offset configuration.
+        stable: all loops stable (``None`` with ``stable_per_loop``).
+        stability_reason_per_loop: per loop, ``None`` if stable, else why not (the criterion
+            with its numbers).
         converged, iterations, residual: the fixed point's report (worst over the problems
-            solved; several when averaging over sampling offsets).
+            solved; several when averaging over sampling offsets). ``converged`` is
+            ``False`` when a fixed point stayed above ``tol`` within the budget (a
+            :class:`RuntimeWarning` says so too).
         mode: ``"sync"``, ``"async_average"``, ``"async_offsets"`` or
             ``"async_offset_average"`` (per-offset fixed points averaged over offsets).
         n_offset_combinations: offset configurations averaged (1 unless averaging).
@@ -83,6 +98,9 @@ class AnalysisResult:
     n_offset_combinations: int = 1
     memory: int = 1
     event_prob_se: np.ndarray | None = None
+    stable_per_loop: np.ndarray | None = None
+    stable: bool | None = None
+    stability_reason_per_loop: list[str | None] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -94,6 +112,8 @@ class AnalysisResult:
 
 
 def _trigger_kind(trigger: Any) -> str:
+    if isinstance(trigger, Never | Always):
+        return "constant"
     if hasattr(trigger, "delta"):
         return "threshold"
     if hasattr(trigger, "p") and np.ndim(trigger.p) == 1:
@@ -142,10 +162,12 @@ def event_models(
             delta = trig.delta
             key = (kind, loop, tuple(np.atleast_1d(np.asarray(delta, float)).tolist()))
         else:
-            key = (kind, loop, tuple(float(v) for v in trig.p))
+            p_given = [1.0 if isinstance(trig, Always) else 0.0] if kind == "constant" else trig.p
+            kind = "probability"
+            key = (kind, loop, tuple(float(v) for v in p_given))
         if key not in cache:
             if kind == "probability":
-                p = np.asarray(trig.p, dtype=np.float64)
+                p = np.asarray(p_given, dtype=np.float64)
                 if F is not None:
                     p = p[np.minimum(np.arange(F + 1), p.size - 1)]
                 cache[key] = ProbabilityModel(loop, p)
@@ -241,7 +263,9 @@ def analyze(
             then ``None``: it depends on how the events are chosen, not only on their
             probabilities (pass ``trigger=EventProbability(p)`` for coin-flip events).
         trigger: instead of ``event_probs``: a ``Threshold(delta)`` (event probabilities
-            computed jointly with the fixed point) or an ``EventProbability(p)``, or one per loop.
+            computed jointly with the fixed point), an ``EventProbability(p)``, ``Never()``
+            (``EventProbability([0])``) or ``Always()`` (``EventProbability([1])``), or one
+            per loop.
         async_method: asynchronous networks with random offsets (``T`` set, ``offsets``
             ``None``): ``"offsets"`` averages the per-offset fixed points over the offset
             draws (what a simulation averaging over resets measures), ``"mean_field"`` solves
@@ -251,7 +275,8 @@ def analyze(
         method: event model for thresholds: ``"auto"``, ``"grid"`` or ``"montecarlo"``.
         grid_cells, mc_paths, seed: event-model settings.
         delay_len: length of the returned delay distributions.
-        tol, max_iter: fixed-point tolerance and iteration budget.
+        tol, max_iter: fixed-point tolerance (a finite number ``> 0``) and iteration budget
+            (an integer ``>= 1``) before the root-finding fallback.
         contention: ``"bianchi"`` (the paper's model: one independent busy probability per
             stage; reproduces Table 1's analysis column), ``"exact"`` (synchronous networks:
             the loops' events are independent, each period's contention is resolved exactly;
@@ -264,7 +289,8 @@ def analyze(
             analysis; reliability curves can skip it.
 
     Raises:
-        ValueError: invalid inputs. RuntimeError: the fixed point did not converge.
+        ValueError: invalid inputs, solver settings included. A fixed point that does not
+        converge is not an error: ``converged`` is ``False`` and a ``RuntimeWarning`` is issued.
     """
     if not isinstance(config, NetworkConfig):
         raise ValueError(f"config must be a NetworkConfig, got {type(config).__name__}")
@@ -272,6 +298,14 @@ def analyze(
         raise ValueError("give exactly one of event_probs=[...] or trigger=...")
     if async_method not in ("offsets", "mean_field"):
         raise ValueError(f"async_method must be 'offsets' or 'mean_field', got {async_method!r}")
+    tol, max_iter = check_solver_settings(tol, max_iter)
+    for name, value in (
+        ("delay_len", delay_len),
+        ("max_offset_combinations", max_offset_combinations),
+        ("offset_samples", offset_samples),
+        ("mc_paths", mc_paths),
+    ):
+        _check_count(name, value)
     M = config.M
     ch = config.channel
     R = ch.R
@@ -367,8 +401,17 @@ def analyze(
         tol=tol,
         max_iter=max_iter,
         contention=contention,
+        raise_on_failure=False,
     )
     fp = sol.fixed_point
+    if not np.all(fp.converged):
+        warnings.warn(
+            f"busy-channel fixed point did not converge for {int(np.sum(~fp.converged))} of {fp.converged.size} "
+            f"problem(s) (worst residual {float(np.max(fp.residual)):.3g} > tol {tol:.3g}); the result has "
+            "converged=False: try a larger max_iter or a looser tol",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     # ---- per class quantities
     c = sol.c  # (B, K)
     g_all = sol.event_probs  # (B, K, F+1)
@@ -376,6 +419,8 @@ def analyze(
     inter = chain.interdelivery_pmf(g_all, c, delay_len)
     with np.errstate(invalid="ignore"):
         mdelay = chain.mean_delay(g_all, c)
+    judged = event_probs is None  # event probabilities alone do not fix lambda_F
+    verdicts = _class_stability(unique, class_model, c, counts) if judged else None
     cost_cls = None
     if with_cost:
         cost_cls = np.zeros((B, K))
@@ -383,6 +428,8 @@ def analyze(
             cols = (class_model[None, :] == u) & (counts > 0)
             if np.any(cols):
                 cost_cls[cols] = _costs(unique[u], c[cols])
+        # an interpolated cost is finite between its nodes: the verdict has the last word
+        cost_cls = np.where(_unstable_mask(verdicts, B, K), np.inf, cost_cls)
     # ---- to loops: weight of class (b, a) for a loop j
     if loop_class is not None:
         W_loop = np.zeros((M, B, K))
@@ -400,7 +447,7 @@ def analyze(
         """Expected value for each loop of a per-class quantity ``x`` (``(B, K, ...)``)."""
         x = np.asarray(x, dtype=np.float64)
         x = np.where(used.reshape(used.shape + (1,) * (x.ndim - 2)), x, 0.0)
-        return np.tensordot(W_loop, x, axes=([1, 2], [0, 1]))
+        return _weighted_sum(W_loop, x)
 
     n_loops = weights[:, None] * counts  # expected number of loops in class (b, a), weighted
     rel_loop = per_loop(sol.reliability)
@@ -417,6 +464,7 @@ def analyze(
     busy = _ratio(np.sum(nl * sol.tx * sol.busy, axis=(0, 1)), np.sum(nl * sol.tx, axis=(0, 1)))
     event_prob = _ratio(np.sum(nl * occ * g_all, axis=(0, 1)), np.sum(nl * occ, axis=(0, 1)))
     cost_loop = per_loop(cost_cls) if cost_cls is not None else None
+    stable_loop, reasons = _loop_stability(verdicts, W_loop) if verdicts is not None else (None, None)
     se = None
     ses = [m.event_probs_se for m in unique if m.event_probs_se is not None]
     if ses:
@@ -448,8 +496,88 @@ def analyze(
         n_offset_combinations=int(B),
         memory=int(F),
         event_prob_se=se,
+        stable_per_loop=stable_loop,
+        stable=bool(np.all(stable_loop)) if stable_loop is not None else None,
+        stability_reason_per_loop=reasons,
         extra={"R": R, "M": M, "contention": contention},
     )
+
+
+def _check_count(name: str, value: Any) -> int:
+    """An integer ``>= 1`` (not a boolean), else a ``ValueError`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or int(value) < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def _weighted_sum(weights: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``sum_{b,k} weights[j, b, k] x[b, k, ...]`` per loop ``j``, with ``0 * inf = 0``.
+
+    A class with weight 0 for a loop (another plant's class, an offset configuration the
+    loop is not in) must not turn the loop's value into ``nan`` when the class' value is
+    infinite; a positive weight on ``+inf`` gives ``+inf``.
+    """
+    finite = np.isfinite(x)
+    out = np.tensordot(weights, np.where(finite, x, 0.0), axes=([1, 2], [0, 1]))
+    if not np.all(finite):
+        hits = np.tensordot(weights, (~finite).astype(np.float64), axes=([1, 2], [0, 1])) > 0
+        out = np.where(hits, np.inf, out)
+    return out
+
+
+def _class_stability(
+    models: list[EventModel], class_model: np.ndarray, c: np.ndarray, counts: np.ndarray
+) -> dict[tuple[int, int], Stability]:
+    """The stability verdict of every used class ``(b, k)`` at its delivery probability.
+
+    Less delivery never helps (``lambda_F`` is non-increasing in ``c``), so a model that is
+    stable at the smallest ``c`` of its classes is stable at all of them: one verdict then
+    serves every class (a threshold on an unstable plant with ``F >= 2`` costs an
+    eigenvalue problem per verdict).
+    """
+    out: dict[tuple[int, int], Stability] = {}
+    for u, model in enumerate(models):
+        cells = [(int(b), int(k)) for b, k in zip(*np.nonzero(counts > 0), strict=True) if class_model[k] == u]
+        if not cells:
+            continue
+        lowest = min(float(c[b, k]) for b, k in cells)
+        first = model.stability(lowest)
+        if first.stable:
+            out.update(dict.fromkeys(cells, first))
+            continue
+        memo: dict[float, Stability] = {round(lowest, 12): first}
+        for b, k in cells:
+            key = round(float(c[b, k]), 12)
+            if key not in memo:
+                memo[key] = model.stability(key)
+            out[(b, k)] = memo[key]
+    return out
+
+
+def _unstable_mask(verdicts: dict[tuple[int, int], Stability] | None, B: int, K: int) -> np.ndarray:
+    """``(B, K)``: True where a used class is unstable."""
+    mask = np.zeros((B, K), dtype=bool)
+    for (b, k), v in (verdicts or {}).items():
+        mask[b, k] = not v.stable
+    return mask
+
+
+def _loop_stability(
+    verdicts: dict[tuple[int, int], Stability], W_loop: np.ndarray
+) -> tuple[np.ndarray, list[str | None]]:
+    """Per loop: stable in every class it has weight in; the reason of its worst class."""
+    M = W_loop.shape[0]
+    stable = np.ones(M, dtype=bool)
+    reasons: list[str | None] = [None] * M
+    for j in range(M):
+        worst: Stability | None = None
+        for (b, k), v in verdicts.items():
+            if W_loop[j, b, k] > 0 and not v.stable and (worst is None or v.growth > worst.growth):
+                worst = v
+        if worst is not None:
+            stable[j] = False
+            reasons[j] = worst.reason
+    return stable, reasons
 
 
 def _ratio(x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:

@@ -32,6 +32,7 @@ import numpy as np
 import scipy.sparse.linalg
 from scipy.special import ndtr
 
+from ebenv.analysis.stability import Stability, geometric_moment_sum, judge, spectral_radius
 from ebenv.config import LoopConfig
 from ebenv.control import lqr, noise_factor
 
@@ -179,8 +180,13 @@ class EventModel:
         raise NotImplementedError
 
     def lqg_cost(self, c: float) -> float:
-        """Stationary mean stage cost ``tr(P W) + E[xtilde' M xtilde]``."""
+        """Stationary mean stage cost ``tr(P W) + E[xtilde' M xtilde]`` (``inf`` if unstable)."""
         return float(np.trace(lqr(self.loop)[0] @ self.loop.W)) + self.error_moment(c)
+
+    def stability(self, c: float) -> Stability:
+        """Mean-square stability of the loop at delivery probability ``c``:
+        ``rho(A)^2 lambda_F < 1`` (:mod:`~ebenv.analysis.stability`)."""
+        raise NotImplementedError
 
     loop: LoopConfig
 
@@ -189,7 +195,14 @@ class EventModel:
 
 
 class ProbabilityModel(EventModel):
-    """Events as coin flips with probability ``p[m]`` (an ``EventProbability`` trigger)."""
+    """Events as coin flips with probability ``p[m]`` (an ``EventProbability`` trigger).
+
+    The error moment is in closed form (``docs/analysis.md``, "Stability and the ends of the
+    range"): a finite head over the memory indices ``m < F`` plus a geometric tail at ``F``
+    summed by a Stein equation, so it is exact for event probabilities down to 0 (the
+    open-loop variance of a stable plant) and ``inf`` exactly when the loop is not
+    mean-square stable. ``max_delay`` is accepted for compatibility and no longer used.
+    """
 
     def __init__(self, loop: LoopConfig, p: Sequence[float], max_delay: int = 20000) -> None:
         self.loop = loop
@@ -198,31 +211,50 @@ class ProbabilityModel(EventModel):
             raise ValueError(f"event probabilities must be a list of values in [0, 1], got {self.p.tolist()}")
         self.F = self.p.size - 1
         self.max_delay = max_delay
+        self._rho_sq = spectral_radius(loop.A) ** 2
+        self._weight: np.ndarray | None = None
 
     def event_probs(self, c: np.ndarray | float) -> np.ndarray:
         c = np.asarray(c, dtype=np.float64)
         return np.broadcast_to(self.p, c.shape + self.p.shape).copy()
 
+    def _survival(self, c: float) -> np.ndarray:
+        """``S[d] = P(no delivery in the d periods after a delivery)``, ``d = 0..F``."""
+        h = c * self.p[: self.F]
+        return np.concatenate([[1.0], np.cumprod(1.0 - h)])
+
+    def stability(self, c: float) -> Stability:
+        cval = float(np.clip(c, 0.0, 1.0))
+        reachable = bool(self._survival(cval)[-1] > 0.0)
+        return judge(self._rho_sq, 1.0 - cval * float(self.p[-1]), reachable=reachable)
+
     def error_moment(self, c: float) -> float:
         # xtilde_k = sum of the d_k noises since the last delivery, independent of the events:
-        # E = sum_{d>=1} P(d_k = d) tr(M V_d), V_d = sum_{i<d} A^i W A^i'.
-        from ebenv.analysis.chain import delay_pmf
-
+        # E = sum_d S(d) tr(M V_d) / sum_d S(d), V_d = sum_{i<d} A^i W A^i'. The tail d >= F is
+        # geometric with ratio q = 1 - c p_F; numerator and denominator are multiplied by
+        # 1 - q, which keeps both finite as q -> 1 (rare or no deliveries).
+        cval = float(np.clip(c, 0.0, 1.0))
+        if not self.stability(cval).stable:
+            return math.inf
         A, W = self.loop.A, self.loop.W
-        Mw = error_weight(self.loop)
-        total, V = 0.0, np.zeros_like(W)
-        block = 512
-        pmf = delay_pmf(self.p, c, self.max_delay + 1)
-        for d in range(1, self.max_delay + 1):
+        if self._weight is None:
+            self._weight = error_weight(self.loop)
+        Mw = self._weight
+        S = self._survival(cval)
+        V = np.zeros_like(W)
+        head_num = head_den = 0.0
+        for d in range(self.F):
+            head_num += S[d] * float(np.trace(Mw @ V))
+            head_den += S[d]
             V = A @ V @ A.T + W
-            term = pmf[d] * float(np.trace(Mw @ V))
-            total += term
-            if d % block == 0 and (term < 1e-14 * max(total, 1e-300) or not math.isfinite(total)):
-                break
-        else:
-            if pmf[-1] > 0 and term > 1e-10 * total:
-                return math.inf
-        return total if math.isfinite(total) else math.inf
+        if S[-1] <= 0.0:  # always delivered before reaching F
+            return head_num / head_den
+        rate = cval * float(self.p[-1])
+        Y = geometric_moment_sum(A, V, W, rate)
+        num = rate * head_num + S[-1] * float(np.trace(Mw @ Y))
+        den = rate * head_den + S[-1]
+        out = num / den
+        return out if math.isfinite(out) else math.inf
 
 
 # --------------------------------------------------------------------------- grid (scalar plants)
@@ -285,6 +317,31 @@ def _grid_base(
     for arr in (edges, centers, phi, rep, *bs):
         arr.flags.writeable = False
     return edges, centers, phi, rep, h, tuple(bs)
+
+
+@functools.lru_cache(maxsize=16)
+def _cell_moments(span: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and variance of ``z ~ N(0, 1)`` restricted to each of the ``n`` grid cells.
+
+    The error moments weight the older noises by these rather than by the cell centres: the
+    centres overstate ``E[z^2]`` by ``h^2 / 12`` per noise (0.1% of the cost at ``F = 3``,
+    measured at rare events, where the cost should be the open-loop variance). Masses of
+    cells above 0 are taken from the mirrored lower tail (no cancellation near 1).
+    """
+    edges = np.linspace(-span, span, n + 1)
+    lo, hi = edges[:-1], edges[1:]
+    upper = lo >= 0.0
+    m0 = np.where(upper, ndtr(-lo) - ndtr(-hi), ndtr(hi) - ndtr(lo))
+    pl = np.exp(-0.5 * lo**2) / math.sqrt(2 * math.pi)
+    ph = np.exp(-0.5 * hi**2) / math.sqrt(2 * math.pi)
+    ok = m0 > 1e-300
+    safe = np.where(ok, m0, 1.0)
+    mean = np.where(ok, (pl - ph) / safe, 0.5 * (lo + hi))
+    second = np.where(ok, 1.0 + (lo * pl - hi * ph) / safe, mean**2)
+    var = np.maximum(second - mean**2, 0.0)
+    for arr in (mean, var):
+        arr.flags.writeable = False
+    return mean, var
 
 
 @functools.lru_cache(maxsize=8)
@@ -350,6 +407,7 @@ class GridModel(EventModel):
         self._grid_key = (self.A, F, n, float(span))
         edges, centers, phi, rep, h, bs = _grid_base(*self._grid_key)
         self.x = centers
+        self._moment_terms: tuple[np.ndarray, np.ndarray, list[np.ndarray], list[np.ndarray]] | None = None
         self.phi = phi
         A = self.A
         # b_m over the older grid: sum_{i=1}^{k_m - 1} A^i * (older axis D - i), k_m = min(m+1, F)
@@ -416,6 +474,7 @@ class GridModel(EventModel):
         # window masses of the last solve at several c (the interpolant's nodes), as c * X_F
         # (smooth in c): their polynomial interpolant starts a later solve at one c
         self._window_nodes: tuple[np.ndarray, np.ndarray] | None = None
+        self._survival_memo: dict[float, float] = {}
 
     # -- transitions -------------------------------------------------------------------
 
@@ -581,46 +640,71 @@ class GridModel(EventModel):
     def _unconditioned_window(self) -> float:
         return self._unconditioned(self.F)
 
+    def _window_survival(self, c: float) -> float:
+        """``lambda_F``: the asymptotic per-period survival in the window stage, ``rho(T_F)``.
+
+        ``F = 1``: the window is one fresh noise, ``lambda_F = 1 - c g_F`` exactly. ``F >= 2``:
+        the spectral radius of the sub-stochastic window operator (memoised per ``c``).
+        """
+        if self.D == 0:
+            return 1.0 - c * float(self.pev[1])
+        key = round(c, 12)
+        if key not in self._survival_memo:
+            if self.D == 1:
+                K = self.phi[None, :] - c * self.kev[self.F]
+                rho = float(np.max(np.abs(np.linalg.eigvals(K))))
+            else:
+                rho = self._spectral_radius(np.array([c]))
+            self._survival_memo[key] = min(rho, 1.0)
+        return self._survival_memo[key]
+
+    def stability(self, c: float) -> Stability:
+        cval = float(np.clip(c, 0.0, 1.0))
+        rho_sq = self.A * self.A
+        # a zero threshold below F is an event for sure: with c = 1 index F is never reached
+        reachable = not (cval >= 1.0 and bool(np.any(self.delta[: self.F] == 0.0)))
+        if cval <= 0.0:
+            return judge(rho_sq, 1.0, reachable=reachable)
+        if self.D > 0 and (rho_sq < 1.0 or (rho_sq == 1.0 and bool(np.any(self.pev[self.F] > 0.0)))):
+            # |A| < 1, or |A| = 1 with a window event possible (so lambda_F < 1 when c > 0):
+            # stable whatever lambda_F is; the eigenvalue problem is skipped (a threshold curve
+            # on a stable or marginal plant costs what it did). ``nan``: not computed.
+            return Stability(True, math.nan, rho_sq, math.nan)
+        label = "(1 - c g_F)" if self.D == 0 else "rho(T_F)"
+        return judge(rho_sq, self._window_survival(cval), reachable=reachable, survival_label=label)
+
     def error_moment(self, c: float) -> float:
         F, D = self.F, self.D
         A = self.A
         cval = float(np.clip(c, 0.0, 1.0))
-        if cval <= 0.0:
+        verdict = self.stability(cval)
+        if not verdict.stable:
             return math.inf
+        if cval <= 0.0 or (D == 0 and cval * float(self.pev[1]) <= 0.0):
+            # never delivered (or index F never left): the error is the open-loop state,
+            # N(0, W / (1 - A^2)); stability above made |A| < 1
+            return self.W * self.Mw / (1.0 - A * A)
         carr = np.array([cval])
         if D == 0:
             P0, P1 = float(self.pev[0]), float(self.pev[1])
             E0, E1 = float(self.q2ev[0]), float(self.q2ev[1])
-            XF = (1.0 - cval * P0) / (cval * P1) if P1 > 0 else math.inf
+            XF = (1.0 - cval * P0) / (cval * P1)
             rho = A * A * (1.0 - cval * P1)
-            if not math.isfinite(XF) or rho >= 1.0:
-                return math.inf
             # G2 = A^2 (1 - c P1) G2 + A^2 XF (1 - c E1) + A^2 (1 - c E0)
             G2 = A * A * (XF * (1.0 - cval * E1) + (1.0 - cval * E0)) / (1.0 - rho)
             total = (1.0 - cval * E0) + XF * (1.0 - cval * E1) + G2 * (1.0 - cval * P1)
             mass = 1.0 + XF
             return self.W * self.Mw * total / mass
         X = self._masses(carr)
-        # spectral radius check: the second moment exists iff A^2 rho(T_F) < 1; T_F is
-        # sub-stochastic, so rho(T_F) < 1 whenever c > 0 and it only matters for |A| > 1
-        if abs(A) <= 1.0:
-            rho = 0.0
-        elif D == 1:
-            K = self.phi[None, :] - cval * self.kev[F]
-            rho = float(np.max(np.abs(np.linalg.eigvals(K))))
-        else:
-            rho = self._spectral_radius(carr)
-        if A * A * rho >= 1.0 - 1e-12:
-            return math.inf
-        z = self.x
+        z, z2, b_mean, b_var = self._cell_terms()
         # older part y of the error in the window stage: y' = A y + A^F z_oldest
         inflow1 = A**F * self._step(X[F - 1], F - 1, carr, weight=z)
         rhs1 = inflow1 + A**F * self._step(X[F], F, carr, weight=z)
         G1 = self._solve_window(rhs1, carr, scale=A)
-        inflow2 = A ** (2 * F) * self._step(X[F - 1], F - 1, carr, weight=z * z)
+        inflow2 = A ** (2 * F) * self._step(X[F - 1], F - 1, carr, weight=z2)
         rhs2 = (
             inflow2
-            + A ** (2 * F) * self._step(X[F], F, carr, weight=z * z)
+            + A ** (2 * F) * self._step(X[F], F, carr, weight=z2)
             + 2 * A ** (F + 1) * self._step(G1, F, carr, weight=z)
         )
         G2 = self._solve_window(rhs2, carr, scale=A * A)
@@ -628,16 +712,38 @@ class GridModel(EventModel):
         total = 0.0
         mass = 0.0
         for m in range(F + 1):
-            b = self.b[m]
+            b = b_mean[m]
             q0 = 1.0 - cval * self.pev[m]
             q1 = b - cval * self.q1ev[m]
-            q2 = (1.0 + b * b) - cval * self.q2ev[m]
+            q2 = (1.0 + b * b + b_var[m]) - cval * self.q2ev[m]
             part = X[m] * q2
             if m == F:
                 part = part + 2.0 * G1 * q1 + G2 * q0
             total += float(part.sum(axis=axes)[0])
             mass += float(X[m].sum(axis=axes)[0])
         return self.W * self.Mw * total / mass
+
+    def _cell_terms(self) -> tuple[np.ndarray, np.ndarray, list[np.ndarray], list[np.ndarray]]:
+        """Within-cell moments for the error moments (memoised): ``E[z]``, ``E[z^2]`` of an
+        older noise per cell, and per stage the mean and variance of ``b = sum_i A^i z_(D-i)``
+        over a cell of the older grid (the event moments keep the centres)."""
+        if self._moment_terms is None:
+            mean, var = _cell_moments(self._grid_key[3], self.n)
+            D, F, A = self.D, self.F, self.A
+            b_mean, b_var = [], []
+            for m in range(F + 1):
+                k = min(m + 1, F)
+                bm = np.zeros((self.n,) * D)
+                bv = np.zeros((self.n,) * D)
+                for i in range(1, k):
+                    shape = [1] * D
+                    shape[D - i] = self.n
+                    bm = bm + A**i * mean.reshape(shape)
+                    bv = bv + A ** (2 * i) * var.reshape(shape)
+                b_mean.append(bm)
+                b_var.append(bv)
+            self._moment_terms = (mean, mean * mean + var, b_mean, b_var)
+        return self._moment_terms
 
     def _spectral_radius(self, c: np.ndarray) -> float:
         n, D, F = self.n, self.D, self.F
@@ -717,6 +823,9 @@ class MonteCarloModel(EventModel):
         self._ks, self._evs, self._qs = ks, evs, qs
         self._K_end = K
         self._q_end = qs[-1]
+        self._eps_end = eps
+        self._weight = Mw
+        self._rho_sq = spectral_radius(A) ** 2
         self.event_probs_se = None
 
     def _stage_rows(self, m: int) -> slice:
@@ -741,22 +850,34 @@ class MonteCarloModel(EventModel):
         self.event_probs_se = ses[-1] if flat.size else None
         return out.reshape(c_arr.shape + (self.F + 1,))
 
+    def stability(self, c: float) -> Stability:
+        ci = float(np.clip(c, 0.0, 1.0))
+        g_F = float(self.event_probs(np.array([ci]))[0, -1])
+        return judge(self._rho_sq, 1.0 - ci * g_F)
+
     def error_moment(self, c: float) -> float:
         ci = float(np.clip(c, 0.0, 1.0))
-        if ci <= 0.0:
-            return math.inf
         g = self.event_probs(np.array([ci]))[0]
+        if not judge(self._rho_sq, 1.0 - ci * float(g[-1])).stable:
+            return math.inf
         w = (1.0 - ci) ** self._ks
         q = self._qs * (1.0 - ci * self._evs)
         total = (w * q).mean(axis=1).sum()
         mass = w.mean(axis=1).sum()
-        # geometric tail beyond the horizon, at the last period's moment (a lower bound)
-        w_end = ((1.0 - ci) ** self._K_end).mean()
-        if g[-1] > 0:
-            tail = w_end / (ci * g[-1])
-            mass += tail
-            total += ((1.0 - ci) ** self._K_end * self._q_end).mean() / (ci * g[-1]) * (1.0 - ci * g[-1])
-        return float(total / mass)
+        # beyond the horizon: survival 1 - c g_F per period, the survivors' covariance
+        # propagated by the plant (eps' = A eps + w), summed by the Stein equation; both sums
+        # are multiplied by the delivery rate c g_F so that c g_F -> 0 stays finite
+        rate = ci * float(g[-1])
+        w_end = (1.0 - ci) ** self._K_end
+        s_end = float(w_end.mean())
+        if s_end <= 0.0:
+            return float(total / mass)
+        A, W = self.loop.A, self.loop.W
+        post = np.einsum("p,pi,pj->ij", w_end, self._eps_end, self._eps_end) / (w_end.sum())
+        Y = geometric_moment_sum(A, A @ post @ A.T + W, W, rate)
+        tail = s_end * (1.0 - rate) * float(np.trace(self._weight @ Y))
+        out = (rate * total + tail) / (rate * mass + s_end)
+        return float(out) if math.isfinite(out) else math.inf
 
 
 class InterpolatedModel(EventModel):
@@ -785,6 +906,9 @@ class InterpolatedModel(EventModel):
         c_arr = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
         vals = self._cheb.chebval(2.0 * c_arr - 1.0, self._coef)  # (F+1, ...)
         return np.clip(np.moveaxis(np.asarray(vals), 0, -1), 0.0, 1.0)
+
+    def stability(self, c: float) -> Stability:
+        return self.model.stability(c)
 
     def error_moment(self, c: float) -> float:
         key = round(float(c), 12)

@@ -10,13 +10,15 @@ a problem cannot be solved.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.optimize
 
-__all__ = ["FixedPointResult", "solve_fixed_point"]
+__all__ = ["FixedPointResult", "check_solver_settings", "solve_fixed_point"]
 
 #: ``G(x, rows)``: the map evaluated on the rows ``rows`` of the batch; ``x`` is ``(len(rows), n)``.
 BatchMap = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -41,6 +43,24 @@ class FixedPointResult:
     method: list[str]
 
 
+def check_solver_settings(tol: Any, max_iter: Any) -> tuple[float, int]:
+    """Validate the user-facing solver settings: ``tol`` a finite float ``> 0``, ``max_iter`` an
+    integer ``>= 1`` (booleans are neither). Returns them as ``(float, int)``.
+
+    Raises:
+        ValueError: naming the parameter, the allowed range and the value given.
+    """
+    if isinstance(tol, bool) or not isinstance(tol, int | float | np.integer | np.floating):
+        raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
+    if not math.isfinite(float(tol)) or float(tol) <= 0.0:
+        raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer):
+        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+    if int(max_iter) < 1:
+        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+    return float(tol), int(max_iter)
+
+
 def _anderson_step(X: np.ndarray, Gx: np.ndarray) -> np.ndarray:
     """Anderson (type II) extrapolation from histories ``X``, ``Gx`` of shape ``(h, n)``."""
     F = Gx - X
@@ -61,7 +81,18 @@ def solve_fixed_point(
     history: int = 5,
     raise_on_failure: bool = True,
 ) -> FixedPointResult:
-    """Solve ``x = fn(x)`` for every row of ``x0`` (``(B, n)``), keeping ``x`` in ``[lo, hi]``."""
+    """Solve ``x = fn(x)`` for every row of ``x0`` (``(B, n)``), keeping ``x`` in ``[lo, hi]``.
+
+    ``max_iter`` (an integer ``>= 0``) bounds the accelerated iterations before the
+    root-finding fallback. ``tol`` is used as given (a negative one never converges, which
+    the tests use to exercise the failure path); user-facing callers validate it with
+    :func:`check_solver_settings`. A problem above ``tol`` at the end raises
+    :class:`RuntimeError` if ``raise_on_failure``, else is reported with ``converged = False``.
+    """
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 0:
+        raise ValueError(f"max_iter must be an integer >= 0, got {max_iter!r}")
+    if isinstance(tol, bool) or not isinstance(tol, int | float | np.integer | np.floating) or math.isnan(tol):
+        raise ValueError(f"tol must be a number, got {tol!r}")
     x = np.clip(np.array(x0, dtype=np.float64), lo, hi)
     if x.ndim != 2:
         raise ValueError(f"x0 must be (batch, n), got shape {x.shape}")

@@ -21,7 +21,7 @@ import numpy as np
 
 from ebenv.analysis import chain, coupling
 from ebenv.analysis.contention import exact_contention
-from ebenv.analysis.fixedpoint import FixedPointResult, solve_fixed_point
+from ebenv.analysis.fixedpoint import FixedPointResult, check_solver_settings, solve_fixed_point
 
 __all__ = ["NetworkSolution", "solve_network"]
 
@@ -93,14 +93,15 @@ def solve_network(
         T: frame length in slots (asynchronous modes).
         offsets: sampling offset per class, ``(K,)`` or ``(B, K)`` (``"async_offsets"``).
         batch: the batch size ``B`` when nothing else gives it.
-        tol: tolerance on ``max |p - p'|``.
-        max_iter: iterations before the root-finding fallback.
+        tol: tolerance on ``max |p - p'|``, a finite number ``> 0``.
+        max_iter: iterations before the root-finding fallback, an integer ``>= 1``.
         x0: starting busy probabilities ``(B, K, R)`` (default 0: an idle channel).
         raise_on_failure: raise :class:`RuntimeError` if a problem does not converge.
         contention: ``"bianchi"`` (the paper: an independent busy probability per stage) or
             ``"exact"`` (synchronous only: independent events, each period's CSMA resolved
             exactly, see :mod:`~ebenv.analysis.contention`).
     """
+    tol, max_iter = check_solver_settings(tol, max_iter)
     if contention not in ("bianchi", "exact"):
         raise ValueError(f"contention must be 'bianchi' or 'exact', got {contention!r}")
     if contention == "exact" and mode != "sync":
