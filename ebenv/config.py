@@ -9,8 +9,12 @@ Three frozen dataclasses describe a network completely:
 * :class:`NetworkConfig` -- the loops, the channel, the trigger memory ``F`` and the episode
   horizon.
 
-Every value is validated once, at construction; an invalid value raises :class:`ValueError`
-whose message names the field and the allowed range. Configurations are immutable: use
+Every value is validated once, at construction (with :mod:`ebenv.validation`); an invalid
+value raises :class:`ValueError` whose one-line message names the field and the allowed range
+or type -- never another exception type, whatever the input (wrong types, booleans or strings
+where numbers belong, NaN/inf, wrong shapes, unknown keys). A value read from a dictionary or
+a TOML file is named by its place there, then by the field that documents it:
+``loops[1].W (LoopConfig.W) must have shape (2, 2), got (3, 3)``. Configurations are immutable: use
 :meth:`NetworkConfig.replace` to derive a new, validated one. The paper's networks ship as
 named presets (:func:`presets`, :func:`preset`), and configurations load from and save to
 TOML (:func:`load_toml`, :func:`save_toml`, :meth:`NetworkConfig.to_dict`).
@@ -18,14 +22,27 @@ TOML (:func:`load_toml`, :func:`save_toml`, :meth:`NetworkConfig.to_dict`).
 
 from __future__ import annotations
 
-import math
+import os
 import tomllib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from ebenv.validation import (
+    check_choice,
+    check_int,
+    check_keys,
+    check_mapping,
+    check_matrix,
+    check_probabilities,
+    check_probability,
+    check_sequence,
+    describe,
+    is_real_number,
+)
 
 __all__ = [
     "ChannelConfig",
@@ -33,72 +50,71 @@ __all__ = [
     "NetworkConfig",
     "load_toml",
     "preset",
+    "preset_description",
     "presets",
     "save_toml",
 ]
 
 ArrayLike = float | int | Sequence[float] | Sequence[Sequence[float]] | np.ndarray
 
+#: Most loops in one network (``M``), also for ``count`` in a file.
+MAX_LOOPS = 100_000
+#: Most contention slots per period (``R``): the engine counts attempts in ``uint8``.
+MAX_SLOTS = 255
+#: Longest asynchronous frame (``T`` slots): the engine keeps per-slot arrays of the frame.
+MAX_FRAME = 100_000
+#: Largest state or input dimension of a loop.
+MAX_DIM = 1_000
+#: Largest finite trigger memory ``F`` (statistics keep one bin per memory index; a longer
+#: memory is unlimited in practice: use ``None``).
+MAX_MEMORY = 100_000
+#: Longest episode horizon, in sampling periods.
+MAX_HORIZON = 10**12
+
 
 # --------------------------------------------------------------------------- validators
 
 
-def _matrix(name: str, value: ArrayLike) -> np.ndarray:
-    """Turn a scalar, vector or matrix into a finite, read-only 2-D float64 array."""
-    try:
-        arr = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a real number or matrix, got {value!r}") from exc
-    if arr.ndim == 0:
-        arr = arr.reshape(1, 1)
-    elif arr.ndim == 1:
-        arr = arr.reshape(-1, 1)
-    elif arr.ndim != 2:
-        raise ValueError(f"{name} must be a scalar or a 2-D matrix, got an array of shape {arr.shape}")
-    if arr.size == 0:
-        raise ValueError(f"{name} must not be empty")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite (no NaN or inf), got {arr.tolist()}")
-    arr.setflags(write=False)
-    return arr
+@dataclass(frozen=True)
+class _Names:
+    """How a field is named in error messages.
+
+    With no ``path`` (direct construction) the field is ``LoopConfig.W``; with a path (a
+    dictionary or a TOML file) it is ``loops[1].W (LoopConfig.W)``: where it is in the input,
+    then the API field that documents it.
+    """
+
+    cls: str
+    path: str | None = None
+
+    def __call__(self, name: str, index: int | None = None) -> str:
+        item = name if index is None else f"{name}[{index}]"
+        if self.path is None:
+            return f"{self.cls}.{item}"
+        where = f"{self.path}.{item}" if self.path else item
+        return f"{where} ({self.cls}.{item})"
 
 
-def _psd(name: str, arr: np.ndarray, size: int) -> None:
+def _check_psd(name: str, arr: np.ndarray, size: int) -> None:
     """Check that ``arr`` is a symmetric positive semidefinite ``size x size`` matrix."""
     if arr.shape != (size, size):
         raise ValueError(f"{name} must have shape ({size}, {size}), got {arr.shape}")
     scale = max(1.0, float(np.max(np.abs(arr))))
-    if not np.allclose(arr, arr.T, rtol=0.0, atol=1e-9 * scale):
-        raise ValueError(f"{name} must be symmetric, got {arr.tolist()}")
-    min_eig = float(np.min(np.linalg.eigvalsh(arr)))
+    unit = arr / scale  # no overflow below, whatever the magnitude of the entries
+    if not np.allclose(unit, unit.T, rtol=0.0, atol=1e-9):
+        raise ValueError(f"{name} must be symmetric, got {describe(arr)}")
+    try:
+        min_eig = float(np.min(np.linalg.eigvalsh(unit))) * scale
+    except np.linalg.LinAlgError:
+        raise ValueError(f"{name}: its eigenvalues could not be computed, got {describe(arr)}") from None
     if min_eig < -1e-9 * scale:
         raise ValueError(
             f"{name} must be positive semidefinite (eigenvalues >= 0), its smallest eigenvalue is {min_eig:.3g}"
         )
 
 
-def _probability(name: str, value: Any) -> float:
-    try:
-        p = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a probability in [0, 1], got {value!r}") from exc
-    if not math.isfinite(p) or not 0.0 <= p <= 1.0:
-        raise ValueError(f"{name} must be a probability in [0, 1], got {value!r}")
-    return p
-
-
-def _integer(name: str, value: Any, minimum: int, extra: str = "") -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        if isinstance(value, float) and value.is_integer():
-            value = int(value)
-        else:
-            raise ValueError(f"{name} must be an integer >= {minimum}{extra}, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}{extra}, got {value!r}")
-    return int(value)
-
-
 def _array_eq(a: Any, b: Any) -> bool:
+    """Field-by-field equality of two dataclasses whose fields may be numpy arrays."""
     return all(
         np.array_equal(getattr(a, f.name), getattr(b, f.name))
         if isinstance(getattr(a, f.name), np.ndarray)
@@ -115,7 +131,7 @@ class LoopConfig:
     """One control loop: plant ``x+ = A x + B u + w`` and its LQG stage cost.
 
     Args:
-        A: state matrix, ``n x n`` (a scalar for ``n = 1``).
+        A: state matrix, ``n x n`` (a scalar for ``n = 1``), ``n <= 1000``; all entries finite reals.
         B: input matrix, ``n x m`` (a scalar for ``n = m = 1``).
         W: covariance of the process noise ``w``, ``n x n``, symmetric PSD.
         X0: covariance of the initial state ``x_0``, ``n x n``, symmetric PSD.
@@ -132,22 +148,8 @@ class LoopConfig:
     Q2: np.ndarray = field(default_factory=lambda: np.zeros((1, 1)))
 
     def __post_init__(self) -> None:
-        A = _matrix("LoopConfig.A", self.A)
-        if A.shape[0] != A.shape[1]:
-            raise ValueError(f"LoopConfig.A must be a square matrix (n x n), got shape {A.shape}")
-        n = A.shape[0]
-        B = _matrix("LoopConfig.B", self.B)
-        if B.shape[0] != n:
-            raise ValueError(f"LoopConfig.B must have n = {n} rows to match A, got shape {B.shape}")
-        m = B.shape[1]
-        values = {"A": A, "B": B}
-        for name, size in (("W", n), ("X0", n), ("Q1", n), ("Q2", m)):
-            arr = _matrix(f"LoopConfig.{name}", getattr(self, name))
-            if arr.size == 1 and size > 1 and name in ("W", "X0", "Q1", "Q2"):
-                arr = _matrix(f"LoopConfig.{name}", float(arr[0, 0]) * np.eye(size))
-            _psd(f"LoopConfig.{name}", arr, size)
-            values[name] = arr
-        for name, arr in values.items():
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        for name, arr in _loop_arrays(values, _Names("LoopConfig")).items():
             object.__setattr__(self, name, arr)
 
     @property
@@ -161,6 +163,7 @@ class LoopConfig:
         return int(self.B.shape[1])
 
     def to_dict(self) -> dict[str, list[list[float]]]:
+        """The six matrices as nested lists (a ``[[loops]]`` table of a TOML file)."""
         return {f.name: getattr(self, f.name).tolist() for f in fields(self)}
 
     def __eq__(self, other: object) -> bool:
@@ -174,6 +177,34 @@ class LoopConfig:
         return f"LoopConfig({parts})"
 
 
+#: Fields of a loop and the value a missing one takes (a scalar is ``c I`` of the right size).
+_LOOP_DEFAULTS: dict[str, float] = {"W": 1.0, "X0": 1.0, "Q1": 1.0, "Q2": 0.0}
+
+
+def _loop_arrays(values: Mapping[str, Any], names: _Names) -> dict[str, np.ndarray]:
+    """Validate the six matrices of a loop and return them as read-only 2-D arrays.
+
+    ``A`` must be square (``n x n``), ``B`` have ``n`` rows (``m`` columns), ``W``, ``X0``, ``Q1``
+    (``n x n``) and ``Q2`` (``m x m``) be symmetric PSD; a scalar weight stands for ``c I``.
+    """
+    A = check_matrix(names("A"), values["A"], max_dim=MAX_DIM)
+    if A.shape[0] != A.shape[1]:
+        raise ValueError(f"{names('A')} must be a square matrix (n x n), got shape {A.shape}")
+    n = A.shape[0]
+    B = check_matrix(names("B"), values["B"], max_dim=MAX_DIM)
+    if B.shape[0] != n:
+        raise ValueError(f"{names('B')} must have n = {n} rows to match A, got shape {B.shape}")
+    out = {"A": A, "B": B}
+    for name, size in (("W", n), ("X0", n), ("Q1", n), ("Q2", B.shape[1])):
+        arr = check_matrix(names(name), values.get(name, _LOOP_DEFAULTS[name]), max_dim=MAX_DIM)
+        if arr.size == 1 and size > 1:
+            arr = float(arr[0, 0]) * np.eye(size)
+            arr.setflags(write=False)
+        _check_psd(names(name), arr, size)
+        out[name] = arr
+    return out
+
+
 # --------------------------------------------------------------------------- channel
 
 
@@ -182,13 +213,13 @@ class ChannelConfig:
     """The shared channel: p-persistent CSMA with ``R`` contention slots per period.
 
     Args:
-        R: contention (retransmission) slots per sampling period, ``R >= 1``. A loop with an
+        R: contention (retransmission) slots per sampling period, ``1 <= R <= 255``. A loop with an
             event transmits in each of its ``R`` slots with probability ``p_alpha[r]`` until
             it is alone in a slot (delivery, acknowledged) or its slots run out.
         p_alpha: persistence per slot, in ``[0, 1]``: a scalar (the same in every slot) or
             one value per slot. Stored as a tuple of ``R`` floats.
         T: ``None`` for a synchronous network (all loops sample at the same slot). An integer
-            ``T >= R`` makes the network asynchronous: a global timeline of slots, loop ``j``
+            ``R <= T <= 100000`` makes the network asynchronous: a global timeline of slots, loop ``j``
             samples at slots ``o_j + k T`` and its ``R`` attempts take the ``R`` slots that
             start there, so stages of different loops share slots.
         offsets: asynchronous mode only: the sampling offsets ``o_j`` in ``[0, T)``, one per
@@ -204,40 +235,9 @@ class ChannelConfig:
     p_loss: float = 0.0
 
     def __post_init__(self) -> None:
-        R = _integer("ChannelConfig.R", self.R, 1, " and <= 255")
-        if R > 255:
-            raise ValueError(f"ChannelConfig.R must be an integer >= 1 and <= 255, got {R}")
-        if np.ndim(self.p_alpha) == 0:
-            p_alpha = (_probability("ChannelConfig.p_alpha", self.p_alpha),) * R
-        else:
-            values = list(np.asarray(self.p_alpha, dtype=object).ravel())
-            if len(values) != R:
-                raise ValueError(
-                    f"ChannelConfig.p_alpha must be a scalar or have one value per slot "
-                    f"(R = {R}), got {len(values)} values"
-                )
-            p_alpha = tuple(_probability(f"ChannelConfig.p_alpha[{i}]", v) for i, v in enumerate(values))
-        T = self.T
-        if T is not None:
-            T = _integer("ChannelConfig.T", T, R, f" (T >= R = {R}) or None for synchronous mode")
-        offsets = self.offsets
-        if offsets is not None:
-            if T is None:
-                raise ValueError(
-                    "ChannelConfig.offsets needs asynchronous mode: set ChannelConfig.T (>= R) or leave offsets as None"
-                )
-            offsets = tuple(
-                _integer(f"ChannelConfig.offsets[{i}]", o, 0, f" and < T = {T}")
-                for i, o in enumerate(np.asarray(offsets, dtype=object).ravel())
-            )
-            for i, o in enumerate(offsets):
-                if o >= T:
-                    raise ValueError(f"ChannelConfig.offsets[{i}] must be in [0, T = {T}), got {o}")
-        object.__setattr__(self, "R", R)
-        object.__setattr__(self, "p_alpha", p_alpha)
-        object.__setattr__(self, "T", T)
-        object.__setattr__(self, "offsets", offsets)
-        object.__setattr__(self, "p_loss", _probability("ChannelConfig.p_loss", self.p_loss))
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        for name, value in _channel_values(values, _Names("ChannelConfig")).items():
+            object.__setattr__(self, name, value)
 
     @property
     def synchronous(self) -> bool:
@@ -250,12 +250,77 @@ class ChannelConfig:
         return self.R if self.T is None else self.T
 
     def to_dict(self) -> dict[str, Any]:
+        """The fields as plain values (the ``[channel]`` table of a TOML file)."""
         out: dict[str, Any] = {"R": self.R, "p_alpha": list(self.p_alpha), "p_loss": self.p_loss}
         if self.T is not None:
             out["T"] = self.T
         if self.offsets is not None:
             out["offsets"] = list(self.offsets)
         return out
+
+
+_CHANNEL_FIELDS = ("R", "p_alpha", "T", "offsets", "p_loss")
+
+
+def _p_alpha(value: Any, R: int, names: _Names) -> tuple[float, ...]:
+    """The persistence per slot: a scalar (the same in all ``R`` slots) or ``R`` values."""
+    if is_real_number(value) or (isinstance(value, np.ndarray) and value.ndim == 0):
+        return (check_probability(names("p_alpha"), value.item() if isinstance(value, np.ndarray) else value),) * R
+    if not isinstance(value, list | tuple | np.ndarray):
+        return (check_probability(names("p_alpha"), value),) * R  # raises, naming the type
+    items = check_sequence(names("p_alpha"), value, what="probabilities")
+    if len(items) != R:
+        raise ValueError(
+            f"{names('p_alpha')} must be a scalar or have one value per slot (R = {R}), got {len(items)} values"
+        )
+    return check_probabilities(names("p_alpha"), items, item_name=lambda i: names("p_alpha", i))
+
+
+def _offsets(value: Any, T: int | None, names: _Names) -> tuple[int, ...] | None:
+    """The asynchronous sampling offsets: ``None`` or one integer in ``[0, T)`` per loop."""
+    if value is None:
+        return None
+    if T is None:
+        raise ValueError(
+            f"{names('offsets')} needs asynchronous mode: set {names('T')} (>= R) or leave offsets as None"
+        )
+    items = check_sequence(names("offsets"), value, what="integer offsets (one per loop)")
+    if len(items) > MAX_LOOPS:
+        raise ValueError(f"{names('offsets')} must have at most {MAX_LOOPS} offsets (one per loop), got {len(items)}")
+    return tuple(
+        check_int(names("offsets", i), o, minimum=0, maximum=T - 1, hint=f" (in [0, T = {T}))")
+        for i, o in enumerate(items)
+    )
+
+
+def _channel_values(values: Mapping[str, Any], names: _Names) -> dict[str, Any]:
+    """Validate the fields of a channel and return them normalised (``p_alpha`` a tuple)."""
+    R = check_int(names("R"), values["R"], minimum=1, maximum=MAX_SLOTS)
+    T = values.get("T")
+    if T is not None:
+        hint = f" (T >= R = {R}) or None for synchronous mode"
+        T = check_int(names("T"), T, minimum=R, maximum=MAX_FRAME, hint=hint)
+    return {
+        "R": R,
+        "p_alpha": _p_alpha(values["p_alpha"], R, names),
+        "T": T,
+        "offsets": _offsets(values.get("offsets"), T, names),
+        "p_loss": check_probability(names("p_loss"), values.get("p_loss", 0.0)),
+    }
+
+
+def _merge_channel(base: ChannelConfig | None, changes: Mapping[str, Any]) -> dict[str, Any]:
+    """The fields of ``base`` (if any) overridden by ``changes``, not yet validated.
+
+    A new ``R`` without a new ``p_alpha`` keeps ``base``'s persistence when it is the same in
+    every slot (it is then repeated for the new number of slots).
+    """
+    if base is None:
+        return dict(changes)
+    merged = {name: getattr(base, name) for name in _CHANNEL_FIELDS} | dict(changes)
+    if "R" in changes and "p_alpha" not in changes and len(set(base.p_alpha)) == 1:
+        merged["p_alpha"] = base.p_alpha[0]
+    return merged
 
 
 # --------------------------------------------------------------------------- network
@@ -266,13 +331,13 @@ class NetworkConfig:
     """A network: M loops sharing one channel.
 
     Args:
-        loops: one :class:`LoopConfig` per loop (``M >= 1``); loops may differ.
+        loops: one :class:`LoopConfig` per loop (``1 <= M <= 100000``); loops may differ.
         channel: the shared :class:`ChannelConfig`.
-        memory: the trigger memory ``F`` (an integer >= 1), or ``None`` for unlimited memory.
+        memory: the trigger memory ``F`` (an integer in ``[1, 100000]``), or ``None`` for unlimited memory.
             The scheduler input is ``x_k - xhat_{F,k}``: the prediction error from the last
             delivered state while the delay is below ``F``, and from ``x_{k-F}`` otherwise
             (the paper's ``Eq:PredEst``).
-        horizon: episode length in sampling periods, ``>= 1`` (environments truncate there).
+        horizon: episode length in sampling periods, in ``[1, 10**12]`` (environments truncate there).
     """
 
     loops: tuple[LoopConfig, ...]
@@ -281,27 +346,14 @@ class NetworkConfig:
     horizon: int = 1000
 
     def __post_init__(self) -> None:
-        loops = tuple(self.loops) if isinstance(self.loops, Sequence) else None
-        if not loops:
-            raise ValueError("NetworkConfig.loops must hold at least one LoopConfig (M >= 1)")
-        if len(loops) > 100_000:
-            raise ValueError(f"NetworkConfig.loops must hold at most 100000 loops, got {len(loops)}")
-        for i, loop in enumerate(loops):
-            if not isinstance(loop, LoopConfig):
-                raise ValueError(f"NetworkConfig.loops[{i}] must be a LoopConfig, got {type(loop).__name__}")
+        names = _Names("NetworkConfig")
+        loops = _loop_tuple(self.loops, names)
         if not isinstance(self.channel, ChannelConfig):
             raise ValueError(f"NetworkConfig.channel must be a ChannelConfig, got {type(self.channel).__name__}")
-        if self.channel.offsets is not None and len(self.channel.offsets) != len(loops):
-            raise ValueError(
-                f"ChannelConfig.offsets must have one offset per loop (M = {len(loops)}), "
-                f"got {len(self.channel.offsets)}"
-            )
-        if self.memory is not None:
-            object.__setattr__(
-                self, "memory", _integer("NetworkConfig.memory", self.memory, 1, " or None for unlimited memory")
-            )
-        object.__setattr__(self, "horizon", _integer("NetworkConfig.horizon", self.horizon, 1))
+        _check_offsets_per_loop(self.channel, len(loops), _Names("ChannelConfig"))
         object.__setattr__(self, "loops", loops)
+        object.__setattr__(self, "memory", _memory(self.memory, names, " or None for unlimited memory"))
+        object.__setattr__(self, "horizon", check_int(names("horizon"), self.horizon, minimum=1, maximum=MAX_HORIZON))
 
     @property
     def M(self) -> int:
@@ -325,20 +377,20 @@ class NetworkConfig:
         accepts channel fields directly (``R``, ``p_alpha``, ``T``, ``offsets``, ``p_loss``)
         and ``M`` to resize a homogeneous network (every loop copies loop 0).
         """
-        channel_keys = {f.name for f in fields(ChannelConfig)}
-        channel_changes = {k: changes.pop(k) for k in list(changes) if k in channel_keys}
+        channel_changes = {k: changes.pop(k) for k in list(changes) if k in _CHANNEL_FIELDS}
         if "M" in changes:
-            M = _integer("NetworkConfig.M", changes.pop("M"), 1)
-            changes.setdefault("loops", (self.loops[0],) * M)
+            M = check_int("NetworkConfig.M", changes.pop("M"), minimum=1, maximum=MAX_LOOPS)
+            if "loops" in changes:
+                raise ValueError("NetworkConfig.replace: give M or loops, not both")
+            changes["loops"] = (self.loops[0],) * M
         unknown = set(changes) - {f.name for f in fields(NetworkConfig)}
         if unknown:
             raise ValueError(f"NetworkConfig.replace got unknown field(s) {sorted(unknown)}")
         if channel_changes:
             base = changes.get("channel", self.channel)
-            merged = {f.name: getattr(base, f.name) for f in fields(ChannelConfig)} | channel_changes
-            if "R" in channel_changes and "p_alpha" not in channel_changes and len(set(base.p_alpha)) == 1:
-                merged["p_alpha"] = base.p_alpha[0]
-            changes["channel"] = ChannelConfig(**merged)
+            if not isinstance(base, ChannelConfig):
+                raise ValueError(f"NetworkConfig.channel must be a ChannelConfig, got {type(base).__name__}")
+            changes["channel"] = ChannelConfig(**_merge_channel(base, channel_changes))
         current = {f.name: getattr(self, f.name) for f in fields(self)}
         return NetworkConfig(**(current | changes))
 
@@ -351,93 +403,171 @@ class NetworkConfig:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> NetworkConfig:
+    def from_dict(cls, data: Mapping[str, Any]) -> NetworkConfig:
         """Build a configuration from a dictionary as written by :meth:`to_dict`.
 
         ``preset = "NAME"`` starts from a preset and the other keys override it (a
         ``[channel]`` table overrides the preset's channel field by field). A loop entry may
         carry ``count = K`` to stand for K identical loops. ``memory = "none"`` (or a missing
         key with no preset) means unlimited memory.
+
+        Raises:
+            ValueError: one line naming the offending entry by its place in ``data``
+                (``channel.p_alpha[2]``, ``loops[1].W``, ...) and what it must be.
         """
-        if not isinstance(data, dict):
-            raise ValueError(f"a network configuration must be a table, got {type(data).__name__}")
-        data = dict(data)
-        known = {"preset", "loops", "channel", "memory", "horizon"}
-        unknown = set(data) - known
+        data = check_mapping("a network configuration", data, what="a table")
+        unknown = sorted(k for k in data if k not in _TOP_KEYS)
         if unknown:
-            raise ValueError(f"unknown configuration key(s) {sorted(unknown)}; allowed: {sorted(known)}")
-        changes: dict[str, Any] = {}
-        if "loops" in data:
-            loops: list[LoopConfig] = []
-            if not isinstance(data["loops"], list):
-                raise ValueError("loops must be an array of tables ([[loops]] in TOML)")
-            for i, entry in enumerate(data["loops"]):
-                if not isinstance(entry, dict):
-                    raise ValueError(f"loops[{i}] must be a table")
-                entry = dict(entry)
-                count = _integer(f"loops[{i}].count", entry.pop("count", 1), 1)
-                allowed = {f.name for f in fields(LoopConfig)}
-                bad = set(entry) - allowed
-                if bad:
-                    raise ValueError(f"loops[{i}] has unknown key(s) {sorted(bad)}; allowed: {sorted(allowed)}")
-                if "A" not in entry or "B" not in entry:
-                    raise ValueError(f"loops[{i}] must give A and B")
-                loops.extend([LoopConfig(**entry)] * count)
-            changes["loops"] = tuple(loops)
-        if "channel" in data:
-            if not isinstance(data["channel"], dict):
-                raise ValueError("channel must be a table ([channel] in TOML)")
-            allowed = {f.name for f in fields(ChannelConfig)}
-            bad = set(data["channel"]) - allowed
-            if bad:
-                raise ValueError(f"channel has unknown key(s) {sorted(bad)}; allowed: {sorted(allowed)}")
-            base = preset(data["preset"]).channel.to_dict() if "preset" in data else {}
-            merged = base | data["channel"]
-            if "R" in data["channel"] and "p_alpha" not in data["channel"] and len(set(base.get("p_alpha", []))) == 1:
-                merged["p_alpha"] = base["p_alpha"][0]  # the preset's common persistence, for the new R
-            missing = {"R", "p_alpha"} - set(merged)
-            if missing:
-                raise ValueError(f"channel must give {' and '.join(sorted(missing))}")
-            changes["channel"] = ChannelConfig(**merged)
-        if "memory" in data:
-            memory = data["memory"]
-            changes["memory"] = None if isinstance(memory, str) and memory.lower() == "none" else memory
-        if "horizon" in data:
-            changes["horizon"] = data["horizon"]
-        if "preset" in data:
-            return preset(data["preset"]).replace(**changes)
-        if "loops" not in changes or "channel" not in changes:
+            raise ValueError(f"unknown configuration key(s) {unknown}; allowed: {sorted(_TOP_KEYS)}")
+        base = preset(data["preset"]) if "preset" in data else None
+        loops = _loops_from_dict(data["loops"]) if "loops" in data else getattr(base, "loops", None)
+        base_channel = getattr(base, "channel", None)
+        channel = _channel_from_dict(data["channel"], base_channel) if "channel" in data else base_channel
+        if loops is None or channel is None:
             raise ValueError("a configuration without a preset must give [channel] and [[loops]]")
-        changes.setdefault("memory", None)
-        return cls(**changes)
+        names = _Names("NetworkConfig", "")
+        _check_offsets_per_loop(channel, len(loops), _Names("ChannelConfig", "channel"))
+        if "memory" in data:
+            memory = _memory(data["memory"], names, ' or "none" for unlimited memory')
+        else:
+            memory = getattr(base, "memory", None)
+        horizon = data.get("horizon", getattr(base, "horizon", 1000))
+        horizon = check_int(names("horizon"), horizon, minimum=1, maximum=MAX_HORIZON)
+        return cls(loops=loops, channel=channel, memory=memory, horizon=horizon)
+
+
+_TOP_KEYS = frozenset({"preset", "loops", "channel", "memory", "horizon"})
+
+
+def _loop_tuple(loops: Any, names: _Names) -> tuple[LoopConfig, ...]:
+    """``NetworkConfig.loops`` as a tuple of 1 to :data:`MAX_LOOPS` :class:`LoopConfig`."""
+    if isinstance(loops, str | bytes) or not isinstance(loops, Sequence):
+        raise ValueError(f"{names('loops')} must be a sequence of LoopConfig (M >= 1), got {type(loops).__name__}")
+    if not loops:
+        raise ValueError(f"{names('loops')} must hold at least one LoopConfig (M >= 1)")
+    if len(loops) > MAX_LOOPS:
+        raise ValueError(f"{names('loops')} must hold at most {MAX_LOOPS} loops, got {len(loops)}")
+    for i, loop in enumerate(loops):
+        if not isinstance(loop, LoopConfig):
+            raise ValueError(f"{names('loops', i)} must be a LoopConfig, got {type(loop).__name__}")
+    return tuple(loops)
+
+
+def _check_offsets_per_loop(channel: ChannelConfig, M: int, names: _Names) -> None:
+    """Given offsets must number one per loop."""
+    if channel.offsets is not None and len(channel.offsets) != M:
+        raise ValueError(f"{names('offsets')} must have one offset per loop (M = {M}), got {len(channel.offsets)}")
+
+
+def _memory(value: Any, names: _Names, hint: str) -> int | None:
+    """The trigger memory ``F``: ``None`` (or the string ``"none"``) for unlimited, else ``>= 1``."""
+    if value is None or (isinstance(value, str) and value.strip().lower() == "none"):
+        return None
+    return check_int(names("memory"), value, minimum=1, maximum=MAX_MEMORY, hint=hint)
+
+
+def _loops_from_dict(value: Any) -> tuple[LoopConfig, ...]:
+    """The ``loops`` entry of a dictionary: a list of loop tables, each with an optional ``count``."""
+    entries = check_sequence("loops", value, what="loop tables ([[loops]] in TOML)")
+    if not entries:
+        raise ValueError("loops must hold at least one loop table ([[loops]] in TOML, M >= 1), got none")
+    allowed = {f.name for f in fields(LoopConfig)} | {"count"}
+    loops: list[LoopConfig] = []
+    for i, entry in enumerate(entries):
+        where = f"loops[{i}]"
+        entry = check_mapping(where, entry, what="a table with A and B ([[loops]] in TOML)")
+        check_keys(where, entry, allowed, required=("A", "B"))
+        count = check_int(f"{where}.count", entry.get("count", 1), minimum=1, maximum=MAX_LOOPS)
+        if len(loops) + count > MAX_LOOPS:
+            raise ValueError(f"loops must describe at most {MAX_LOOPS} loops in all, {where} goes beyond")
+        arrays = _loop_arrays({k: v for k, v in entry.items() if k != "count"}, _Names("LoopConfig", where))
+        loops.extend([LoopConfig(**arrays)] * count)
+    return tuple(loops)
+
+
+def _channel_from_dict(value: Any, base: ChannelConfig | None) -> ChannelConfig:
+    """The ``channel`` table of a dictionary, over the preset's channel ``base`` if any."""
+    table = check_mapping("channel", value, what="a table ([channel] in TOML)")
+    check_keys("channel", table, _CHANNEL_FIELDS)
+    merged = _merge_channel(base, table)
+    missing = [k for k in ("R", "p_alpha") if k not in merged]
+    if missing:
+        raise ValueError(f"channel must give {' and '.join(missing)}")
+    return ChannelConfig(**_channel_values(merged, _Names("ChannelConfig", "channel")))
 
 
 # --------------------------------------------------------------------------- TOML
 
 
-def load_toml(path: str | Path) -> NetworkConfig:
-    """Load a :class:`NetworkConfig` from a TOML file (format of :meth:`NetworkConfig.to_dict`)."""
-    path = Path(path)
+def _config_path(path: Any) -> Path:
+    """``path`` (a ``str`` or ``os.PathLike``) as a :class:`~pathlib.Path`."""
+    if not isinstance(path, str | os.PathLike):
+        raise ValueError(f"a configuration file path must be a str or a Path, got {type(path).__name__}")
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ValueError(f"cannot read configuration file {str(path)!r}: {exc.strerror}") from exc
+        return Path(path)
+    except TypeError:  # an os.PathLike whose __fspath__ returns bytes
+        raise ValueError(f"a configuration file path must be a str or a Path, got {describe(path)}") from None
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    """The table in the TOML file ``path``; every failure is a ``ValueError`` naming the file."""
+    shown = repr(str(path))
+    if path.is_dir():
+        raise ValueError(f"cannot read configuration file {shown}: it is a folder, not a file")
     try:
-        data = tomllib.loads(text)
+        raw = path.read_bytes()
+    except (OSError, ValueError) as exc:  # ValueError: e.g. a NUL byte in the path
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise ValueError(f"cannot read configuration file {shown}: {reason}") from None
+    try:
+        text = raw.decode("utf-8-sig")  # a leading byte-order mark is allowed
+    except UnicodeDecodeError as exc:
+        raise ValueError(
+            f"configuration file {shown} is not UTF-8 text (byte {raw[exc.start]:#04x} at offset {exc.start})"
+        ) from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"configuration file {str(path)!r} is not valid TOML: {exc}") from exc
-    return NetworkConfig.from_dict(data)
+        raise ValueError(f"configuration file {shown} is not valid TOML: {' '.join(str(exc).split())}") from None
+    except RecursionError:
+        raise ValueError(f"configuration file {shown} is not valid TOML: arrays or tables nested too deeply") from None
+
+
+def load_toml(path: str | Path) -> NetworkConfig:
+    """Load a :class:`NetworkConfig` from a TOML file (format of :meth:`NetworkConfig.to_dict`).
+
+    Raises:
+        ValueError: one line naming the file and, for a bad value, its place in the file
+            (``loops[1].W``, ``channel.p_alpha[2]``, ...): the file is missing, a folder, not
+            UTF-8, not TOML, or describes no valid network.
+    """
+    path = _config_path(path)
+    data = _read_toml(path)
+    try:
+        return NetworkConfig.from_dict(data)
+    except ValueError as exc:
+        raise ValueError(f"configuration file {str(path)!r}: {exc}") from None
 
 
 def save_toml(config: NetworkConfig, path: str | Path) -> Path:
-    """Write ``config`` as TOML, atomically (a temporary file renamed into place)."""
+    """Write ``config`` as TOML to ``path`` atomically (:func:`ebenv.outputs.atomic_write`).
+
+    Raises:
+        ValueError: ``config`` is not a :class:`NetworkConfig`, or ``path`` cannot be written.
+    """
     import tomli_w
 
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(tomli_w.dumps(config.to_dict()))
-    tmp.replace(path)
-    return path
+    from ebenv.outputs import atomic_write
+
+    if not isinstance(config, NetworkConfig):
+        raise ValueError(f"save_toml needs a NetworkConfig, got {type(config).__name__}")
+    path = _config_path(path)
+    text = tomli_w.dumps(config.to_dict())
+    try:
+        return atomic_write(path, text)
+    except (OSError, ValueError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise ValueError(f"cannot write configuration file {str(path)!r}: {reason}") from None
 
 
 # --------------------------------------------------------------------------- presets
@@ -457,33 +587,46 @@ def _scalar_loops(M: int) -> tuple[LoopConfig, ...]:
 
 
 def _paper_network() -> NetworkConfig:
-    """M = 10, R = 5, p_alpha = 0.2, A = B = 1, w ~ N(0, 1): the paper's Example 1
-    (``Ex:Setup``), the network of Table 1 (``Ex:Setup2``) and of Example 3 (``Ex:Retx``)."""
+    """Ten scalar loops, synchronous, R = 5, p_alpha = 0.2."""
     return NetworkConfig(_scalar_loops(10), ChannelConfig(R=5, p_alpha=0.2), memory=PAPER_MEMORY, horizon=1000)
 
 
 def _two_loops_no_retx() -> NetworkConfig:
-    """M = 2, R = 1, p_alpha = 0.5: the paper's Example 2 (``Ex:NoRetx``)."""
+    """Two scalar loops, R = 1, p_alpha = 0.5."""
     return NetworkConfig(_scalar_loops(2), ChannelConfig(R=1, p_alpha=0.5), memory=PAPER_MEMORY, horizon=1000)
 
 
 def _two_loops_unsaturated() -> NetworkConfig:
-    """M = 2, R = 5, p_alpha = 0.2, synchronous, the sampling period holds the five slots:
-    the paper's Example 4 (``Ex:Unsat``)."""
+    """Two scalar loops, synchronous, R = 5, p_alpha = 0.2."""
     return NetworkConfig(_scalar_loops(2), ChannelConfig(R=5, p_alpha=0.2), memory=PAPER_MEMORY, horizon=1000)
 
 
 def _async_five_loops() -> NetworkConfig:
-    """M = 5, frame T = 3 slots, R = 2, p_alpha = 0.4, offsets drawn uniformly at every
-    reset: the paper's Example 5 (``Ex:Async``)."""
+    """Five scalar loops, asynchronous (T = 3), R = 2, p_alpha = 0.4."""
     return NetworkConfig(_scalar_loops(5), ChannelConfig(R=2, p_alpha=0.4, T=3), memory=PAPER_MEMORY, horizon=1000)
 
 
-_PRESETS: dict[str, Callable[[], NetworkConfig]] = {
-    "paper_network": _paper_network,
-    "two_loops_no_retx": _two_loops_no_retx,
-    "two_loops_unsaturated": _two_loops_unsaturated,
-    "async_five_loops": _async_five_loops,
+#: The built-in networks: name -> (builder, one-line description for ``ebenv presets``).
+_PRESETS: dict[str, tuple[Callable[[], NetworkConfig], str]] = {
+    "paper_network": (
+        _paper_network,
+        "the paper's running example (Example 2.1), Example 6.3 and the network of Table 1 (Example 6.1): "
+        "ten scalar loops (A = B = 1, w ~ N(0, 1)), synchronous, R = 5 slots, p_alpha = 0.2",
+    ),
+    "two_loops_no_retx": (
+        _two_loops_no_retx,
+        "the paper's Example 6.2: two scalar loops, no retransmissions (R = 1), p_alpha = 0.5",
+    ),
+    "two_loops_unsaturated": (
+        _two_loops_unsaturated,
+        "the paper's Example 6.4: two scalar loops, R = 5 slots in the sampling period, "
+        "p_alpha = 0.2 (unsaturated traffic)",
+    ),
+    "async_five_loops": (
+        _async_five_loops,
+        "the paper's Example 6.5: five scalar loops, asynchronous with a frame of T = 3 "
+        "slots, R = 2, p_alpha = 0.4, offsets drawn uniformly at every reset",
+    ),
 }
 
 
@@ -493,14 +636,14 @@ def presets() -> list[str]:
 
 
 def preset(name: str) -> NetworkConfig:
-    """The built-in network ``name`` (one of :func:`presets`)."""
-    try:
-        return _PRESETS[name]()
-    except KeyError:
-        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(_PRESETS)}") from None
+    """The built-in network ``name`` (one of :func:`presets`).
+
+    Raises:
+        ValueError: ``"unknown preset 'x'; choose one of ..."`` (also for a non-string name).
+    """
+    return _PRESETS[check_choice("preset", name, _PRESETS)][0]()
 
 
 def preset_description(name: str) -> str:
-    """One-line description of a preset (where it comes from in the paper)."""
-    preset(name)
-    return " ".join((_PRESETS[name].__doc__ or "").split())
+    """One-line, plain-text description of a preset (where it comes from in the paper)."""
+    return _PRESETS[check_choice("preset", name, _PRESETS)][1]

@@ -19,6 +19,11 @@ __all__ = ["lqr", "noise_factor"]
 
 
 def _riccati_iteration(A: np.ndarray, B: np.ndarray, Q1: np.ndarray, Q2: np.ndarray) -> np.ndarray:
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging iteration is reported below
+        return _riccati_loop(A, B, Q1, Q2)
+
+
+def _riccati_loop(A: np.ndarray, B: np.ndarray, Q1: np.ndarray, Q2: np.ndarray) -> np.ndarray:
     P = Q1.copy()
     for _ in range(100_000):
         S = B.T @ P @ B + Q2

@@ -153,3 +153,67 @@ def test_lqr_deadbeat_for_the_paper_plant(paper):
 
     P, L = lqr(paper.loops[0])
     assert math.isclose(float(L[0, 0]), 1.0) and math.isclose(float(P[0, 0]), 1.0)
+
+
+@pytest.mark.parametrize(
+    ("make", "words"),
+    [
+        (lambda: scalar_loop(A=None), ["LoopConfig.A", "real number"]),
+        (lambda: scalar_loop(A=True), ["LoopConfig.A", "real number", "True"]),
+        (lambda: scalar_loop(A="1.0"), ["LoopConfig.A", "real number", "'1.0'"]),
+        (lambda: scalar_loop(A=[[[1.0]]]), ["LoopConfig.A", "2-D"]),
+        (lambda: scalar_loop(A=np.zeros((2, 2, 2))), ["LoopConfig.A", "2-D", "(2, 2, 2)"]),
+        (lambda: scalar_loop(A=[[1.0, 2.0], [3.0]]), ["LoopConfig.A", "equal length"]),
+        (lambda: scalar_loop(A=[]), ["LoopConfig.A", "empty"]),
+        (lambda: scalar_loop(A=10**400), ["LoopConfig.A", "finite"]),
+        (lambda: scalar_loop(A=1j), ["LoopConfig.A", "real number"]),
+        (lambda: scalar_loop(Q2=np.array(["a"])), ["LoopConfig.Q2", "real numbers"]),
+        (lambda: scalar_loop(A=np.eye(2), B=[[1.0], [0.0]], Q2=np.eye(2)), ["LoopConfig.Q2", "(1, 1)"]),
+        (lambda: ChannelConfig(R=True, p_alpha=0.2), ["ChannelConfig.R", "integer", "True"]),
+        (lambda: ChannelConfig(R="2", p_alpha=0.2), ["ChannelConfig.R", "integer"]),
+        (lambda: ChannelConfig(R=2, p_alpha="0.2"), ["ChannelConfig.p_alpha", "[0, 1]"]),
+        (lambda: ChannelConfig(R=2, p_alpha=[[0.2, 0.3]]), ["ChannelConfig.p_alpha", "one value per slot"]),
+        (lambda: ChannelConfig(R=1, p_alpha=[[0.2]]), ["ChannelConfig.p_alpha[0]", "[0, 1]"]),
+        (lambda: ChannelConfig(R=2, p_alpha=None), ["ChannelConfig.p_alpha", "[0, 1]"]),
+        (lambda: ChannelConfig(R=2, p_alpha=0.2, p_loss=float("inf")), ["ChannelConfig.p_loss", "[0, 1]"]),
+        (lambda: ChannelConfig(R=2, p_alpha=0.2, T=True), ["ChannelConfig.T", "integer"]),
+        (lambda: ChannelConfig(R=2, p_alpha=0.2, T=10**9), ["ChannelConfig.T", "<= 100000"]),
+        (lambda: ChannelConfig(R=2, p_alpha=0.2, T=3, offsets=1), ["ChannelConfig.offsets", "list"]),
+        (lambda: ChannelConfig(R=2, p_alpha=0.2, T=3, offsets=[True]), ["ChannelConfig.offsets[0]", "integer"]),
+        (lambda: network(loops="abc"), ["NetworkConfig.loops", "sequence"]),
+        (lambda: network(loops=[{"A": 1.0}]), ["NetworkConfig.loops[0]", "LoopConfig"]),
+        (lambda: network(channel={"R": 1}), ["NetworkConfig.channel", "ChannelConfig"]),
+        (lambda: network(memory=True), ["NetworkConfig.memory", "integer"]),
+        (lambda: network(memory=10**9), ["NetworkConfig.memory", "<="]),
+        (lambda: network(horizon=2.5), ["NetworkConfig.horizon", "integer"]),
+        (lambda: network().replace(M=10**12), ["NetworkConfig.M", "<= 100000"]),
+        (lambda: network().replace(M=2, loops=(scalar_loop(),)), ["M or loops"]),
+        (lambda: network().replace(channel=3, R=2), ["NetworkConfig.channel", "ChannelConfig"]),
+        (lambda: NetworkConfig.from_dict([]), ["must be a table"]),
+        (lambda: NetworkConfig.from_dict({1: 2}), ["not a string"]),
+        (lambda: NetworkConfig.from_dict({"preset": ["paper_network"]}), ["preset", "must be a string"]),
+        (lambda: ebenv.preset(None), ["preset", "must be a string"]),
+        (lambda: ebenv.save_toml("not a config", "x.toml"), ["NetworkConfig"]),
+    ],
+)
+def test_bad_keyword_arguments_raise_clear_errors(make, words):
+    with pytest.raises(ValueError) as info:
+        make()
+    message = str(info.value)
+    assert "\n" not in message
+    for word in words:
+        assert word in message, f"{word!r} not in {message!r}"
+
+
+def test_save_toml_is_atomic_and_names_unwritable_paths(tmp_path, paper):
+    path = ebenv.save_toml(paper, tmp_path / "net.toml")
+    assert ebenv.load_toml(path) == paper and [p.name for p in tmp_path.iterdir()] == ["net.toml"]
+    with pytest.raises(ValueError, match="cannot write configuration file"):
+        ebenv.save_toml(paper, tmp_path / "missing" / "net.toml")
+    with pytest.raises(ValueError, match="cannot write configuration file"):
+        ebenv.save_toml(paper, tmp_path)
+
+
+def test_negative_zero_does_not_break_hashing():
+    assert hash(scalar_loop(Q2=-0.0)) == hash(scalar_loop(Q2=0.0))
+    assert scalar_loop(A=np.int64(1), B=np.float32(1.0)) == scalar_loop()
