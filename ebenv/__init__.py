@@ -17,7 +17,7 @@ import gymnasium as _gym
 from ebenv import triggers
 from ebenv.analysis import AnalysisResult, analyze
 from ebenv.config import ChannelConfig, LoopConfig, NetworkConfig, load_toml, preset, presets, save_toml
-from ebenv.core.engine import NetworkEngine
+from ebenv.core.engine import DIVERGENCE_BOUND, DivergenceWarning, NetworkEngine
 from ebenv.envs.parallel import env, parallel_env
 from ebenv.envs.single import ENV_ID, SingleLoopEnv
 from ebenv.simulate import SimulationResult, simulate
@@ -28,7 +28,9 @@ if ENV_ID not in _gym.registry:
     _gym.register(id=ENV_ID, entry_point="ebenv.envs.single:SingleLoopEnv")
 
 __all__ = [
+    "DIVERGENCE_BOUND",
     "ENV_ID",
+    "DivergenceWarning",
     "AnalysisResult",
     "analyze",
     "ChannelConfig",

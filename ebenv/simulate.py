@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import json
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 
 from ebenv.config import NetworkConfig
-from ebenv.core.engine import NetworkEngine
+from ebenv.core.engine import DIVERGENCE_BOUND, DivergenceWarning, NetworkEngine
 from ebenv.core.observation import Observation
 from ebenv.core.stats import RunningStats
-from ebenv.outputs import plain
+from ebenv.outputs import dumps_json, plain
 
 __all__ = ["SimulationResult", "simulate"]
 
@@ -26,15 +26,24 @@ class SimulationResult:
 
     Attributes:
         reliability: ``P(delta_k = 1)`` over all loops; ``reliability_per_loop``: per loop.
-        busy_prob: per stage ``r = 1..R``: the fraction of stage-r attempts that collided.
+        busy_prob: per stage ``r = 1..R``: the fraction of stage-r attempts that collided
+            (0, with half-width 0, for a stage in which nothing was transmitted).
         event_prob: ``P(event)`` by ``m = min(d_{k-1}, memory_bins)``, ``m = 0..memory_bins``;
             with the default ``memory_bins = F`` these are the paper's
-            ``p_gamma_1 .. p_gamma_F, p_gamma_f``.
+            ``p_gamma_1 .. p_gamma_F, p_gamma_f``. NaN (``null`` in JSON) for an index that
+            no recorded sample had: the conditional probability is undefined there.
         delay_pmf: ``P(d_k = z)`` for ``z = 0 .. max_delay`` (the last bin holds the tail),
             ``d_k`` the periods since the last delivery after period k's outcome.
         mean_delay: ``E[d_k]`` (exact, not from the truncated histogram).
         lqg_cost: mean stage cost ``x'Q1x + u'Q2u`` over loops; ``lqg_cost_per_loop``.
+            ``inf`` (half-width NaN) for a loop that diverged in any network, and then for the
+            network mean too.
         event_rate: fraction of samples that were events; ``event_rate_per_loop``.
+        diverged: some loop diverged in some network (a :class:`DivergenceWarning` was issued).
+        diverged_per_loop: ``(M,)`` bools: loop ``j`` diverged in at least one network.
+        diverged_at: ``(M,)`` first period (counted from the start, burn-in included) at which
+            loop ``j`` diverged in any network, ``-1`` if it never did.
+        divergence_bound: the squared-norm bound used (see ``docs/model.md``).
     """
 
     reliability: float
@@ -47,6 +56,10 @@ class SimulationResult:
     lqg_cost_per_loop: np.ndarray
     event_rate: float
     event_rate_per_loop: np.ndarray
+    diverged: bool = False
+    diverged_per_loop: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    diverged_at: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    divergence_bound: float = DIVERGENCE_BOUND
     ci: dict[str, Any] = field(default_factory=dict)
     n_networks: int = 0
     n_periods: int = 0
@@ -59,7 +72,8 @@ class SimulationResult:
         return {k: plain(getattr(self, k)) for k in self.__dataclass_fields__}
 
     def to_json(self) -> str:
-        return json.dumps(self.to_dict(), allow_nan=True)
+        """Strict JSON (:func:`ebenv.outputs.dumps_json`): ``inf`` as ``"inf"``, ``nan`` as ``null``."""
+        return dumps_json(self.to_dict(), indent=None)
 
 
 def _check_int(name: str, value: Any, minimum: int) -> int:
@@ -79,6 +93,7 @@ def simulate(
     memory_bins: int | None = None,
     max_delay: int = 50,
     progress: bool = False,
+    divergence_bound: float = DIVERGENCE_BOUND,
 ) -> SimulationResult:
     """Simulate ``n_networks`` independent copies of ``config`` under ``trigger``.
 
@@ -94,6 +109,11 @@ def simulate(
             the two numbers of the paper's Table 1 for any ``F``.
         max_delay: last bin of the delay histogram (``>= 1``).
         progress: show a progress bar.
+        divergence_bound: a loop whose ``|x|^2``, ``|eps|^2`` or ``|s|^2`` reaches this value
+            (or is not finite) is frozen and reported as diverged (``docs/model.md``).
+
+    Warns:
+        DivergenceWarning: once, naming the loops that diverged and when.
     """
     n_networks = _check_int("n_networks", n_networks, 1)
     n_periods = _check_int("n_periods", n_periods, 1)
@@ -104,7 +124,12 @@ def simulate(
     memory_bins = _check_int("memory_bins", memory_bins, 0)
     if not callable(trigger):
         raise ValueError(f"trigger must be callable (Observation -> decisions), got {type(trigger).__name__}")
-    engine = NetworkEngine(config, n_networks, seed=seed)
+    if not config.channel.synchronous and burn_in == 0 and n_periods < 2:
+        raise ValueError(
+            "n_periods must be >= 2 (or burn_in >= 1) on an asynchronous network: "
+            "a loop whose attempts spill over closes its first period in frame 1"
+        )
+    engine = NetworkEngine(config, n_networks, seed=seed, divergence_bound=divergence_bound)
     stats = RunningStats(config.M, n_networks, config.channel.R, n_periods, memory_bins, max_delay)
     steps = range(burn_in + n_periods)
     if progress:
@@ -116,6 +141,10 @@ def simulate(
         if k >= burn_in:
             stats.add(res)
     s = stats.summary()
+    div_per_loop, div_at = _divergence(engine)
+    if div_per_loop.any():
+        _mark_diverged(s, div_per_loop)
+        warnings.warn(_divergence_message(engine, div_per_loop, div_at), DivergenceWarning, stacklevel=2)
     ci = {name: (half.item() if half.ndim == 0 else half) for name, (_, half) in s.items()}
     val = {name: (value.item() if value.ndim == 0 else value) for name, (value, _) in s.items()}
     return SimulationResult(
@@ -129,10 +158,43 @@ def simulate(
         lqg_cost_per_loop=val["lqg_cost_per_loop"],
         event_rate=val["event_rate"],
         event_rate_per_loop=val["event_rate_per_loop"],
+        diverged=bool(div_per_loop.any()),
+        diverged_per_loop=div_per_loop,
+        diverged_at=div_at,
+        divergence_bound=engine.divergence_bound,
         ci=ci,
         n_networks=n_networks,
         n_periods=n_periods,
         burn_in=burn_in,
         seed=seed,
         trigger=repr(trigger),
+    )
+
+
+def _divergence(engine: NetworkEngine) -> tuple[np.ndarray, np.ndarray]:
+    """Per loop: diverged in any network, and the first period it did (``-1``: never)."""
+    div = engine.diverged  # (N, M)
+    at = np.where(div, engine.diverged_at, np.iinfo(np.int64).max).min(axis=0)
+    per_loop = div.any(axis=0)
+    return per_loop, np.where(per_loop, at, -1).astype(np.int64)
+
+
+def _mark_diverged(summary: dict[str, tuple[np.ndarray, np.ndarray]], per_loop: np.ndarray) -> None:
+    """The LQG cost of a diverged loop is infinite, and so is the network mean (half-width NaN)."""
+    cost, half = summary["lqg_cost_per_loop"]
+    cost, half = cost.copy(), half.copy()
+    cost[per_loop] = np.inf
+    half[per_loop] = np.nan
+    summary["lqg_cost_per_loop"] = (cost, half)
+    summary["lqg_cost"] = (np.asarray(np.inf), np.asarray(np.nan))
+
+
+def _divergence_message(engine: NetworkEngine, per_loop: np.ndarray, at: np.ndarray) -> str:
+    loops = np.flatnonzero(per_loop).tolist()
+    nets = engine.diverged.any(axis=1).sum()
+    detail = ", ".join(f"loop {j} at period {at[j]}" for j in loops)
+    return (
+        f"{len(loops)} loop(s) diverged in {nets} of {engine.N} network(s) (first time: {detail}): "
+        f"|x|^2, |eps|^2 or |s|^2 reached divergence_bound = {engine.divergence_bound:g} or was not finite. "
+        "Their state was frozen from then on; their LQG cost (and the network's) is reported as inf."
     )

@@ -16,6 +16,13 @@ trigger                           decides an event when
 ``Always()`` / ``Never()``        always / never
 ``Random(p)``                     a coin with probability ``p`` says so (memoryless)
 ================================  =========================================================
+
+Randomness. Randomised triggers (``EventProbability``, ``Random``) draw from
+``Observation.rng``: inside the engine (``simulate``, the single-loop env's other loops) that
+is the engine's seeded generator. With :meth:`Trigger.decide_array` pass it explicitly,
+``trigger.decide_array(batch, env.spec, rng=env.np_random, step=env.period)``; a randomised
+trigger called without ``rng`` raises :class:`ValueError` instead of drawing from an unseeded
+generator. ``Periodic`` needs ``step`` (the period index) the same way.
 """
 
 from __future__ import annotations
@@ -58,17 +65,48 @@ def _lookup(values: tuple[float, ...], memory_index: np.ndarray) -> np.ndarray |
 
 
 class Trigger:
-    """Base class of the built-in triggers."""
+    """Base class of the built-in triggers.
+
+    Attributes:
+        needs_rng: the trigger draws from ``Observation.rng`` (``decide_array`` requires ``rng=``).
+        needs_step: the trigger depends on the period index (``decide_array`` requires ``step=``).
+    """
+
+    needs_rng: bool = False
+    needs_step: bool = False
 
     def __call__(self, obs: Observation) -> np.ndarray:
         raise NotImplementedError
 
     def decide_array(
-        self, array: np.ndarray, spec: ObservationSpec, *, rng: np.random.Generator | None = None, step: int = 0
+        self,
+        array: np.ndarray,
+        spec: ObservationSpec,
+        *,
+        rng: np.random.Generator | None = None,
+        step: int | None = None,
     ) -> np.ndarray:
-        """Decide from a raw observation array ``(N, M, d)``, ``(M, d)`` or ``(d,)``."""
+        """Decide from a raw observation array ``(N, M, d)``, ``(M, d)`` or ``(d,)``.
+
+        Args:
+            array: observation vectors (see :mod:`ebenv.core.observation`).
+            spec: their layout (``env.spec``).
+            rng: the run's seeded generator (``env.np_random``); required by randomised triggers.
+            step: the index ``k`` of the period being decided (``env.period``); required by
+                :class:`Periodic`, 0 when omitted for the others.
+
+        Raises:
+            ValueError: ``rng`` or ``step`` is missing for a trigger that needs it.
+        """
+        if rng is None and self.needs_rng:
+            raise ValueError(
+                f"{self!r} draws random numbers: pass the run's seeded generator, "
+                "e.g. decide_array(batch, env.spec, rng=env.np_random)"
+            )
+        if step is None and self.needs_step:
+            raise ValueError(f"{self!r} depends on the period index: pass step=, e.g. step=env.period")
         arr = np.asarray(array)
-        out = self(Observation.from_array(arr, spec, rng=rng, step=step))
+        out = self(Observation.from_array(arr, spec, rng=rng, step=0 if step is None else int(step)))
         return out.reshape(arr.shape[:-1])
 
     def to_dict(self) -> dict[str, Any]:
@@ -108,6 +146,8 @@ class EventProbability(Trigger):
     ``p = (p_gamma_1, ..., p_gamma_F, p_gamma_f)``. Draws come from the run's generator.
     """
 
+    needs_rng = True
+
     def __init__(self, p: float | Sequence[float]) -> None:
         values = _per_memory("EventProbability.p", p, 0.0, 1.0)
         self.p: tuple[float, ...] = values
@@ -123,6 +163,8 @@ class EventProbability(Trigger):
 
 class Random(Trigger):
     """Memoryless random trigger: an event with probability ``p`` at every sample."""
+
+    needs_rng = True
 
     def __init__(self, p: float) -> None:
         self.p = _per_memory("Random.p", p, 0.0, 1.0)[0]
@@ -140,6 +182,8 @@ class Periodic(Trigger):
     With ``stagger=True`` loop ``j`` uses phase ``(phase + j) % period``, so the loops take turns
     (a TDMA-like schedule) instead of all transmitting in the same periods.
     """
+
+    needs_step = True
 
     def __init__(self, period: int, phase: int = 0, stagger: bool = False) -> None:
         if isinstance(period, bool) or not isinstance(period, int | np.integer) or period < 1:

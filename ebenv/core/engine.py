@@ -24,8 +24,17 @@ slots that start there, spilling into the next frame when ``o_j + R > T``. A loo
 Layout. Internally every per-loop array is ``(M, N, ...)`` (loop-major, networks contiguous),
 which makes the per-slot collision count a fast reduction; the public views are ``(N, M)``.
 Loops of different state dimension are zero-padded to the largest (the padding stays zero).
-All randomness comes from one ``numpy.random.Generator``: the same seed gives the same
-trajectory, bit for bit.
+All randomness comes from one ``numpy.random.Generator`` (:attr:`NetworkEngine.rng`, reseeded
+in place by ``reset(seed)``): the same seed gives the same trajectory, bit for bit.
+
+Divergence. A loop *diverges* when a period closes with ``|x|^2``, ``|eps|^2`` or (memory
+``F > 1``) ``|s|^2`` not finite or at least ``divergence_bound`` (default
+:data:`DIVERGENCE_BOUND` ``= 1e10``). From then on the loop is *frozen*: its ``x``, ``eps`` and
+``s`` keep their last values (all below the bound, so observations and costs stay finite and
+no floating-point overflow occurs), while it keeps sampling and contending on the channel.
+:attr:`NetworkEngine.diverged` and :attr:`NetworkEngine.diverged_at` say which loops and when;
+``StepResult.diverged`` is set from the first divergence on. The check costs one dot product
+over the new state and frame while nothing has diverged.
 """
 
 from __future__ import annotations
@@ -39,7 +48,17 @@ from ebenv.config import NetworkConfig
 from ebenv.control import lqr, noise_factor
 from ebenv.core.observation import Observation, ObservationSpec
 
-__all__ = ["Decisions", "NetworkEngine", "StepResult"]
+__all__ = ["DIVERGENCE_BOUND", "Decisions", "DivergenceWarning", "NetworkEngine", "StepResult", "validate_offsets"]
+
+#: Default bound on the squared norms ``|x|^2``, ``|eps|^2``, ``|s|^2`` beyond which a loop is
+#: declared diverged: far above any stable run, and small enough that states, float32
+#: observations and costs stay finite.
+DIVERGENCE_BOUND = 1e10
+
+
+class DivergenceWarning(RuntimeWarning):
+    """A loop's state left the divergence bound: its LQG cost is infinite (see :mod:`ebenv.core.engine`)."""
+
 
 #: A step's decisions: a ``(N, M)`` boolean array, or a function of the observation returning one.
 Decisions = np.ndarray | Callable[[Observation], np.ndarray]
@@ -66,6 +85,8 @@ class StepResult:
         attempts: number of transmissions the loop made in that period (computed on access).
         collisions: how many of them collided (computed on access).
         delivery_slot: the stage (1..R) that delivered, 0 if none (computed on access).
+        diverged: ``None`` while no loop of any network has diverged; from then on the ``(N, M)``
+            mask of diverged (frozen) loops.
     """
 
     closed: np.ndarray | None
@@ -78,6 +99,7 @@ class StepResult:
     stage_collisions: np.ndarray
     details: Callable[[], dict[str, np.ndarray]] = field(repr=False)
     memory: int | None = None
+    diverged: np.ndarray | None = None
 
     @property
     def memory_index(self) -> np.ndarray:
@@ -97,6 +119,40 @@ class StepResult:
         return self.details()["delivery_slot"]
 
 
+def validate_offsets(offsets: object, M: int, N: int, T: int, name: str = "offsets") -> np.ndarray:
+    """Check sampling offsets and return them as an ``(M, N)`` int64 array.
+
+    Args:
+        offsets: ``(M,)`` (the same for every network) or ``(N, M)`` integers in ``[0, T)``;
+            integral floats such as ``2.0`` are accepted, ``0.7``, bools and strings are not.
+        M, N, T: loops, networks, frame length.
+        name: how the value is named in error messages.
+
+    Raises:
+        ValueError: naming ``name`` and what is wrong.
+    """
+    arr = np.asarray(offsets)
+    if arr.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must be integers in [0, T = {T}), got {offsets!r}")
+    if arr.dtype.kind == "f":
+        bad = ~np.isfinite(arr) | (arr != np.floor(arr))
+        if np.any(bad):
+            raise ValueError(f"{name} must be integers in [0, T = {T}), got {arr[bad].ravel()[0]!r}")
+    shapes = [(M,), (N, M)] if N > 1 else [(M,), (1, M)]
+    if arr.shape not in shapes:
+        want = " or ".join(str(sh) for sh in shapes)
+        raise ValueError(f"{name} must have shape {want} (one per loop), got shape {arr.shape}")
+    if arr.size and (arr.min() < 0 or arr.max() >= T):
+        raise ValueError(f"{name} must be in [0, T = {T}), got {arr.min() if arr.min() < 0 else arr.max()!r}")
+    off = arr.astype(np.int64)
+    return np.broadcast_to(off.T if off.ndim == 2 else off[:, None], (M, N)).copy()
+
+
+def _norm(mats: np.ndarray) -> float:
+    """Largest spectral norm of a stack of matrices."""
+    return float(max(np.linalg.norm(m, 2) for m in mats)) if len(mats) else 0.0
+
+
 def _pad(mats: list[np.ndarray], rows: int, cols: int) -> np.ndarray:
     out = np.zeros((len(mats), rows, cols))
     for j, mat in enumerate(mats):
@@ -111,16 +167,33 @@ class NetworkEngine:
         config: the network.
         n_networks: batch size ``N >= 1``.
         seed: seed of the engine's ``numpy.random.Generator`` (``None``: fresh entropy).
+        divergence_bound: a loop diverges (and is frozen) when ``|x|^2``, ``|eps|^2`` or
+            ``|s|^2`` reaches this value or is not finite (default :data:`DIVERGENCE_BOUND`).
 
     Use :meth:`reset`, then alternate :meth:`observation` and :meth:`step`.
     """
 
-    def __init__(self, config: NetworkConfig, n_networks: int = 1, seed: int | None = None) -> None:
+    def __init__(
+        self,
+        config: NetworkConfig,
+        n_networks: int = 1,
+        seed: int | None = None,
+        *,
+        divergence_bound: float = DIVERGENCE_BOUND,
+    ) -> None:
         if not isinstance(config, NetworkConfig):
             raise ValueError(f"config must be a NetworkConfig, got {type(config).__name__}")
         if isinstance(n_networks, bool) or not isinstance(n_networks, int | np.integer) or n_networks < 1:
             raise ValueError(f"n_networks must be an integer >= 1, got {n_networks!r}")
+        if (
+            isinstance(divergence_bound, bool)
+            or not isinstance(divergence_bound, int | float | np.integer | np.floating)
+            or not np.isfinite(divergence_bound)
+            or not 0 < divergence_bound <= 1e30
+        ):
+            raise ValueError(f"divergence_bound must be a number in (0, 1e30], got {divergence_bound!r}")
         self.config = config
+        self.divergence_bound = float(divergence_bound)
         self.N = int(n_networks)
         self.M = M = config.M
         self.n = n = config.n_max
@@ -144,10 +217,14 @@ class NetworkEngine:
         self._Q1 = _pad([lp.Q1 for lp in loops], n, n)
         self._Q2 = _pad([lp.Q2 for lp in loops], m, m)
         F = self.F if self.F is not None else 1
-        self._AF = np.stack([np.linalg.matrix_power(a, F) for a in self._A])
+        with np.errstate(over="ignore", invalid="ignore"):
+            self._AF = np.stack([np.linalg.matrix_power(a, F) for a in self._A])
+        self._check_s = self.F is not None and self.F > 1  # otherwise s is eps or w
+        self._safe = self._overflow_safe()
         self.scalar = n == 1 and m == 1
         self._has_q2 = bool(np.any(self._Q2 != 0))
         self._cnt_dtype = np.uint8 if M < 255 else np.uint32
+        #: the engine's only random generator; ``reset(seed)`` reseeds this same object.
         self.rng = np.random.default_rng(seed)
         self.k = 0
         #: when True, ``slot_codes`` holds what each loop of network 0 did in each slot of the
@@ -155,6 +232,19 @@ class NetworkEngine:
         self.record_slots = False
         self.slot_codes = np.zeros((self.frame, M), dtype=np.uint8)
         self.reset(seed)
+
+    def _overflow_safe(self) -> bool:
+        """Whether one period from states inside the divergence bound stays far from overflow.
+
+        When not (absurd matrices), the engine computes under ``np.errstate(over/invalid="ignore")``
+        and relies on the divergence check alone.
+        """
+        r = np.sqrt(self.divergence_bound)
+        gain = _norm(self._L)
+        noise = 20.0 * max(_norm(self._Wf), _norm(self._X0f)) * (1.0 + _norm(self._AF))
+        state = r * (_norm(self._A) + 2.0 * _norm(self._B) * gain + 1.0) + noise
+        cost = (_norm(self._Q1) + _norm(self._Q2) * 4.0 * gain * gain) * (state * state + r * r)
+        return bool(np.isfinite(self._AF).all() and state < 1e100 and cost < 1e250)
 
     # ------------------------------------------------------------------ linear algebra helpers
 
@@ -192,7 +282,7 @@ class NetworkEngine:
                 configured ones, else uniform in ``[0, T)`` per network and loop.
         """
         if seed is not None:
-            self.rng = np.random.default_rng(seed)
+            self._reseed(seed)
         M, N, n, R = self.M, self.N, self.n, self.R
         self.k = 0
         self._closing_period = 0
@@ -204,15 +294,15 @@ class NetworkEngine:
             if offsets is None:
                 self.offsets = self.rng.integers(0, self.frame, size=(M, N))
             else:
-                off = np.asarray(offsets, dtype=np.int64)
-                off = np.broadcast_to(off.T if off.ndim == 2 else off[:, None], (M, N)).copy()
-                if off.min() < 0 or off.max() >= self.frame:
-                    raise ValueError(f"offsets must be in [0, T = {self.frame})")
-                self.offsets = off
+                self.offsets = validate_offsets(offsets, M, N, self.frame)
         x0 = self._gauss(self._X0f)
-        self.x = x0
-        self.eps = x0.copy()  # prior estimation error x_k - xhat_{k|k-1}
-        self.s = x0.copy()  # scheduler input x_k - xhat_{F,k}
+        # x, eps and s live in one block, so that one dot product checks all three for divergence
+        self._state_block = np.empty((3, M, N, n))
+        self._state_flat = self._state_block.reshape(-1)
+        self.x, self.eps, self.s = self._state_block  # views
+        self.x[...] = x0
+        self.eps[...] = x0  # prior estimation error x_k - xhat_{k|k-1}
+        self.s[...] = x0  # scheduler input x_k - xhat_{F,k}
         F = self.F
         if F is not None and F > 1:
             self._ring = np.zeros((F, M, N, n))
@@ -234,6 +324,130 @@ class NetworkEngine:
         self._details_stale = False
         self._busy_from_record = False
         self._groups = None if self.synchronous else [self.offsets == s for s in range(self.frame)]
+        self._diverged = np.zeros((M, N), dtype=bool)
+        self._diverged_at = np.full((M, N), -1, dtype=np.int64)
+        self._any_diverged = False
+        self._flag_initial_divergence(None)
+
+    def _reseed(self, seed: int) -> None:
+        """Reseed :attr:`rng` in place (the same object), as ``default_rng(seed)`` would start."""
+        fresh = np.random.default_rng(seed)
+        if type(self.rng.bit_generator) is type(fresh.bit_generator):
+            self.rng.bit_generator.state = fresh.bit_generator.state
+        else:
+            self.rng = fresh
+
+    def _flag_initial_divergence(self, networks: np.ndarray | None) -> None:
+        """Mark loops whose initial state ``x_0`` is already outside the bound (period 0)."""
+        bad = self._out_of_bound(self.x)
+        if networks is not None:
+            bad &= networks[None, :]
+        if bad.any():
+            self._diverged |= bad
+            self._diverged_at[bad] = self.k
+            self._any_diverged = True
+
+    def reset_networks(self, networks: np.ndarray) -> None:
+        """Start only the networks in the ``(N,)`` boolean mask ``networks`` afresh.
+
+        The other networks are untouched. The reset networks get a fresh ``x_0`` (and fresh
+        offsets unless configured) drawn from :attr:`rng`, and no period in flight. The frame
+        counter ``k`` (``Observation.step``) is shared and keeps counting. Used by the VecEnv to
+        restart a network in which a loop diverged.
+        """
+        sel = np.asarray(networks, dtype=bool).reshape(self.N)
+        count = int(sel.sum())
+        if count == 0:
+            return
+        M, n, R = self.M, self.n, self.R
+        if self.synchronous:
+            self._sensed_busy()  # materialise the busy fractions of the other networks
+            self._slot_details()
+        elif self.config.channel.offsets is None:
+            self.offsets[:, sel] = self.rng.integers(0, self.frame, size=(M, count))
+            self._groups = [self.offsets == s for s in range(self.frame)]
+        x0 = self._mat(self._X0f, self.rng.standard_normal((M, count, n)))
+        for arr in (self.x, self.eps, self.s):
+            arr[:, sel] = x0
+        F = self.F
+        if F is not None and F > 1:
+            self._ring[:, :, sel] = 0.0
+            self._ring[(self.k - 1) % F][:, sel] = x0
+        for reg in (
+            self.d,
+            self.last_outcome,
+            self.last_busy,
+            self.event,
+            self.active,
+            self.delivered,
+            self.attempts,
+            self.collisions,
+            self.delivery_slot,
+            self.busy_count,
+            self.decision_delay,
+        ):
+            reg[:, sel] = 0
+        self.w[:, sel] = 0.0
+        self.since[:, sel] = R
+        self._diverged[:, sel] = False
+        self._diverged_at[:, sel] = -1
+        self._any_diverged = bool(self._diverged.any())
+        self._flag_initial_divergence(sel)
+
+    # ------------------------------------------------------------------ divergence
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """``(N, M)`` mask of the loops that diverged (and are frozen) since their reset."""
+        return self._diverged.T
+
+    @property
+    def diverged_at(self) -> np.ndarray:
+        """``(N, M)`` first period ``k`` whose state ``x_k`` (or ``eps_k``, ``s_k``) was out of
+        bounds, ``-1`` for loops that did not diverge."""
+        return self._diverged_at.T
+
+    def _out_of_bound(self, *arrays: np.ndarray) -> np.ndarray:
+        """``(M, N)`` mask: some squared norm is not finite or ``>= divergence_bound``."""
+        bad = np.zeros((self.M, self.N), dtype=bool)
+        with np.errstate(over="ignore", invalid="ignore"):
+            for arr in arrays:
+                bad |= ~(np.einsum("mni,mni->mn", arr, arr) < self.divergence_bound)
+        return bad
+
+    def _within_bound(self) -> bool:
+        """Fast check on the new state in the scratch block: ``|x|^2 + |eps|^2 + |s|^2`` summed
+        over every loop and network is below the bound (then every loop is).
+
+        False on NaN, inf or a large sum, and the per-loop check of :meth:`_guard` decides.
+        One dot product over one contiguous block.
+        """
+        v = self._scratch_flat
+        return bool(v @ v < self.divergence_bound)
+
+    def _guard(self, new: dict[str, np.ndarray], mask: np.ndarray | None) -> None:
+        """Flag loops whose new state is out of bounds and keep every diverged loop frozen.
+
+        ``new`` holds the next state of the closing loops (``mask``; None: all); for diverged
+        loops it is overwritten with their current (last in-bound) state. Called only when
+        :meth:`_within_bound` fails or some loop has diverged.
+        """
+        arrays = (new["x"], new["eps"], new["s"]) if self._check_s else (new["x"], new["eps"])
+        bad = self._out_of_bound(*arrays)
+        if mask is not None:
+            bad &= mask
+        fresh = bad & ~self._diverged
+        if fresh.any():
+            period = self.k if self.synchronous else self._closing_period
+            self._diverged |= fresh
+            self._diverged_at[fresh] = period + 1
+            self._any_diverged = True
+        if not self._any_diverged:
+            return
+        frozen = self._diverged[..., None]
+        np.copyto(new["x"], self.x, where=frozen)
+        np.copyto(new["eps"], self.eps, where=frozen)
+        np.copyto(new["s"], self.s, where=frozen)
 
     # ------------------------------------------------------------------ observation
 
@@ -253,12 +467,18 @@ class NetworkEngine:
         }
         if not self.synchronous:
             in_flight = self.since < self.R
+            if self._any_diverged:
+                in_flight &= ~self._diverged  # frozen loops show their frozen state
             if in_flight.any():
                 # loops in flight at a frame end started in it (period k - 1 once k was advanced);
                 # during a frame (a callable deciding) the values of in-flight loops other than
                 # the ones sampling are provisional and unused.
                 self._closing_period = self.k - 1
-                new = self._close_values()
+                if self._safe:
+                    new = self._close_values()
+                else:
+                    with np.errstate(over="ignore", invalid="ignore"):
+                        new = self._close_values()
                 for key, name in (
                     ("s", "pred_error"),
                     ("eps", "est_error"),
@@ -297,7 +517,14 @@ class NetworkEngine:
                 or a function ``Observation -> (N, M)`` evaluated at each sampling instant
                 (asynchronous mode calls it once per distinct offset, with the exact state).
         """
-        result = self._step_sync(decisions) if self.synchronous else self._step_async(decisions)
+        run = self._step_sync if self.synchronous else self._step_async
+        if self._safe:
+            result = run(decisions)
+        else:
+            with np.errstate(over="ignore", invalid="ignore"):
+                result = run(decisions)
+        if self._any_diverged:
+            result.diverged = self._diverged.T
         self.k += 1
         return result
 
@@ -511,10 +738,13 @@ class NetworkEngine:
         """Preallocated outputs of :meth:`_close_values` (reused: no allocation per step)."""
         if not hasattr(self, "_buf"):
             M, N, n = self.M, self.N, self.n
+            block = np.empty((3, M, N, n))  # x, eps, s: swapped with the state block in sync mode
+            self._scratch_flat = block.reshape(-1)
             self._buf = {
-                "x": np.empty((M, N, n)),
-                "eps": np.empty((M, N, n)),
-                "s": np.empty((M, N, n)),
+                "block": block,
+                "x": block[0],
+                "eps": block[1],
+                "s": block[2],
                 "d": np.empty((M, N), dtype=np.int64),
                 "outcome": np.empty((M, N), dtype=np.int8),
                 "busy": np.empty((M, N), dtype=np.float32),
@@ -615,6 +845,8 @@ class NetworkEngine:
             spilled = self.offsets[j, n] + self.R > self.frame
             self._closing_period = self.k - 1 if spilled else self.k
         new = self._close_values()
+        if self._any_diverged or not self._within_bound():
+            self._guard(new, mask)
         F = self.F
         if F is not None and F > 1:
             idx = self._ring_index()
@@ -625,6 +857,8 @@ class NetworkEngine:
         if mask is None:
             # swap the state with the scratch buffers (no copy)
             b = self._buf
+            b["block"], self._state_block = self._state_block, b["block"]
+            self._scratch_flat, self._state_flat = self._state_flat, self._scratch_flat
             for key, attr in (
                 ("x", "x"),
                 ("eps", "eps"),

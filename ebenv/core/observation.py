@@ -88,7 +88,9 @@ class Observation:
 
     Attributes:
         spec: the layout.
-        rng: the run's random generator (randomised triggers draw from it).
+        rng: the run's random generator (randomised triggers draw from it). An observation
+            built without one raises :class:`ValueError` when a trigger asks for it: drawing
+            from an unseeded generator would make seeded runs irreproducible.
         step: index ``k`` of the sampling period being decided.
     """
 
@@ -104,7 +106,7 @@ class Observation:
         if array is None and fields is None:
             raise ValueError("Observation needs an array or fields")
         self.spec = spec
-        self.rng = rng if rng is not None else np.random.default_rng()
+        self._rng = rng
         self.step = step
         self._array = array
         self._fields = fields or {}
@@ -125,6 +127,16 @@ class Observation:
         while arr.ndim < 3:
             arr = arr[None]
         return cls(spec, rng=rng, step=step, array=arr)
+
+    @property
+    def rng(self) -> np.random.Generator:
+        """The run's generator; raises :class:`ValueError` when the observation was built without one."""
+        if self._rng is None:
+            raise ValueError(
+                "this observation has no random generator: pass rng= (e.g. "
+                "trigger.decide_array(batch, env.spec, rng=env.np_random)) so that seeded runs are reproducible"
+            )
+        return self._rng
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -22,8 +22,13 @@ __all__ = ["RunningStats", "ratio_ci"]
 Z95 = 1.959963984540054
 
 
-def ratio_ci(x: np.ndarray, y: np.ndarray, axis: int | tuple[int, ...] = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Ratio ``sum x / sum y`` over ``axis`` (the batches) and its 95% half-width."""
+def ratio_ci(
+    x: np.ndarray, y: np.ndarray, axis: int | tuple[int, ...] = 0, empty: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ratio ``sum x / sum y`` over ``axis`` (the batches) and its 95% half-width.
+
+    Where ``sum y = 0`` the ratio is NaN, or ``empty`` (with half-width 0) when given.
+    """
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     axes = (axis,) if isinstance(axis, int) else axis
@@ -38,6 +43,10 @@ def ratio_ci(x: np.ndarray, y: np.ndarray, axis: int | tuple[int, ...] = 0) -> t
         else:
             var = (resid * resid).sum(axis=axes) / (n_batches * (n_batches - 1))
             half = Z95 * np.sqrt(var) / (sy / n_batches)
+    if empty is not None:
+        none = sy == 0
+        ratio = np.where(none, empty, ratio)
+        half = np.where(none, 0.0, half)
     return ratio, half
 
 
@@ -118,7 +127,8 @@ class RunningStats:
             "lqg_cost": ratio_ci(self.cost.sum(1), per.sum(1), axis=(0, 1)),
             "lqg_cost_per_loop": ratio_ci(self.cost, per, axis=(0, 2)),
             "mean_delay": ratio_ci(self.delay_sum.sum(1), per.sum(1), axis=(0, 1)),
-            "busy_prob": ratio_ci(self.stage_collisions, self.stage_attempts, axis=(0, 2)),
+            # a stage without transmissions had no collisions: 0, as the analysis reports it
+            "busy_prob": ratio_ci(self.stage_collisions, self.stage_attempts, axis=(0, 2), empty=0.0),
             "event_prob": ratio_ci(self.mem_events, self.mem_samples, axis=(0, 2)),
             "delay_pmf": ratio_ci(
                 self.delay_hist, np.broadcast_to(per.sum(1)[:, None, :], self.delay_hist.shape), axis=(0, 2)

@@ -11,8 +11,9 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec
 
 from ebenv.config import NetworkConfig, preset
-from ebenv.core.engine import NetworkEngine, StepResult
+from ebenv.core.engine import DIVERGENCE_BOUND, NetworkEngine, StepResult
 from ebenv.core.observation import ObservationSpec
+from ebenv.envs.checks import binary_action, neutral_info, reset_offsets
 from ebenv.envs.render import SlotLog, ansi_line, timeline_image
 
 __all__ = ["EventNetworkParallelEnv", "env", "observation_space", "parallel_env", "resolve_options"]
@@ -79,28 +80,49 @@ class EventNetworkParallelEnv(ParallelEnv):
 
     ## Action
     ``Discrete(2)``: 1 = this sample is an event (contend for the channel), 0 = stay silent.
+    An integer or bool equal to 0 or 1 (floats, strings, ... raise ``ValueError``); an agent
+    missing from the dict (or ``None``) stays silent.
 
     ## Reward
     ``-(x'Q1x + u'Q2u) - tx_cost * event`` of the agent's loop (``reward="individual"``), or
     the network mean of that for every agent (``reward="team"``).
 
     ## Episode end
-    No termination; truncation after ``config.horizon`` periods (``max_cycles`` overrides it),
-    when every agent is removed from ``agents``.
+    Truncation after ``config.horizon`` periods (``max_cycles`` overrides it). Termination when
+    a loop *diverges* (``|x|^2``, ``|eps|^2`` or ``|s|^2`` reaches ``divergence_bound``, default
+    1e10, or is not finite; see ``docs/model.md``): every agent is terminated in that step, with
+    ``info["diverged"] = True`` and ``info["loop_diverged"]`` True for the diverged loop(s).
+    Observations and rewards of that step are finite (the loop's last in-bound state). Either
+    way every agent is removed from ``agents`` and ``step`` raises until ``reset``.
 
     ## Info (per agent)
     ``closed`` (a period of this loop ended in this step: always in synchronous mode; in
     asynchronous mode not in the first frame of a loop whose attempts spill over), and for that
     period ``event``, ``delivered``, ``attempts`` (transmissions made), ``delivery_slot`` (1..R,
-    0 if none), ``collisions`` (own attempts that collided), ``cost`` (stage cost).
+    0 if none), ``collisions`` (own attempts that collided), ``cost`` (stage cost). ``reset``
+    returns the same keys with neutral values (False / 0 / 0.0), so that wrappers that build
+    their info spec from ``reset`` (TorchRL, BenchMARL) keep every field. Only the step that
+    terminates the episode by divergence adds ``diverged`` (True) and ``loop_diverged`` (this
+    agent's loop diverged).
+
+    ## Randomness
+    ``np_random`` *is* the engine's generator (one object, reseeded in place by
+    ``reset(seed=...)``). Triggers that draw random numbers must draw from it:
+    ``trigger.decide_array(batch, env.spec, rng=env.np_random, step=env.period)``.
 
     ## Arguments
     * ``config``: a :class:`~ebenv.config.NetworkConfig` or a preset name (default
       ``"paper_network"``);
     * ``reward``: ``"individual"`` or ``"team"``; ``tx_cost >= 0``;
     * ``max_cycles``: episode length overriding ``config.horizon``;
+    * ``divergence_bound``: squared-norm bound of the divergence check (default 1e10);
     * ``render_mode``: ``"human"`` (prints), ``"ansi"`` (one line per period), ``"rgb_array"``
       (slot timeline image, one row per loop).
+
+    ## Reset options
+    ``options={"offsets": [...]}`` (asynchronous networks only): ``M`` integer sampling offsets
+    in ``[0, T)``; non-integral or out-of-range values raise ``ValueError``. Other option names
+    are ignored with a ``UserWarning`` (PettingZoo's API test passes ``{"options": 1}``).
 
     In asynchronous mode a step is one frame of ``T`` slots; a loop whose attempts are still
     in flight at the frame end observes the outcome of the attempts made so far, as if the
@@ -126,6 +148,7 @@ class EventNetworkParallelEnv(ParallelEnv):
         tx_cost: float = 0.0,
         max_cycles: int | None = None,
         render_mode: str | None = None,
+        divergence_bound: float = DIVERGENCE_BOUND,
     ) -> None:
         self.config = resolve_options(config, reward, tx_cost, max_cycles)
         if render_mode is not None and render_mode not in RENDER_MODES:
@@ -136,7 +159,7 @@ class EventNetworkParallelEnv(ParallelEnv):
         self.horizon = self.config.horizon
         self.possible_agents = [f"loop_{j}" for j in range(self.config.M)]
         self.agent_name_mapping = {a: j for j, a in enumerate(self.possible_agents)}
-        self.engine = NetworkEngine(self.config, 1)
+        self.engine = NetworkEngine(self.config, 1, divergence_bound=divergence_bound)
         self.engine.record_slots = render_mode is not None
         self.spec = self.engine.spec
         self._obs_space = observation_space(self.spec)
@@ -145,6 +168,23 @@ class EventNetworkParallelEnv(ParallelEnv):
         self._last_line = ""
         self.agents: list[str] = []
         self._t = 0
+        self._started = False
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The engine's generator (the same object); seeded by ``reset(seed=...)``."""
+        return self.engine.rng
+
+    @np_random.setter
+    def np_random(self, value: np.random.Generator) -> None:
+        if not isinstance(value, np.random.Generator):
+            raise ValueError(f"np_random must be a numpy.random.Generator, got {type(value).__name__}")
+        self.engine.rng = value
+
+    @property
+    def period(self) -> int:
+        """Index ``k`` of the sampling period the next actions decide (steps since reset)."""
+        return self.engine.k
 
     @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo expects
     def observation_space(self, agent: str) -> spaces.Box:
@@ -159,16 +199,20 @@ class EventNetworkParallelEnv(ParallelEnv):
         return {a: arr[j] for j, a in enumerate(self.possible_agents)}
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
-        self.engine.reset(seed=seed, offsets=(options or {}).get("offsets"))
+        """Start an episode; ``seed`` reseeds :attr:`np_random`; ``options``: see the class docstring."""
+        offsets = reset_offsets(options, self.config, unknown="warn")
+        self.engine.reset(seed=seed, offsets=offsets)
         self.agents = self.possible_agents[:]
         self._t = 0
+        self._started = True
         self._log.clear()
         self._last_line = ""
-        return self._observations(), {a: {} for a in self.agents}
+        return self._observations(), {a: neutral_info() for a in self.agents}
 
-    def step(self, actions: dict[str, Any]):
-        if not self.agents:
-            raise RuntimeError("step() called after the episode ended; call reset() first")
+    def _decisions(self, actions: dict[str, Any]) -> np.ndarray:
+        """The ``(1, M)`` decisions of an action dict (missing agents and ``None``: 0)."""
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict from agent name to 0 or 1, got {type(actions).__name__}")
         dec = np.zeros((1, self.config.M), dtype=bool)
         row = dec[0]
         mapping = self.agent_name_mapping
@@ -178,23 +222,26 @@ class EventNetworkParallelEnv(ParallelEnv):
                 raise ValueError(
                     f"unknown agent {a!r}; agents are {self.possible_agents[0]} .. {self.possible_agents[-1]}"
                 )
-            if act is None:
-                continue
-            try:
-                value = int(act)
-            except (TypeError, ValueError):
-                value = -1
-            if value not in (0, 1) or value != act:
-                raise ValueError(f"action of {a} must be 0 or 1, got {act!r}")
-            row[j] = value
+            if act is not None:
+                row[j] = binary_action(act, f"action of {a}")
+        return dec
+
+    def step(self, actions: dict[str, Any]):
+        if not self._started:
+            raise RuntimeError("step() called before reset(); call reset() first")
+        if not self.agents:
+            raise RuntimeError("step() called after the episode ended; call reset() first")
+        dec = self._decisions(actions)
         res = self.engine.step(dec)
         self._t += 1
         agents = self.possible_agents
         rewards = dict(zip(agents, rewards_from(res, self.reward_mode, self.tx_cost)[0].tolist()))
         obs = self._observations()
-        done = self._t >= self.horizon
-        terminations = dict.fromkeys(agents, False)
-        truncations = dict.fromkeys(agents, done)
+        loop_div = [False] * len(agents) if res.diverged is None else res.diverged[0].tolist()
+        diverged = any(loop_div)
+        done = self._t >= self.horizon or diverged
+        terminations = dict.fromkeys(agents, diverged)
+        truncations = dict.fromkeys(agents, done and not diverged)
         closed = [True] * len(agents) if res.closed is None else res.closed[0].tolist()
         ev, de, cost = res.event[0], res.delivered[0], res.cost[0]
         at, co, sl = res.attempts[0], res.collisions[0], res.delivery_slot[0]
@@ -204,6 +251,10 @@ class EventNetworkParallelEnv(ParallelEnv):
                 agents, closed, ev.tolist(), de.tolist(), at.tolist(), sl.tolist(), co.tolist(), cost.tolist()
             )
         }
+        if diverged:
+            for a, v in zip(agents, loop_div):
+                infos[a]["diverged"] = True
+                infos[a]["loop_diverged"] = v
         if self.render_mode is not None:
             self._log.push(self.engine.slot_codes)
             self._last_line = ansi_line(self._t - 1, ev, de, sl, cost)

@@ -1,0 +1,135 @@
+"""Input checks and info layouts shared by the PettingZoo, Gymnasium and SB3 environments.
+
+One rule for actions everywhere: an action is ``0`` or ``1`` given as an integer or a bool
+(Python ``int``/``bool``, numpy integer/bool scalars or 0-d arrays). Floats (also ``1.0``),
+``nan``, strings and other objects are rejected with a :class:`ValueError` that names the
+agent or environment index and the value.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from ebenv.config import NetworkConfig
+from ebenv.core.engine import validate_offsets
+
+__all__ = [
+    "DIVERGENCE_KEYS",
+    "INFO_KEYS",
+    "RESET_OPTIONS",
+    "binary_action",
+    "binary_actions",
+    "neutral_info",
+    "reset_offsets",
+]
+
+#: The per-agent info fields of every step (and, with neutral values, of every reset). The
+#: step in which a loop diverges (and the episode terminates) adds :data:`DIVERGENCE_KEYS`.
+INFO_KEYS = ("closed", "event", "delivered", "attempts", "delivery_slot", "collisions", "cost")
+
+#: Added to every agent's info in the step that terminates an episode by divergence:
+#: ``diverged`` (True) and ``loop_diverged`` (this agent's own loop diverged).
+DIVERGENCE_KEYS = ("diverged", "loop_diverged")
+
+#: The reset options the environments understand.
+RESET_OPTIONS = ("offsets",)
+
+
+def neutral_info() -> dict[str, Any]:
+    """The info of an agent at reset: every step key, with "nothing happened yet" values."""
+    return {
+        "closed": False,
+        "event": False,
+        "delivered": False,
+        "attempts": 0,
+        "delivery_slot": 0,
+        "collisions": 0,
+        "cost": 0.0,
+    }
+
+
+def _describe(value: Any) -> str:
+    return f"{value!r} ({type(value).__name__})"
+
+
+def binary_action(value: Any, name: str) -> bool:
+    """One action as a bool; ``name`` (e.g. ``"action of loop_3"``) is used in the error.
+
+    Raises:
+        ValueError: ``value`` is not an integer or bool equal to 0 or 1.
+    """
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        if value in (0, 1):
+            return bool(value)
+        raise ValueError(f"{name} must be 0 or 1, got {_describe(value)}")
+    if isinstance(value, np.ndarray) and value.size == 1 and value.dtype.kind in "biu":
+        return binary_action(value.reshape(-1)[0], name)
+    raise ValueError(f"{name} must be 0 or 1 (an integer or bool), got {_describe(value)}")
+
+
+def binary_actions(actions: Any, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:
+    """A batch of actions of exactly ``shape`` as a boolean array (a new array).
+
+    Raises:
+        ValueError: wrong shape, a non-integer dtype, or a value other than 0 and 1, naming
+            the first offending index.
+    """
+    arr = np.asarray(actions)
+    if arr.dtype.kind not in "biu":
+        raise ValueError(f"{name} must be integers 0 or 1 (or bools), got dtype {arr.dtype} in {_describe(actions)}")
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got shape {arr.shape}")
+    if arr.dtype.kind != "b" and (arr.view(f"u{arr.dtype.itemsize}") > 1).any():  # negatives wrap to large
+        bad = (arr != 0) & (arr != 1)
+        if bad.any():
+            i = tuple(int(v) for v in np.argwhere(bad)[0])
+            where = i[0] if len(i) == 1 else i
+            raise ValueError(f"{name} must be 0 or 1, got {arr[i]!r} at index {where}")
+    return arr.astype(bool)
+
+
+def reset_offsets(
+    options: Mapping[str, Any] | None, config: NetworkConfig, n_networks: int = 1, *, unknown: str = "raise"
+) -> np.ndarray | None:
+    """Validate ``reset(options=...)`` and return the ``(N, M)`` ``offsets`` option (``None``: default).
+
+    ``offsets`` must be ``M`` integers in ``[0, T)`` (or ``(N, M)`` for ``N`` networks) and
+    only applies to asynchronous networks.
+
+    Args:
+        options: the reset options.
+        config: the network.
+        n_networks: ``N``.
+        unknown: ``"raise"`` (ValueError) or ``"warn"`` (UserWarning, the option is ignored)
+            for option names other than :data:`RESET_OPTIONS`. The PettingZoo env warns:
+            PettingZoo's own API tests call ``reset(options={"options": 1})``.
+
+    Raises:
+        ValueError: ``options`` is not a mapping, names an unknown option (``unknown="raise"``),
+            or ``offsets`` is invalid; the message names the option.
+    """
+    if options is None:
+        return None
+    if not isinstance(options, Mapping):
+        raise ValueError(f"reset options must be a dict, got {type(options).__name__}")
+    names = sorted(str(k) for k in options if k not in RESET_OPTIONS)
+    if names:
+        message = f"unknown reset option(s) {names}; the options are {list(RESET_OPTIONS)}"
+        if unknown == "raise":
+            raise ValueError(message)
+        warnings.warn(message + " (ignored)", UserWarning, stacklevel=3)
+    offsets = options.get("offsets")
+    if offsets is None:
+        return None
+    ch = config.channel
+    if ch.synchronous:
+        raise ValueError(
+            "reset option 'offsets' needs an asynchronous network (ChannelConfig.T set); this network is synchronous"
+        )
+    return validate_offsets(offsets, config.M, n_networks, ch.frame, "reset option 'offsets'").T  # (N, M)
