@@ -9,28 +9,61 @@ size; where the analysis applies, its prediction is shown next to the simulation
 
 from __future__ import annotations
 
-import csv
-import io
-import json
+import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ebenv.config import NetworkConfig
-from ebenv.outputs import atomic_write, save_figure, writable_dir
+from ebenv.outputs import ResultSet, result_set
 from ebenv.plots import threshold_panels, threshold_point
 from ebenv.simulate import SimulationResult, simulate
 from ebenv.triggers import Always, EventProbability, Never, Periodic, Random, Threshold
 
-__all__ = ["Budget", "Row", "compare", "threshold_sweep", "write_outputs"]
+__all__ = [
+    "Budget",
+    "Comparison",
+    "Row",
+    "compare",
+    "markdown_table",
+    "results_payload",
+    "threshold_sweep",
+    "write_outputs",
+]
+
+
+def _is_int(value: object) -> bool:
+    """An integer (numpy's included), not a bool."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+
+
+def _is_real(value: object) -> bool:
+    """A finite real number (numpy's included), not a bool."""
+    ok = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool | np.bool_)
+    return ok and math.isfinite(float(value))
+
+
+def _check_count(name: str, value: object, low: int) -> None:
+    """ValueError unless ``value`` is an integer >= ``low``."""
+    if not _is_int(value) or value < low:  # type: ignore[operator]
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+def _check_values(name: str, values: Sequence[object], ok: Callable[[object], bool], allowed: str) -> None:
+    """ValueError unless ``values`` is a non-empty sequence whose every entry passes ``ok``."""
+    if isinstance(values, str) or not isinstance(values, Sequence) or not values:
+        raise ValueError(f"{name} must be a non-empty list, got {values!r}")
+    bad = [v for v in values if not ok(v)]
+    if bad:
+        raise ValueError(f"{name} must hold only {allowed}, got {bad[0]!r}")
 
 
 @dataclass(frozen=True)
 class Budget:
-    """How hard to look: Monte-Carlo size and search grids."""
+    """How hard to look: Monte-Carlo size and search grids (every value checked: ValueError)."""
 
     n_networks: int = 128
     n_periods: int = 2000
@@ -42,6 +75,22 @@ class Budget:
     sweep: tuple[float, ...] = tuple(np.arange(0.0, 8.01, 0.5))
     analytic_sweep: int = 33
     per_memory: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("n_networks", "n_periods", "search_networks", "search_periods", "analytic_sweep"):
+            _check_count(f"Budget.{name}", getattr(self, name), 1)
+        _check_count("Budget.burn_in", self.burn_in, 0)
+        _check_values("Budget.periods", self.periods, lambda v: _is_int(v) and v >= 1, "integers >= 1")
+        in_unit = "values in (0, 1]"
+        _check_values("Budget.probabilities", self.probabilities, lambda v: _is_real(v) and 0 < v <= 1, in_unit)
+        _check_values("Budget.sweep", self.sweep, lambda v: _is_real(v) and v >= 0, "finite values >= 0")
+        if not isinstance(self.per_memory, bool):
+            raise ValueError(f"Budget.per_memory must be true or false, got {self.per_memory!r}")
+
+    def resized(self, n_networks: int | None = None, n_periods: int | None = None) -> Budget:
+        """This budget with another evaluation size (``None`` keeps a value; 0 is refused)."""
+        changes = {"n_networks": n_networks, "n_periods": n_periods}
+        return replace(self, **{k: v for k, v in changes.items() if v is not None})
 
     @classmethod
     def quick(cls) -> Budget:
@@ -248,7 +297,8 @@ def markdown_table(comp: Comparison) -> str:
     return "\n".join(lines)
 
 
-def _plots(comp: Comparison, out: Path) -> list[Path]:
+def _plots(comp: Comparison, rs: ResultSet) -> list[Path]:
+    """Stage the cost/reliability figure and, with a learned policy, its P(transmit) map."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -265,16 +315,16 @@ def _plots(comp: Comparison, out: Path) -> list[Path]:
     handles, labels = ax_rel.get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.12, 1, 1))
-    written += save_figure(fig, out, "cost_vs_threshold", dpi=120)
+    written += rs.save_figure(fig, "cost_vs_threshold", dpi=120)
 
     if comp.learned:
         name, trigger = next(iter(comp.learned.items()))
         if hasattr(trigger, "transmit_probability"):
-            written += _policy_plot(comp, name, trigger, out, plt)
+            written += _policy_plot(comp, name, trigger, rs, plt)
     return written
 
 
-def _policy_plot(comp: Comparison, name: str, trigger: Any, out: Path, plt: Any) -> list[Path]:
+def _policy_plot(comp: Comparison, name: str, trigger: Any, rs: ResultSet, plt: Any) -> list[Path]:
     """P(transmit) of the learned policy against prediction error and delay, beside the threshold."""
     from ebenv.core.engine import NetworkEngine
 
@@ -316,35 +366,36 @@ def _policy_plot(comp: Comparison, name: str, trigger: Any, out: Path, plt: Any)
     ax_t.set_title(f"best constant threshold, Delta = {thresholds:.2f}: event region")
     ax_t.set_xlabel("prediction error x - xhat_F")
     fig.tight_layout()
-    return save_figure(fig, out, "learned_policy", dpi=120)
+    return rs.save_figure(fig, "learned_policy", dpi=120)
 
 
-def write_outputs(comp: Comparison, out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
-    """Write ``table.md``, ``results.csv``, ``results.json`` and the plots (PNG and SVG)."""
-    out = writable_dir(out_dir)
-    records = [r.record() for r in comp.rows]
-    table = markdown_table(comp)
-    atomic_write(out / "table.md", table + "\n")
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(records[0]))
-    writer.writeheader()
-    writer.writerows(records)
-    atomic_write(out / "results.csv", buf.getvalue())
-    payload = {
+def results_payload(comp: Comparison) -> dict[str, Any]:
+    """What ``results.json`` holds: the network, every row, the sweep and the evaluation size."""
+    first = comp.rows[0].sim
+    return {
         "config": comp.config.to_dict(),
-        "rows": records,
+        "rows": [r.record() for r in comp.rows],
         "sweep": comp.sweep,
         "analytic_curve": comp.analytic_curve,
         "best_delta": comp.best_delta,
-        "evaluation": {
-            "n_networks": comp.rows[0].sim.n_networks,
-            "n_periods": comp.rows[0].sim.n_periods,
-            "seed": comp.rows[0].sim.seed,
-        },
+        "evaluation": {"n_networks": first.n_networks, "n_periods": first.n_periods, "seed": first.seed},
     }
-    atomic_write(out / "results.json", json.dumps(payload, indent=2, default=float))
-    paths = {"table": out / "table.md", "csv": out / "results.csv", "json": out / "results.json"}
-    if plots:
-        for p in _plots(comp, out):
-            paths[p.name] = p
+
+
+def write_outputs(comp: Comparison, out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
+    """Write ``table.md``, ``results.csv``, ``results.json`` and the plots (PNG and SVG) as one set.
+
+    The files are staged and renamed into place together (:func:`ebenv.outputs.result_set`):
+    a fault or Ctrl-C in the middle leaves the previous result in ``out_dir`` whole. JSON is
+    strict (``inf`` as ``"inf"``, ``nan`` as ``null``). Returns the final paths by kind/name.
+    """
+    with result_set(out_dir) as rs:
+        paths = {
+            "table": rs.write_text("table.md", markdown_table(comp) + "\n"),
+            "csv": rs.write_csv("results.csv", [r.record() for r in comp.rows]),
+            "json": rs.write_json("results.json", results_payload(comp)),
+        }
+        if plots:
+            for p in _plots(comp, rs):
+                paths[p.name] = p
     return paths

@@ -13,16 +13,52 @@ from typing import Any
 
 import numpy as np
 
+from ebenv.config import NetworkConfig
 from ebenv.core.observation import Observation, ObservationSpec
+from ebenv.outputs import loads_json
 from ebenv.triggers import Trigger
 
-__all__ = ["LearnedTrigger", "ModelMismatchError", "read_metadata", "metadata_path"]
+__all__ = [
+    "DamagedModelError",
+    "LearnedTrigger",
+    "ModelMismatchError",
+    "metadata_path",
+    "read_metadata",
+    "recorded_config",
+    "recorded_spec",
+    "same_layout",
+]
 
 FORMAT = 1
+
+_SPEC_KEYS = ("n", "memory", "R")
+_META = "model metadata"
 
 
 class ModelMismatchError(ValueError):
     """A model is used with an environment whose observations it was not trained on."""
+
+
+class DamagedModelError(ValueError):
+    """A model file or the metadata saved next to it is missing, truncated or damaged.
+
+    Attributes:
+        path: the damaged file.
+    """
+
+    def __init__(self, path: str | Path, reason: str, what: str = "model file") -> None:
+        self.path = Path(path)
+        super().__init__(f"{what} {str(path)!r} is damaged: {reason}")
+
+
+def same_layout(trained: ObservationSpec, other: ObservationSpec) -> bool:
+    """Whether a policy trained on observations ``trained`` can run on ``other``.
+
+    The vector length is not enough: the prediction error is taken over the last ``memory``
+    noises and the busy fraction over ``R`` slots, so both must match too (the number of
+    loops may differ: the policy is shared by every loop).
+    """
+    return (trained.n, trained.memory, trained.R) == (other.n, other.memory, other.R)
 
 
 def metadata_path(model_path: str | Path) -> Path:
@@ -32,18 +68,68 @@ def metadata_path(model_path: str | Path) -> Path:
     return p.with_name(stem + ".ebenv.json")
 
 
+def _check_spec_dict(spec: Any, meta: Path) -> None:
+    """Raise :class:`DamagedModelError` unless ``spec`` is a recorded observation layout."""
+    if not isinstance(spec, dict):
+        raise DamagedModelError(meta, "'spec' is not a table", _META)
+    missing = [k for k in _SPEC_KEYS if k not in spec]
+    if missing:
+        raise DamagedModelError(meta, f"'spec' lacks {', '.join(missing)}", _META)
+    for key in ("n", "R"):
+        if isinstance(spec[key], bool) or not isinstance(spec[key], int) or spec[key] < 1:
+            raise DamagedModelError(meta, f"'spec.{key}' must be an integer >= 1, got {spec[key]!r}", _META)
+    memory = spec["memory"]
+    if memory is not None and (isinstance(memory, bool) or not isinstance(memory, int) or memory < 0):
+        raise DamagedModelError(meta, f"'spec.memory' must be an integer >= 0 or null, got {memory!r}", _META)
+
+
 def read_metadata(model_path: str | Path) -> dict[str, Any]:
-    """The environment description saved with a model (network, observation layout, reward)."""
+    """The environment description saved with a model (network, observation layout, reward).
+
+    Raises:
+        ValueError: the model file does not exist.
+        DamagedModelError: the metadata file is missing, is not JSON or lacks a field.
+    """
+    if not Path(model_path).is_file():
+        raise ValueError(f"model file {str(model_path)!r} does not exist")
     meta = metadata_path(model_path)
     try:
-        data = json.loads(meta.read_text())
+        data = loads_json(meta.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ValueError(f"no ebenv metadata next to the model: expected {str(meta)!r}") from None
+        raise DamagedModelError(model_path, f"the metadata saved with it, {str(meta)!r}, is missing") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DamagedModelError(meta, f"cannot read it ({exc})", _META) from None
     except json.JSONDecodeError as exc:
-        raise ValueError(f"model metadata {str(meta)!r} is not valid JSON: {exc}") from None
-    if data.get("format") != FORMAT or "spec" not in data:
-        raise ValueError(f"model metadata {str(meta)!r} has an unknown format")
+        raise DamagedModelError(meta, f"not valid JSON ({exc})", _META) from None
+    if not isinstance(data, dict):
+        raise DamagedModelError(meta, "not a JSON object", _META)
+    if data.get("format") != FORMAT:
+        raise DamagedModelError(meta, f"unknown format {data.get('format')!r} (expected {FORMAT})", _META)
+    for key in ("spec", "config"):
+        if key not in data:
+            raise DamagedModelError(meta, f"'{key}' is missing", _META)
+    _check_spec_dict(data["spec"], meta)
     return data
+
+
+def recorded_spec(model_path: str | Path) -> ObservationSpec:
+    """The observation layout a saved model was trained on."""
+    s = read_metadata(model_path)["spec"]
+    return ObservationSpec(n=s["n"], memory=s["memory"], R=s["R"])
+
+
+def recorded_config(model_path: str | Path) -> NetworkConfig:
+    """The network a saved model was trained on, as recorded next to it.
+
+    Raises:
+        DamagedModelError: the metadata is missing or damaged, or its network is not valid.
+    """
+    meta = read_metadata(model_path)
+    try:
+        return NetworkConfig.from_dict(meta["config"])
+    except (ValueError, TypeError, KeyError) as exc:
+        reason = f"the recorded network is not valid ({exc})"
+        raise DamagedModelError(metadata_path(model_path), reason, _META) from None
 
 
 class LearnedTrigger(Trigger):
@@ -62,10 +148,15 @@ class LearnedTrigger(Trigger):
         self.spec = spec
         self.deterministic = deterministic
         self.name = name
+        #: where the model was loaded from, its metadata and the network it was loaded for
+        #: (set by :func:`agents.ppo.load_trigger`)
+        self.path: Path | None = None
+        self.metadata: dict[str, Any] = {}
+        self.config: NetworkConfig | None = None
 
     def check_spec(self, spec: ObservationSpec) -> None:
         """Raise :class:`ModelMismatchError` unless ``spec`` is the layout the model was trained on."""
-        if spec.size != self.spec.size or spec.delay_cap != self.spec.delay_cap or spec.n != self.spec.n:
+        if not same_layout(self.spec, spec):
             raise ModelMismatchError(
                 f"the model was trained on observations {self.spec.to_dict()} "
                 f"but this environment produces {spec.to_dict()}"

@@ -1,18 +1,32 @@
 """PPO training of adaptive triggers: one policy shared by every loop of N batched networks.
 
 ``train`` runs stable-baselines3 PPO on :class:`~ebenv.envs.vec.NetworkVecEnv`. It never loses
-finished work: checkpoints every ``checkpoint_every`` agent-steps and on Ctrl-C (atomic
-writes), ``resume=`` continues from a checkpoint, and every saved model has a JSON file next
-to it (``model.ebenv.json``) recording the network, the observation layout and the reward it
-was trained for. ``load_trigger`` turns a saved model into a batched trigger.
+or mixes finished work:
+
+* every saved model has a JSON file next to it (``model.ebenv.json``) recording the network,
+  the observation layout and the reward it was trained for; both are written atomically
+  (beside, then renamed into place) with Ctrl-C held back, so a model and its metadata are
+  never half written and no ``*.tmp`` is left;
+* checkpoints every ``checkpoint_every`` agent-steps; Ctrl-C saves ``interrupted.zip`` and
+  then raises :class:`TrainingInterrupted` (a ``KeyboardInterrupt``, exit code 130 in the
+  CLI); a second Ctrl-C during that save is held back until the save is complete;
+* a folder that already holds a run is refused unless ``resume=`` continues it or
+  ``overwrite=True`` removes the old run first;
+* every setting is checked before any work, each bad one reported as one ``ValueError``.
+
+``load_trigger`` turns a saved model into a batched trigger, by default for the network
+recorded with it; a damaged file is reported as :class:`~agents.policy.DamagedModelError`.
 """
 
 from __future__ import annotations
 
-import json
+import contextlib
 import math
-import os
+import pickle
+import shutil
 import time
+import zipfile
+import zlib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -20,12 +34,34 @@ from typing import Any
 
 import numpy as np
 
-from agents.policy import FORMAT, LearnedTrigger, ModelMismatchError, metadata_path, read_metadata
+from agents.policy import (
+    FORMAT,
+    DamagedModelError,
+    LearnedTrigger,
+    ModelMismatchError,
+    metadata_path,
+    read_metadata,
+    recorded_config,
+    recorded_spec,
+    same_layout,
+)
 from ebenv.config import NetworkConfig, preset
 from ebenv.core.observation import ObservationSpec
-from ebenv.outputs import atomic_write, writable_dir
+from ebenv.outputs import atomic_path, hold_interrupts, writable_dir, write_json
 
-__all__ = ["DEFAULT_PPO", "TrainSettings", "load_trigger", "train"]
+__all__ = [
+    "DEFAULT_PPO",
+    "DamagedModelError",
+    "ModelMismatchError",
+    "TrainSettings",
+    "TrainingInterrupted",
+    "check_ppo_settings",
+    "load_trigger",
+    "metadata_path",
+    "recorded_config",
+    "run_files",
+    "train",
+]
 
 #: PPO hyper-parameters used unless overridden, tuned on ``paper_network`` with 640 parallel
 #: loops: minibatches of 10240, three epochs and a 16-16 MLP learn as well per sample as
@@ -44,10 +80,144 @@ DEFAULT_PPO: dict[str, Any] = {
     "policy_kwargs": {"net_arch": [16, 16]},
 }
 
+#: Files of a training run in its output folder (``tb/ppo_*`` holds its TensorBoard logs).
+RUN_PATTERNS = ("model.zip", "interrupted.zip", "checkpoint_*.zip", "*.ebenv.json", "tb/ppo_*")
+#: Temporary files an atomic save killed by the system (not by Ctrl-C) may leave behind.
+_TEMP_PATTERNS = (".*.tmp.zip", ".*.ebenv.json.*.tmp.json")
+
+
+# --------------------------------------------------------------------------- settings
+
+
+class _Range:
+    """An allowed range of one numeric setting, for checks and error messages."""
+
+    def __init__(self, low: float, high: float = math.inf, *, integer: bool = False, open_low: bool = False) -> None:
+        self.low, self.high, self.integer, self.open_low = low, high, integer, open_low
+
+    def describe(self) -> str:
+        """``an integer >= 1``, ``a number in (0, 1]``, ``a number > 0``..."""
+        kind = "an integer" if self.integer else "a number"
+        if math.isinf(self.high):
+            return f"{kind} {'>' if self.open_low else '>='} {self.low:g}"
+        return f"{kind} in {'(' if self.open_low else '['}{self.low:g}, {self.high:g}]"
+
+    def accepts(self, value: Any) -> bool:
+        """Whether ``value`` has the right type and lies in the range."""
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            return False
+        if self.integer and not isinstance(value, int):
+            return False
+        if not math.isfinite(value) or value > self.high:
+            return False
+        return value > self.low if self.open_low else value >= self.low
+
+
+#: The numeric PPO settings and their allowed ranges.
+PPO_RANGES: dict[str, _Range] = {
+    "n_steps": _Range(1, integer=True),
+    "batch_size": _Range(1, integer=True),
+    "n_epochs": _Range(1, integer=True),
+    "learning_rate": _Range(0, open_low=True),
+    "gamma": _Range(0, 1, open_low=True),
+    "gae_lambda": _Range(0, 1),
+    "clip_range": _Range(0, open_low=True),
+    "ent_coef": _Range(0),
+    "vf_coef": _Range(0),
+    "max_grad_norm": _Range(0, open_low=True),
+    "target_kl": _Range(0, open_low=True),
+}
+#: Every key a ``[ppo]`` table may hold (``net_arch`` is short for ``policy_kwargs.net_arch``).
+PPO_KEYS = (*PPO_RANGES, "normalize_advantage", "net_arch", "policy_kwargs")
+_POLICY_KWARGS = ("net_arch",)
+
+
+def _check_number(label: str, value: Any, allowed: _Range) -> float | int:
+    """``value`` if ``allowed`` accepts it (ints as floats for real settings), else ValueError."""
+    if not allowed.accepts(value):
+        raise ValueError(f"{label} must be {allowed.describe()}, got {value!r}")
+    return value if allowed.integer else float(value)
+
+
+def _check_layers(label: str, value: Any) -> list[int]:
+    """A hidden-layer list: positive integers."""
+    ok = isinstance(value, list | tuple) and all(
+        isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value
+    )
+    if not ok:
+        raise ValueError(f"{label} must be a list of positive integers (layer widths, e.g. [16, 16]), got {value!r}")
+    return [int(v) for v in value]
+
+
+def _check_net_arch(label: str, value: Any) -> list[int] | dict[str, list[int]]:
+    """``[16, 16]`` (shared by policy and value) or ``{pi = [..], vf = [..]}``."""
+    if isinstance(value, Mapping):
+        if set(value) != {"pi", "vf"}:
+            raise ValueError(f"{label} as a table must have exactly the keys pi and vf, got {sorted(value)}")
+        return {k: _check_layers(f"{label}.{k}", value[k]) for k in ("pi", "vf")}
+    return _check_layers(label, value)
+
+
+def _check_policy_kwargs(value: Any) -> dict[str, Any]:
+    """The ``policy_kwargs`` table: only ``net_arch`` can be set from a settings file."""
+    if not isinstance(value, Mapping):
+        raise ValueError(f"PPO setting policy_kwargs must be a table, got {value!r}")
+    unknown = set(value) - set(_POLICY_KWARGS)
+    if unknown:
+        raise ValueError(f"unknown PPO setting(s) policy_kwargs.{sorted(unknown)}; allowed: {list(_POLICY_KWARGS)}")
+    return {k: _check_net_arch(f"PPO setting policy_kwargs.{k}", v) for k, v in value.items()}
+
+
+def check_ppo_settings(ppo: Mapping[str, Any]) -> dict[str, Any]:
+    """Check PPO hyper-parameters (a ``[ppo]`` table); return them as stable-baselines3 takes them.
+
+    The result is :data:`DEFAULT_PPO` overridden by ``ppo``, with ``net_arch`` moved into
+    ``policy_kwargs``.
+
+    Raises:
+        ValueError: one line naming the first bad setting and its allowed values.
+    """
+    if not isinstance(ppo, Mapping):
+        raise ValueError(f"training setting ppo must be a table of PPO settings, got {ppo!r}")
+    unknown = set(ppo) - set(PPO_KEYS)
+    if unknown:
+        raise ValueError(f"unknown PPO setting(s) {sorted(unknown)}; allowed: {sorted(PPO_KEYS)}")
+    hyper: dict[str, Any] = {k: v for k, v in DEFAULT_PPO.items() if k != "policy_kwargs"}
+    policy_kwargs = dict(DEFAULT_PPO["policy_kwargs"])
+    for key, value in ppo.items():
+        if key == "target_kl" and value is None:  # stable-baselines3's default: no early stop
+            hyper[key] = None
+        elif key in PPO_RANGES:
+            hyper[key] = _check_number(f"PPO setting {key}", value, PPO_RANGES[key])
+        elif key == "normalize_advantage":
+            if not isinstance(value, bool):
+                raise ValueError(f"PPO setting normalize_advantage must be true or false, got {value!r}")
+            hyper[key] = value
+        elif key == "net_arch":
+            policy_kwargs["net_arch"] = _check_net_arch("PPO setting net_arch", value)
+        else:
+            policy_kwargs |= _check_policy_kwargs(value)
+    if hyper.get("normalize_advantage", True) and hyper["batch_size"] < 2:
+        raise ValueError(
+            f"PPO setting batch_size must be an integer >= 2 while normalize_advantage is on "
+            f"(advantages are normalised per minibatch), got {hyper['batch_size']!r}"
+        )
+    return hyper | {"policy_kwargs": policy_kwargs}
+
+
+def _check_integer(name: str, value: Any, low: int) -> None:
+    """ValueError unless ``value`` is an integer >= ``low``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+
 
 @dataclass
 class TrainSettings:
-    """Everything ``train`` needs besides the network; loadable from a TOML table."""
+    """Everything ``train`` needs besides the network; loadable from a TOML table.
+
+    Every field is checked on construction (one ``ValueError`` naming the bad setting and its
+    allowed values); ``ppo`` is checked by :func:`check_ppo_settings`.
+    """
 
     total_steps: int = 2_000_000
     reward: str = "team"
@@ -60,36 +230,222 @@ class TrainSettings:
 
     def __post_init__(self) -> None:
         for name in ("total_steps", "n_networks", "checkpoint_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            _check_integer(name, getattr(self, name), 1)
+        _check_integer("seed", self.seed, 0)
+        if self.max_cycles is not None:
+            _check_integer("max_cycles", self.max_cycles, 1)
         if self.reward not in ("team", "individual"):
             raise ValueError(f"reward must be 'team' or 'individual', got {self.reward!r}")
-        if not isinstance(self.tx_cost, int | float) or not math.isfinite(self.tx_cost) or self.tx_cost < 0:
-            raise ValueError(f"tx_cost must be a finite number >= 0, got {self.tx_cost!r}")
-        unknown = set(self.ppo) - set(DEFAULT_PPO) - {"vf_coef", "max_grad_norm", "target_kl", "normalize_advantage"}
-        if unknown:
-            raise ValueError(f"unknown PPO setting(s) {sorted(unknown)}; allowed: {sorted(DEFAULT_PPO)}")
+        _check_number("tx_cost", self.tx_cost, _Range(0))
+        check_ppo_settings(self.ppo)
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> TrainSettings:
+        """Settings from a TOML table (unknown keys are refused)."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"training settings must be a table, got {data!r}")
         allowed = set(cls.__dataclass_fields__)
         bad = set(data) - allowed
         if bad:
             raise ValueError(f"unknown training setting(s) {sorted(bad)}; allowed: {sorted(allowed)}")
         return cls(**dict(data))
 
+    def hyperparameters(self) -> dict[str, Any]:
+        """The PPO keyword arguments: :data:`DEFAULT_PPO` overridden by :attr:`ppo`."""
+        return check_ppo_settings(self.ppo)
 
-def _save(model: Any, path: Path, meta: dict[str, Any]) -> Path:
-    """Save ``model`` to ``path`` (.zip) and its metadata next to it, both atomically."""
-    tmp = path.with_name(path.stem + ".partial.zip")
-    model.save(tmp)
-    os.replace(tmp, path)
-    atomic_write(metadata_path(path), json.dumps(meta | {"num_timesteps": int(model.num_timesteps)}, indent=2))
-    return path
+
+# --------------------------------------------------------------------------- run folders
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped :func:`train`; the model was saved first (``except KeyboardInterrupt`` catches it).
+
+    Attributes:
+        path: the saved model (``interrupted.zip``, or ``model.zip`` if training had ended).
+        num_timesteps: agent-steps trained when it was saved.
+    """
+
+    def __init__(self, path: Path, num_timesteps: int) -> None:
+        self.path = Path(path)
+        self.num_timesteps = int(num_timesteps)
+        super().__init__(
+            f"training interrupted at {self.num_timesteps} agent-steps; saved {self.path}; "
+            f"continue with --resume {self.path} (resume={str(self.path)!r})"
+        )
+
+
+def run_files(out: str | Path) -> list[Path]:
+    """The files (and TensorBoard folders) of a training run in folder ``out``, sorted."""
+    folder = Path(out)
+    found = {p for pattern in RUN_PATTERNS for p in folder.glob(pattern)}
+    return sorted(found)
+
+
+def _describe(files: list[Path], out: Path) -> str:
+    """A short list of run files for an error message."""
+    names = [str(p.relative_to(out)) for p in files]
+    return ", ".join(names[:4]) + (f" and {len(names) - 4} more" if len(names) > 4 else "")
+
+
+def _check_run_folder(out: Path, resume: Path | None, overwrite: bool) -> list[Path]:
+    """The old run's files that ``overwrite`` will remove; ValueError where ``out`` may not be used."""
+    existing = run_files(out)
+    if not existing or (resume is not None and not overwrite):
+        return []
+    if not overwrite:
+        raise ValueError(
+            f"output folder {str(out)!r} already holds a training run ({_describe(existing, out)}); "
+            "use --resume or --overwrite (resume=... or overwrite=True), or another folder"
+        )
+    if resume is not None and resume.resolve() in {p.resolve() for p in existing}:
+        raise ValueError(
+            f"overwrite would delete the checkpoint to resume from, {str(resume)!r}; "
+            "resume into another folder, or drop overwrite to continue in this one"
+        )
+    return existing
+
+
+def _remove_run(out: Path, files: list[Path]) -> None:
+    """Remove an old run's files (and stale temporary files of interrupted saves) from ``out``."""
+    stale = [p for pattern in _TEMP_PATTERNS for p in out.glob(pattern)]
+    with hold_interrupts():
+        for path in [*files, *stale]:
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    path.unlink()
+        tb = out / "tb"
+        with contextlib.suppress(OSError):
+            tb.rmdir()  # only if empty: other logs stay
+
+
+# --------------------------------------------------------------------------- saving and loading
+
+
+def _completed(exc: KeyboardInterrupt) -> bool:
+    """Whether ``exc`` was delivered by a nested :func:`hold_interrupts` after its block completed.
+
+    ``atomic_path`` holds Ctrl-C back during its rename and delivers it afterwards, even inside
+    an outer hold; an interrupt that ended a failed block carries that failure as context.
+    """
+    return exc.__context__ is None
+
+
+def _write_model(model: Any, path: Path, meta: dict[str, Any]) -> bool:
+    """Write ``model`` to ``path`` and its metadata next to it, each beside then renamed into
+    place; return whether Ctrl-C was delivered during a rename (both files are complete)."""
+    pressed = False
+    try:
+        with atomic_path(path) as tmp:
+            model.save(tmp)
+    except KeyboardInterrupt as exc:
+        if not _completed(exc):
+            raise
+        pressed = True
+    try:
+        write_json(metadata_path(path), meta | {"num_timesteps": int(model.num_timesteps)})
+    except KeyboardInterrupt as exc:
+        if not _completed(exc):
+            raise
+        pressed = True
+    return pressed
+
+
+def _save(model: Any, path: Path, meta: dict[str, Any]) -> bool:
+    """Save ``model`` (.zip) and its metadata with Ctrl-C held back until both are complete.
+
+    Returns whether Ctrl-C was pressed during the save. A fault (a full disk) leaves the
+    previous files at ``path`` untouched and no temporary file behind.
+    """
+    done = False
+    try:
+        with hold_interrupts():
+            pressed = _write_model(model, path, meta)
+            done = True
+    except KeyboardInterrupt:
+        if not done:
+            raise
+        pressed = True
+    return pressed
+
+
+_LOAD_ERRORS = (
+    pickle.UnpicklingError,
+    AssertionError,
+    EOFError,
+    RuntimeError,
+    KeyError,
+    ValueError,
+    TypeError,
+    AttributeError,
+    IndexError,
+    UnicodeDecodeError,
+    zlib.error,
+    zipfile.BadZipFile,
+)
+#: Members every model saved by stable-baselines3 holds.
+_MEMBERS = ("data", "policy.pth")
+
+
+def _check_archive(path: Path) -> None:
+    """:class:`DamagedModelError` unless ``path`` is a complete zip holding a saved model."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            corrupt = archive.testzip()
+            names = set(archive.namelist())
+    except OSError as exc:
+        raise ValueError(f"cannot read model file {str(path)!r}: {exc.strerror or exc}") from None
+    except (zipfile.BadZipFile, EOFError, zlib.error, ValueError):
+        raise DamagedModelError(path, "it is not a complete zip archive (truncated or overwritten?)") from None
+    if corrupt is not None:
+        raise DamagedModelError(path, f"{corrupt} inside it is corrupt (checksum mismatch)")
+    missing = [m for m in _MEMBERS if m not in names]
+    if missing:
+        raise DamagedModelError(path, f"it lacks {', '.join(missing)}")
+
+
+def _load_reason(exc: BaseException) -> str:
+    """One line saying why stable-baselines3 could not load a model."""
+    if isinstance(exc, pickle.UnpicklingError):
+        return "a PyTorch weights file (.pth) inside it is corrupt"
+    first = (str(exc).strip().splitlines() or [""])[0][:200]
+    return f"it cannot be loaded as a PPO model ({type(exc).__name__}{': ' + first if first else ''})"
+
+
+def _load_ppo(path: Path, spec: ObservationSpec, **kwargs: Any) -> Any:
+    """``PPO.load`` with a damaged file reported as :class:`DamagedModelError`."""
+    from gymnasium import spaces
+    from stable_baselines3 import PPO
+
+    _check_archive(path)
+    try:
+        model = PPO.load(path, **kwargs)
+    except _LOAD_ERRORS as exc:
+        raise DamagedModelError(path, _load_reason(exc)) from None
+    shape = getattr(model.observation_space, "shape", None)
+    if shape != (spec.size,) or model.action_space != spaces.Discrete(2):
+        raise DamagedModelError(
+            path,
+            f"its policy takes observations of shape {shape} and actions {model.action_space}, "
+            f"its metadata records {spec.size} entries and 2 actions",
+        )
+    return model
+
+
+def _network_spec(config: NetworkConfig) -> ObservationSpec:
+    """The observation layout ``config`` produces."""
+    from ebenv.core.engine import NetworkEngine
+
+    return NetworkEngine(config, 1).spec
+
+
+# --------------------------------------------------------------------------- training
 
 
 def _make_callbacks(model_meta: dict[str, Any], out: Path, every: int, total: int, progress: bool) -> Any:
+    """The training callback: progress bar, TensorBoard metrics and periodic checkpoints."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Tracker(BaseCallback):
@@ -131,8 +487,12 @@ def _make_callbacks(model_meta: dict[str, Any], out: Path, every: int, total: in
                         rel=f"{self.ema.get('reliability', 0):.3f}",
                     )
             if self.num_timesteps >= self.next_checkpoint:
-                self.last_checkpoint = _save(self.model, out / f"checkpoint_{self.num_timesteps}.zip", model_meta)
+                path = out / f"checkpoint_{self.num_timesteps}.zip"
+                pressed = _save(self.model, path, model_meta)
+                self.last_checkpoint = path
                 self.next_checkpoint += every
+                if pressed:  # Ctrl-C during the save, delivered now that it is complete
+                    raise KeyboardInterrupt
             return True
 
         def _on_rollout_end(self) -> None:
@@ -142,10 +502,58 @@ def _make_callbacks(model_meta: dict[str, Any], out: Path, every: int, total: in
             self.logger.record("ebenv/agent_steps_per_s", self.num_timesteps / max(elapsed, 1e-9))
 
         def _on_training_end(self) -> None:
+            self.close_bar()
+
+        def close_bar(self) -> None:
             if self.bar is not None:
                 self.bar.close()
+                self.bar = None
 
     return Tracker()
+
+
+def _make_env(config: NetworkConfig, settings: TrainSettings, env: str) -> tuple[Any, ObservationSpec]:
+    """The vectorised training environment and the observation layout it produces."""
+    from ebenv.envs.vec import NetworkVecEnv
+
+    s = settings
+    if env == "vec":
+        vec = NetworkVecEnv(
+            config, s.n_networks, seed=s.seed, reward=s.reward, tx_cost=s.tx_cost, max_cycles=s.max_cycles
+        )
+        return vec, vec.engine.spec
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from ebenv.envs.single import SingleLoopEnv
+
+    kwargs = {"config": config, "reward": s.reward, "tx_cost": s.tx_cost, "max_cycles": s.max_cycles}
+    vec = make_vec_env(SingleLoopEnv, n_envs=s.n_networks, seed=s.seed, env_kwargs=kwargs)
+    return vec, SingleLoopEnv(config).engine.spec
+
+
+def _one_source(given: TrainSettings, settings: TrainSettings | None) -> TrainSettings:
+    """``settings`` if given (then every single argument must keep its default), else ``given``."""
+    if settings is None:
+        return given
+    if not isinstance(settings, TrainSettings):
+        raise ValueError(f"settings must be a TrainSettings, got {settings!r}")
+    defaults = asdict(TrainSettings())
+    clash = [k for k, v in asdict(given).items() if v != defaults[k]]
+    if clash:
+        raise ValueError(f"give the training settings either as settings= or as arguments, not both: {clash}")
+    return settings
+
+
+def _resume_metadata(resume: Path, spec: ObservationSpec) -> None:
+    """Check that checkpoint ``resume`` exists and was trained on observations ``spec``."""
+    if not resume.is_file():
+        raise ValueError(f"checkpoint {str(resume)!r} does not exist")
+    old = recorded_spec(resume)
+    if not same_layout(old, spec):
+        raise ModelMismatchError(
+            f"checkpoint {str(resume)!r} was trained on observations {old.to_dict()}, "
+            f"this network produces {spec.to_dict()}"
+        )
 
 
 def train(
@@ -160,7 +568,9 @@ def train(
     max_cycles: int | None = 500,
     checkpoint_every: int = 1_000_000,
     ppo: Mapping[str, Any] | None = None,
+    settings: TrainSettings | None = None,
     resume: str | Path | None = None,
+    overwrite: bool = False,
     progress: bool = True,
     tensorboard: bool = True,
     device: str = "cpu",
@@ -173,15 +583,24 @@ def train(
         config: the network (a :class:`NetworkConfig` or a preset name; default ``paper_network``).
         total_steps: agent-steps in total (one agent-step = one loop, one period); with
             ``resume`` the run continues until the checkpoint's count reaches this number.
+            On ``paper_network`` the default PPO settings need about 6 million (25 s on 2
+            cores) to beat the best threshold clearly; 50 thousand learn nothing useful
+            (docs/learning.md, "How many steps it takes").
         reward: ``"team"`` (every loop gets the network mean) or ``"individual"``.
         seed: seeds the networks and the policy initialisation.
-        out_dir: where ``model.zip``, checkpoints and TensorBoard logs go (created).
+        out_dir: where ``model.zip``, checkpoints and TensorBoard logs go (created). A folder
+            that already holds a run (:func:`run_files`) is refused unless ``resume`` or
+            ``overwrite`` is given.
         tx_cost: reward penalty per event (``>= 0``).
         n_networks: networks simulated in parallel (``num_envs = n_networks * M``).
         max_cycles: training episode length (``None``: the config's horizon).
         checkpoint_every: agent-steps between checkpoints.
-        ppo: PPO hyper-parameters overriding :data:`DEFAULT_PPO`.
-        resume: a checkpoint (.zip) to continue from.
+        ppo: PPO hyper-parameters overriding :data:`DEFAULT_PPO` (see :func:`check_ppo_settings`).
+        settings: all of the above (``total_steps`` .. ``ppo``) at once, e.g. from a settings
+            file; then those arguments must keep their defaults.
+        resume: a checkpoint (.zip) to continue from; ``out_dir`` may hold its run.
+        overwrite: remove the run already in ``out_dir`` (its models, checkpoints, metadata
+            and TensorBoard logs; other files stay) before training.
         progress: show a progress bar with the live mean reward, LQG cost and reliability.
         tensorboard: write TensorBoard logs under ``out_dir/tb``.
         env: ``"vec"`` (all loops of ``n_networks`` networks learn, one shared policy) or
@@ -190,17 +609,20 @@ def train(
         torch_threads: torch's intra-op threads (``None``: leave torch's default). One is
             fastest for this small network on 2 cores: the simulator runs on the same core
             and extra threads only contend (measured in ``BENCHMARKS.md``).
+
+    Raises:
+        ValueError: a bad setting, a folder holding another run, a damaged checkpoint
+            (:class:`DamagedModelError`) or one trained on other observations
+            (:class:`ModelMismatchError`); raised before any file is written or removed.
+        TrainingInterrupted: Ctrl-C; the model was saved as ``out_dir/interrupted.zip`` first.
     """
     import torch
-    from stable_baselines3 import PPO
 
-    from ebenv.envs.vec import NetworkVecEnv
-
-    if torch_threads is not None:
-        torch.set_num_threads(torch_threads)
     if config is None or isinstance(config, str):
         config = preset(config or "paper_network")
-    settings = TrainSettings(
+    if not isinstance(config, NetworkConfig):
+        raise ValueError(f"config must be a NetworkConfig or a preset name, got {config!r}")
+    given = TrainSettings(
         total_steps=total_steps,
         reward=reward,
         tx_cost=tx_cost,
@@ -210,59 +632,57 @@ def train(
         checkpoint_every=checkpoint_every,
         ppo=dict(ppo or {}),
     )
-    out = writable_dir(out_dir)
-    if env == "vec":
-        vec = NetworkVecEnv(config, n_networks, seed=seed, reward=reward, tx_cost=tx_cost, max_cycles=max_cycles)
-        spec = vec.engine.spec
-    elif env == "single":
-        from stable_baselines3.common.env_util import make_vec_env
-
-        from ebenv.envs.single import SingleLoopEnv
-
-        kwargs = {"config": config, "reward": reward, "tx_cost": tx_cost, "max_cycles": max_cycles}
-        vec = make_vec_env(SingleLoopEnv, n_envs=n_networks, seed=seed, env_kwargs=kwargs)
-        spec = SingleLoopEnv(config).engine.spec
-    else:
+    settings = _one_source(given, settings)
+    hyper = settings.hyperparameters()
+    if env not in ("vec", "single"):
         raise ValueError(f"env must be 'vec' or 'single', got {env!r}")
+    if torch_threads is not None:
+        _check_integer("torch_threads", torch_threads, 1)
+    resume = None if resume is None else Path(resume)
+    out = writable_dir(out_dir)
+    old_run = _check_run_folder(out, resume, overwrite)
+    if torch_threads is not None:
+        torch.set_num_threads(torch_threads)
+    vec, spec = _make_env(config, settings, env)
+    if hyper.get("normalize_advantage", True) and hyper["n_steps"] * vec.num_envs < 2:
+        raise ValueError(
+            f"PPO setting n_steps x {vec.num_envs} environments must be >= 2 while normalize_advantage is on"
+        )
     meta = {
         "format": FORMAT,
         "config": config.to_dict(),
         "spec": spec.to_dict(),
         "settings": asdict(settings) | {"env": env},
     }
-    hyper = {**DEFAULT_PPO, **settings.ppo}
+    tb_log = str(out / "tb") if tensorboard else None
     if resume is not None:
-        old = read_metadata(resume)
-        if old["spec"] != spec.to_dict():
-            raise ModelMismatchError(
-                f"checkpoint {str(resume)!r} was trained on observations {old['spec']}, "
-                f"this network produces {spec.to_dict()}"
-            )
-        model = PPO.load(resume, env=vec, device=device, tensorboard_log=str(out / "tb") if tensorboard else None)
+        _resume_metadata(resume, spec)
+        model = _load_ppo(resume, spec, env=vec, device=device, tensorboard_log=tb_log)
     else:
-        model = PPO(
-            "MlpPolicy",
-            vec,
-            seed=seed,
-            device=device,
-            verbose=0,
-            tensorboard_log=str(out / "tb") if tensorboard else None,
-            **hyper,
-        )
-    tracker = _make_callbacks(meta, out, checkpoint_every, total_steps, progress)
-    remaining = total_steps - model.num_timesteps
+        from stable_baselines3 import PPO
+
+        model = PPO("MlpPolicy", vec, seed=seed, device=device, verbose=0, tensorboard_log=tb_log, **hyper)
+    _remove_run(out, old_run)
+    return _learn(model, settings, meta, out, progress, reset=resume is None)
+
+
+def _learn(model: Any, settings: TrainSettings, meta: dict[str, Any], out: Path, progress: bool, reset: bool) -> Path:
+    """Run PPO to ``settings.total_steps`` and save ``model.zip``; on Ctrl-C save
+    ``interrupted.zip`` and raise :class:`TrainingInterrupted`."""
+    tracker = _make_callbacks(meta, out, settings.checkpoint_every, settings.total_steps, progress)
+    remaining = settings.total_steps - model.num_timesteps
     try:
         if remaining > 0:
-            model.learn(
-                remaining, callback=tracker, reset_num_timesteps=resume is None, tb_log_name="ppo", progress_bar=False
-            )
+            model.learn(remaining, callback=tracker, reset_num_timesteps=reset, tb_log_name="ppo", progress_bar=False)
     except KeyboardInterrupt:
-        path = _save(model, out / "interrupted.zip", meta)
-        if tracker.bar is not None:
-            tracker.bar.close()
-        print(f"interrupted: saved {path} at {model.num_timesteps} steps; continue with resume={str(path)!r}")
-        return path
-    return _save(model, out / "model.zip", meta)
+        tracker.close_bar()
+        path = out / "interrupted.zip"
+        _save(model, path, meta)
+        raise TrainingInterrupted(path, model.num_timesteps) from None
+    path = out / "model.zip"
+    if _save(model, path, meta):
+        raise TrainingInterrupted(path, model.num_timesteps)
+    return path
 
 
 def load_trigger(
@@ -272,23 +692,38 @@ def load_trigger(
 
     Args:
         path: the ``.zip`` model.
-        config: the network it will run on; checked against the observation layout the model
-            was trained for (:class:`~agents.policy.ModelMismatchError` if they differ).
+        config: the network it will run on; ``None`` (default): the network recorded with the
+            model (:func:`recorded_config`). Checked against the observation layout the model
+            was trained for.
         deterministic: take the most likely action (default) or sample it.
-    """
-    from stable_baselines3 import PPO
 
+    The trigger's ``config`` attribute is the network it was loaded for, ``metadata`` the
+    recorded metadata and ``path`` the model file.
+
+    Raises:
+        ValueError: the file does not exist.
+        DamagedModelError: the model, its policy or the metadata next to it is damaged or missing.
+        ModelMismatchError: ``config`` produces observations the model was not trained on.
+    """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"model file {str(path)!r} does not exist")
     meta = read_metadata(path)
-    s = meta["spec"]
-    spec = ObservationSpec(n=s["n"], memory=s["memory"], R=s["R"])
-    model = PPO.load(path, device=device)
+    spec = recorded_spec(path)
+    network = recorded_config(path) if config is None else config
+    produced = _network_spec(network)
+    if not same_layout(spec, produced):
+        if config is None:
+            raise DamagedModelError(
+                metadata_path(path),
+                f"its network produces observations {produced.to_dict()}, not the recorded {spec.to_dict()}",
+                "model metadata",
+            )
+        raise ModelMismatchError(
+            f"model {str(path)!r} was trained on observations {spec.to_dict()} "
+            f"but this network produces {produced.to_dict()}; leave the network out to use the one recorded with it"
+        )
+    model = _load_ppo(path, spec, device=device)
     trigger = LearnedTrigger(model.policy, spec, deterministic=deterministic, name=f"PPO ({path.stem})")
-    trigger.metadata = meta
-    if config is not None:
-        from ebenv.core.engine import NetworkEngine
-
-        trigger.check_spec(NetworkEngine(config, 1).spec)
+    trigger.path, trigger.metadata, trigger.config = path, meta, network
     return trigger

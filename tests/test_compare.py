@@ -75,3 +75,34 @@ def test_compare_bad_model_path(tmp_path):
         timeout=120,
     )
     assert proc.returncode == 2 and "does not exist" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("change", "name"),
+    [
+        ({"n_networks": 0}, "n_networks"),
+        ({"n_periods": -5}, "n_periods"),
+        ({"burn_in": -1}, "burn_in"),
+        ({"search_networks": 1.5}, "search_networks"),
+        ({"analytic_sweep": 0}, "analytic_sweep"),
+        ({"periods": ()}, "periods"),
+        ({"probabilities": (0.0, 0.5)}, "probabilities"),
+        ({"sweep": (-1.0,)}, "sweep"),
+        ({"per_memory": "yes"}, "per_memory"),
+    ],
+)
+def test_budget_refuses_non_positive_sizes(change, name):
+    from agents.compare import Budget
+
+    with pytest.raises(ValueError, match=name):
+        Budget(**change)
+
+
+def test_budget_resized_keeps_none_and_refuses_zero():
+    from agents.compare import Budget
+
+    quick = Budget.quick()
+    assert quick.resized(None, 50) == Budget(**{**quick.__dict__, "n_periods": 50})
+    assert quick.resized() == quick
+    with pytest.raises(ValueError, match="n_networks must be an integer >= 1, got 0"):
+        quick.resized(n_networks=0)
