@@ -47,7 +47,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import io  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import re  # noqa: E402
 import statistics  # noqa: E402
@@ -403,15 +402,18 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Run the benchmark, print the markdown table, optionally write JSON; return the results."""
+    from ebenv.outputs import writable_file, write_json
+
     args = parse_args(argv)
+    if args.out:
+        try:
+            writable_file(args.out)  # before the benchmark, not after it
+        except ValueError as exc:
+            raise SystemExit(f"bench: error: --out: {exc}") from None
     results = run_all(args.sizes, args.vec_sizes, quick=args.quick)
     print(format_table(results))
     if args.out:
-        tmp = f"{args.out}.tmp"
-        with open(tmp, "w") as fh:
-            json.dump(results, fh, indent=2)
-            fh.write("\n")
-        os.replace(tmp, args.out)
+        write_json(args.out, results)
     return results
 
 

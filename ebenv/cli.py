@@ -9,11 +9,12 @@ Subcommands: ``presets``, ``analyze``, ``simulate``, ``sweep``, ``reproduce``, `
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -21,12 +22,15 @@ from typing import Any, NoReturn
 import numpy as np
 
 from ebenv.config import NetworkConfig, load_toml, preset, preset_description, presets
-from ebenv.outputs import atomic_write, plain, save_figure, writable_dir
+from ebenv.outputs import dumps_json, result_set, writable_dir, writable_file, write_json
 from ebenv.plots import threshold_panels
 
 __all__ = ["main", "parse_deltas", "parse_trigger"]
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+DEFAULT_PRESET = "paper_network"
+MAX_SWEEP_POINTS = 10_000
 
 
 class UsageError(Exception):
@@ -46,18 +50,43 @@ class _Parser(argparse.ArgumentParser):
 
 def parse_trigger(text: str) -> Any:
     """Build a trigger from ``NAME[:ARGS]``: ``threshold:1.0``, ``threshold:0.5,1,2``,
-    ``prob:0.3,0.5``, ``periodic:4``, ``periodic:4,0,stagger``, ``random:0.3``, ``always``, ``never``."""
+    ``prob:0.3,0.5``, ``periodic:4``, ``periodic:4,0,stagger``, ``random:0.3``, ``always``, ``never``.
+
+    Raises:
+        UsageError: an unknown name, a wrong number of arguments, or a value that is not a
+            number (or not an integer where one is needed); the message names ``--trigger``.
+    """
     from ebenv import triggers
 
     name, _, args = text.partition(":")
     name = name.strip().lower()
-    parts = [a.strip() for a in args.split(",") if a.strip()]
-    stagger = "stagger" in parts
-    parts = [a for a in parts if a != "stagger"]
+    parts = [a.strip() for a in args.split(",")] if args.strip() else []
+    stagger = name == "periodic" and "stagger" in parts
+    parts = [a for a in parts if not (stagger and a == "stagger")]
+
+    def fail(why: str) -> NoReturn:
+        raise UsageError(f"--trigger {text!r}: {why}")
+
+    arity = {"threshold": (1, None), "prob": (1, None), "periodic": (1, 2), "random": (1, 1), "always": (0, 0)}
+    arity["never"] = (0, 0)
+    if name not in arity:
+        fail(f"unknown trigger; use one of {', '.join(arity)}")
+    low, high = arity[name]
+    if any(not a for a in parts):
+        fail("empty argument; separate numbers by single commas")
+    if len(parts) < low:
+        fail(f"{name} needs {'an argument' if low == 1 else f'{low} arguments'}, e.g. {name}:1.0")
+    if high is not None and len(parts) > high:
+        allowed = "no arguments" if high == 0 else (f"exactly {high}" if high == low else f"at most {high}")
+        fail(f"{name} takes {allowed}, got {len(parts)}")
     try:
         values = [float(v) for v in parts]
     except ValueError:
-        raise UsageError(f"--trigger {text!r}: arguments must be numbers separated by commas") from None
+        fail("arguments must be numbers separated by commas")
+    if name == "periodic" and any(not v.is_integer() for v in values if math.isfinite(v)):
+        fail("the period and the phase must be integers")
+    if not all(math.isfinite(v) for v in values):
+        fail("arguments must be finite numbers")
     makers: dict[str, Callable[[], Any]] = {
         "threshold": lambda: triggers.Threshold(values[0] if len(values) == 1 else values),
         "prob": lambda: triggers.EventProbability(values),
@@ -66,51 +95,137 @@ def parse_trigger(text: str) -> Any:
         "always": triggers.Always,
         "never": triggers.Never,
     }
-    if name not in makers:
-        raise UsageError(f"--trigger {text!r}: unknown trigger; use one of {', '.join(makers)}")
-    if name in ("threshold", "prob", "periodic", "random") and not values:
-        raise UsageError(f"--trigger {text!r}: {name} needs arguments, e.g. {name}:1.0")
     try:
         return makers[name]()
     except (ValueError, TypeError) as exc:
-        raise UsageError(f"--trigger {text!r}: {exc}") from None
+        fail(str(exc))
 
 
 def parse_deltas(text: str) -> list[float]:
-    """``START:STOP:STEP`` (inclusive) or a comma-separated list of thresholds."""
+    """``START:STOP:STEP`` (inclusive) or a comma-separated list of thresholds (each >= 0)."""
+    usage = f"--deltas {text!r}: use START:STOP:STEP with STEP > 0, or a list like 0,1,2"
     try:
         if ":" in text:
             start, stop, step = (float(v) for v in text.split(":"))
-            if step <= 0 or stop < start:
+            if not (math.isfinite(start) and math.isfinite(stop) and math.isfinite(step)) or step <= 0:
                 raise ValueError
-            return [round(v, 10) for v in np.arange(start, stop + step / 2, step)]
-        return [float(v) for v in text.split(",") if v.strip()]
+            if stop < start:
+                raise ValueError
+            count = math.floor((stop - start) / step + 0.5) + 1
+            if count > MAX_SWEEP_POINTS:
+                raise UsageError(f"--deltas {text!r}: {count} thresholds; at most {MAX_SWEEP_POINTS}")
+            deltas = [round(start + i * step, 10) for i in range(count)]
+        else:
+            items = [v.strip() for v in text.split(",")]
+            if any(not v for v in items) and len(items) > 1:
+                raise ValueError
+            deltas = [float(v) for v in items if v]
     except ValueError:
-        raise UsageError(f"--deltas {text!r}: use START:STOP:STEP with STEP > 0, or a list like 0,1,2") from None
+        raise UsageError(usage) from None
+    if not deltas:
+        raise UsageError(f"--deltas {text!r}: no thresholds given; {usage.split(': ', 1)[1]}")
+    for d in deltas:
+        if not math.isfinite(d) or d < 0:
+            raise UsageError(f"--deltas: thresholds must be finite and >= 0, got {d}")
+    if len(deltas) > MAX_SWEEP_POINTS:
+        raise UsageError(f"--deltas: {len(deltas)} thresholds; at most {MAX_SWEEP_POINTS}")
+    return deltas
+
+
+def _int_at_least(minimum: int) -> Callable[[str], int]:
+    """An argparse ``type`` for integers ``>= minimum`` (argparse names the option in its error)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {minimum}"
+    return parse
+
+
+def _nonnegative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return value
+
+
+_positive_int = _int_at_least(1)
+_seed = _int_at_least(0)
+
+
+def _network_given(args: argparse.Namespace) -> bool:
+    """Whether the user named a network (``--preset`` or ``--config``)."""
+    return bool(getattr(args, "config", None) or getattr(args, "preset", None))
 
 
 def _config(args: argparse.Namespace) -> NetworkConfig:
     if getattr(args, "config", None):
         return load_toml(args.config)
-    return preset(args.preset)
+    return preset(getattr(args, "preset", None) or DEFAULT_PRESET)
 
 
 def _network_name(args: argparse.Namespace) -> str:
-    return str(args.config) if getattr(args, "config", None) else args.preset
+    return str(args.config) if getattr(args, "config", None) else (getattr(args, "preset", None) or DEFAULT_PRESET)
 
 
 def _out_dir(path: Path) -> Path:
     return writable_dir(path)
 
 
-def _positive(name: str, value: int) -> int:
-    if value < 1:
-        raise UsageError(f"{name} must be >= 1, got {value}")
-    return value
+def _check_memory(config: NetworkConfig, n_networks: int, option: str = "--networks") -> None:
+    """Refuse, before any work, a batch of networks that cannot fit in this machine's memory."""
+    needed = n_networks * _bytes_per_network(config)
+    available = _available_memory()
+    if available is not None and needed > available:
+        fits = max(int(available // max(_bytes_per_network(config), 1)), 0)
+        raise UsageError(
+            f"{option} {n_networks}: needs about {needed / 2**30:.1f} GiB of memory, "
+            f"{available / 2**30:.1f} GiB available; at most about {fits} networks of this size fit"
+        )
+
+
+def _bytes_per_network(config: NetworkConfig, probe: int = 64) -> float:
+    """Memory one network of ``config`` takes in the engine, measured on a small batch."""
+    import tracemalloc
+
+    from ebenv.core.engine import NetworkEngine
+
+    tracemalloc.start()
+    try:
+        engine = NetworkEngine(config, n_networks=probe, seed=0)
+        engine.reset(seed=0)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    del engine
+    return 2.0 * peak / probe  # margin for the evaluator's statistics and temporaries
+
+
+def _available_memory() -> float | None:
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 def _print_json(data: Any) -> None:
-    print(json.dumps(plain(data), indent=2, default=str))
+    print(dumps_json(data))
 
 
 def _progress(args: argparse.Namespace) -> bool:
@@ -152,53 +267,87 @@ def _simulation_table(res: Any) -> str:
         label = f"p_gamma,{m + 1}" if m < len(res.event_prob) - 1 else "p_gamma,f"
         if not np.isnan(p):
             lines.append(f"| event probability {label} (m={m}) | {_fmt(p, h)} |")
+    if getattr(res, "diverged", False):
+        lines.append(f"| diverged | {_diverged_text(res)} |")
     return "\n".join(lines)
 
 
-def _run_simulation(args: argparse.Namespace, trigger: Any, label: str) -> int:
+def _loop_list(indices: Sequence[int]) -> str:
+    """``[0, 1, 2, 5]`` as ``"loops 0-2, 5"`` (the loops' indices, as in the agents' names)."""
+    out: list[str] = []
+    idx = sorted(int(i) for i in indices)
+    i = 0
+    while i < len(idx):
+        j = i
+        while j + 1 < len(idx) and idx[j + 1] == idx[j] + 1:
+            j += 1
+        out.append(str(idx[i]) if i == j else f"{idx[i]}-{idx[j]}")
+        i = j + 1
+    return ("loop " if len(idx) == 1 else "loops ") + ", ".join(out)
+
+
+def _diverged_text(res: Any) -> str:
+    loops = np.flatnonzero(np.asarray(res.diverged_per_loop))
+    at = np.asarray(res.diverged_at, dtype=np.float64)[loops] if res.diverged_at is not None else np.array([])
+    when = f" (first at period {int(np.nanmin(at))})" if at.size and np.isfinite(np.nanmin(at)) else ""
+    return f"{_loop_list(loops)} diverged{when}: their LQG cost is infinite"
+
+
+def _run_simulation(args: argparse.Namespace, config: NetworkConfig, trigger: Any, label: str, network: str) -> int:
     from ebenv.simulate import simulate
 
-    config = _config(args)
+    out = _out_dir(args.out) if args.out else None
+    _check_memory(config, args.networks)
     res = simulate(
         config,
         trigger,
-        n_networks=_positive("--networks", args.networks),
-        n_periods=_positive("--periods", args.periods),
+        n_networks=args.networks,
+        n_periods=args.periods,
         seed=args.seed,
         burn_in=args.burn_in,
         progress=_progress(args),
     )
-    if args.out:
-        out = _out_dir(args.out)
-        (out / "simulation.json").write_text(res.to_json())
+    if out is not None:
+        write_json(out / "simulation.json", res.to_dict())
     if args.json:
         print(res.to_json())
         return 0
     print(
-        f"network: {_network_name(args)}   trigger: {label}   {args.networks} networks x {args.periods} periods, "
-        f"seed {args.seed}"
+        f"network: {network}   trigger: {label}   {args.networks} networks x {args.periods} periods, seed {args.seed}"
     )
     print(_simulation_table(res))
+    if out is not None:
+        print(f"\nwritten: {out / 'simulation.json'}")
     return 0
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     trigger = parse_trigger(args.trigger)
-    return _run_simulation(args, trigger, repr(trigger))
+    return _run_simulation(args, _config(args), trigger, repr(trigger), _network_name(args))
+
+
+def _model_network(args: argparse.Namespace, model: Path) -> tuple[NetworkConfig, str]:
+    """The network to run ``model`` on: ``--preset/--config`` if given, else the recorded one."""
+    from agents.ppo import recorded_config
+
+    if _network_given(args):
+        return _config(args), _network_name(args)
+    return recorded_config(model), f"the network recorded with {model}"
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from agents.ppo import load_trigger
 
-    config = _config(args)
+    config, network = _model_network(args, args.model)
     trigger = load_trigger(args.model, config, deterministic=not args.stochastic)
-    return _run_simulation(args, trigger, f"{trigger!r} from {args.model}")
+    return _run_simulation(args, config, trigger, f"{trigger!r} from {args.model}", network)
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from ebenv.analysis import analyze
 
     config = _config(args)
+    out = _out_dir(args.out) if args.out else None
     if args.event_probs:
         try:
             probs = [float(v) for v in args.event_probs.split(",")]
@@ -208,15 +357,20 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         label = f"event probabilities {probs}"
     else:
         trigger = parse_trigger(args.trigger)
+        if type(trigger).__name__ not in ("Threshold", "EventProbability", "Never", "Always"):
+            raise UsageError(
+                f"--trigger {args.trigger!r}: the analysis takes threshold:..., prob:..., always or never triggers"
+            )
         res = analyze(config, trigger=trigger, contention=args.contention)
         label = repr(trigger)
+    if out is not None:
+        write_json(out / "analysis.json", res.to_dict())
     if args.json:
         _print_json(res.to_dict())
         return 0
-    print(
-        f"network: {_network_name(args)}   trigger: {label}   (analysis: Markov chain, {res.mode}, "
-        f"contention {res.extra.get('contention', args.contention)})"
-    )
+    contention = res.extra.get("contention", args.contention)
+    model = "exact per-period contention" if contention == "exact" else "Bianchi's decoupling"
+    print(f"network: {_network_name(args)}   trigger: {label}   (analysis: Markov chain, {res.mode}, {model})")
     print("| statistic | value |\n|---|---|")
     print(f"| reliability P(delta=1) | {res.reliability:.4f} |")
     print(f"| P(delivery given event) | {res.delivery_prob:.4f} |")
@@ -228,10 +382,18 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         print(f"| busy probability, stage {r} | {p:.4f} |")
     for m, p in enumerate(np.atleast_1d(res.event_prob)):
         print(f"| event probability, m={m} | {p:.4f} |")
+    stable = getattr(res, "stable_per_loop", None)
+    if stable is not None and not np.all(stable):
+        unstable = np.flatnonzero(~np.asarray(stable, dtype=bool))
+        reasons = getattr(res, "stability_reason_per_loop", None) or [None] * config.M
+        why = reasons[int(unstable[0])] or "the estimation error grows without bound"
+        print(f"| stability | {_loop_list(unstable)} unstable (infinite LQG cost): {why} |")
     print(
         f"| fixed point | {'converged' if res.converged else 'NOT converged'} in {res.iterations} iterations, "
         f"residual {res.residual:.1e} |"
     )
+    if out is not None:
+        print(f"\nwritten: {out / 'analysis.json'}")
     return 0
 
 
@@ -242,9 +404,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     config = _config(args)
     deltas = parse_deltas(args.deltas)
-    for d in deltas:
-        if d < 0:
-            raise UsageError(f"--deltas: thresholds must be >= 0, got {d}")
+    out = _out_dir(args.out) if args.out else None
+    _check_memory(config, args.networks)
     rows = []
     iterator: Any = deltas
     if _progress(args):
@@ -254,12 +415,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     for d in iterator:
         a = analyze(config, trigger=Threshold(d))
         s = simulate(
-            config,
-            Threshold(d),
-            n_networks=_positive("--networks", args.networks),
-            n_periods=_positive("--periods", args.periods),
-            seed=args.seed,
-            burn_in=args.burn_in,
+            config, Threshold(d), n_networks=args.networks, n_periods=args.periods, seed=args.seed, burn_in=args.burn_in
         )
         rows.append(
             {
@@ -273,10 +429,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                 "simulation_event_rate": s.event_rate,
             }
         )
-    files = []
-    if args.out:
-        out = _out_dir(args.out)
-        files = _write_sweep(rows, out, f"{_network_name(args)}: threshold sweep")
+    files = _write_sweep(rows, out, f"{_network_name(args)}: threshold sweep") if out is not None else []
     if args.json:
         _print_json({"rows": rows, "files": [str(f) for f in files]})
         return 0
@@ -294,15 +447,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _write_sweep(rows: list[dict[str, Any]], out: Path, title: str) -> list[Path]:
-    import csv
-    import io
-
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write(out / "sweep.csv", buf.getvalue())
-    atomic_write(out / "sweep.json", json.dumps(plain(rows), indent=2))
+    """The sweep's CSV, JSON and figure, written as one set (all new or all old)."""
     sim = [
         {
             "delta": r["delta"],
@@ -314,10 +459,20 @@ def _write_sweep(rows: list[dict[str, Any]], out: Path, title: str) -> list[Path
         {"delta": r["delta"], "reliability": r["analysis_reliability"], "lqg_cost": r["analysis_lqg_cost"]}
         for r in rows
     ]
-    fig, ax_rel, _ = threshold_panels(sim, ana, title, figsize=(10, 4))
-    ax_rel.legend()
-    fig.tight_layout()
-    return [out / "sweep.csv", out / "sweep.json", *save_figure(fig, out, "sweep")]
+    with result_set(out) as rs:
+        files = [rs.write_csv("sweep.csv", rows), rs.write_json("sweep.json", rows)]
+        try:
+            fig, ax_rel, _ = threshold_panels(sim, ana, title, figsize=(10, 4))
+        except ImportError:
+            print(
+                "ebenv sweep: note: no plots without matplotlib; install it with: pip install matplotlib",
+                file=sys.stderr,
+            )
+        else:
+            ax_rel.legend()
+            fig.tight_layout()
+            files += rs.save_figure(fig, "sweep")
+    return files
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -333,20 +488,26 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_settings(path: Path | None) -> dict[str, Any]:
+    if path is None:
+        return {}
+    import tomllib
+
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise UsageError(f"cannot read settings file {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise UsageError(f"settings file {str(path)!r} is not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"settings file {str(path)!r} is not valid TOML: {exc}") from None
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from agents.ppo import TrainSettings, train
 
     config = _config(args)
-    data: dict[str, Any] = {}
-    if args.settings is not None:
-        import tomllib
-
-        try:
-            data = tomllib.loads(args.settings.read_text())
-        except OSError as exc:
-            raise UsageError(f"cannot read settings file {str(args.settings)!r}: {exc.strerror}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise UsageError(f"settings file {str(args.settings)!r} is not valid TOML: {exc}") from None
+    data = _read_settings(args.settings)
     flags = {
         "reward": args.reward,
         "tx_cost": args.tx_cost,
@@ -357,22 +518,19 @@ def _cmd_train(args: argparse.Namespace) -> int:
         "checkpoint_every": args.checkpoint_every,
     }
     data |= {k: v for k, v in flags.items() if v is not None}
-    s = TrainSettings.from_mapping(data)
+    settings = TrainSettings.from_mapping(data)
     if args.resume is not None and not args.resume.is_file():
-        raise UsageError(f"checkpoint {str(args.resume)!r} does not exist")
+        raise UsageError(f"--resume: checkpoint {str(args.resume)!r} does not exist")
+    if args.resume is not None and args.overwrite:
+        raise UsageError("--resume and --overwrite exclude each other")
     out = _out_dir(args.out)
+    _check_memory(config, settings.n_networks)
     path = train(
         config,
-        s.total_steps,
-        reward=s.reward,
-        seed=s.seed,
+        settings=settings,
         out_dir=out,
-        tx_cost=s.tx_cost,
-        n_networks=s.n_networks,
-        max_cycles=s.max_cycles,
-        checkpoint_every=s.checkpoint_every,
-        ppo=s.ppo,
         resume=args.resume,
+        overwrite=args.overwrite,
         progress=_progress(args),
         env=args.env,
     )
@@ -384,24 +542,24 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
     from agents.compare import Budget, compare, markdown_table, write_outputs
     from agents.ppo import load_trigger
 
-    config = _config(args)
-    learned = {}
+    models = []
     for item in args.model:
         name, sep, path = item.partition("=")
         if not sep:
             name, path = Path(item).stem, item
-        learned[name] = load_trigger(path, config)
+        models.append((name, Path(path)))
+    if models:
+        config, _ = _model_network(args, models[0][1])
+    else:
+        config = _config(args)
+    learned = {name: load_trigger(path, config) for name, path in models}
     budget = Budget.quick() if args.quick else Budget()
-    if args.networks or args.periods:
-        budget = replace(
-            budget, n_networks=args.networks or budget.n_networks, n_periods=args.periods or budget.n_periods
-        )
+    budget = budget.resized(args.networks, args.periods)
     out = _out_dir(args.out)
+    _check_memory(config, budget.n_networks)
     comp = compare(config, learned, budget=budget, seed=args.seed, progress=_progress(args))
     files = write_outputs(comp, out)
     if args.json:
@@ -413,6 +571,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.out is not None:
+        writable_file(args.out)
     # a fresh interpreter, so that numpy starts single-threaded (see ebenv.bench)
     cmd = [sys.executable, "-c", "import sys, ebenv.bench as b; b.main(sys.argv[1:])"]
     if args.quick:
@@ -431,7 +591,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     out = _out_dir(args.out)
     progress = _progress(args)
-    print("1/3 reproducing the paper (quick) ...", flush=True)
+    print("1/3 reproducing the paper (quick budget) ...", flush=True)
     reproduce(out / "reproduce", quick=True, seed=args.seed, progress=progress)
     print((out / "reproduce" / "table1.md").read_text())
     print(f"2/3 training a small PPO trigger ({args.steps:,} agent-steps, team reward) ...", flush=True)
@@ -443,12 +603,18 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         out_dir=out / "ppo",
         checkpoint_every=max(args.steps // 2, 1),
         progress=progress,
+        overwrite=True,
     )
-    print("3/3 comparing every policy on paper_network ...", flush=True)
+    budget = Budget.quick()
+    print(
+        f"3/3 comparing every policy on paper_network ({budget.n_networks} networks x {budget.n_periods} periods "
+        "each; `ebenv compare` without --quick uses the full budget) ...",
+        flush=True,
+    )
     comp = compare(
         preset("paper_network"),
         {"PPO (demo)": load_trigger(model)},
-        budget=Budget.quick(),
+        budget=budget,
         seed=args.seed,
         progress=progress,
     )
@@ -463,9 +629,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def _network_options(p: argparse.ArgumentParser, out_default: str | None = None) -> None:
     group = p.add_mutually_exclusive_group()
-    group.add_argument("--preset", default="paper_network", help="built-in network (see `ebenv presets`)")
+    group.add_argument(
+        "--preset", default=None, help=f"built-in network (see `ebenv presets`; default {DEFAULT_PRESET})"
+    )
     group.add_argument("--config", type=Path, help="network configuration file (TOML)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the run's random generator (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the run's random generator (integer >= 0, default 0)")
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     p.add_argument(
         "--out",
@@ -476,9 +644,13 @@ def _network_options(p: argparse.ArgumentParser, out_default: str | None = None)
 
 
 def _mc_options(p: argparse.ArgumentParser, networks: int = 256, periods: int = 2000) -> None:
-    p.add_argument("--networks", type=int, default=networks, help=f"independent networks (default {networks})")
-    p.add_argument("--periods", type=int, default=periods, help=f"recorded periods per network (default {periods})")
-    p.add_argument("--burn-in", type=int, default=100, help="periods discarded first (default 100)")
+    p.add_argument(
+        "--networks", type=_positive_int, default=networks, help=f"independent networks (default {networks})"
+    )
+    p.add_argument(
+        "--periods", type=_positive_int, default=periods, help=f"recorded periods per network (default {periods})"
+    )
+    p.add_argument("--burn-in", type=_int_at_least(0), default=100, help="periods discarded first (default 100)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -496,7 +668,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "analyze",
-        help="analytic evaluation (Markov chain + Bianchi), no simulation",
+        help="analytic evaluation (Markov chain; exact or Bianchi contention), no simulation",
         epilog="Example: ebenv analyze --preset paper_network --event-probs 0.3171,0.5138",
     )
     _network_options(p)
@@ -537,8 +709,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="the paper's Table 1 and Section VI figures, with a report",
         epilog="Example: ebenv reproduce --quick --out results/paper",
     )
-    p.add_argument("--quick", action="store_true", help="small budget (about 30 s)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quick", action="store_true", help="small budget (about 10 s; the full run about 35 s)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed (integer >= 0, default 0)")
     p.add_argument("--json", action="store_true", help="print the list of files as JSON")
     p.add_argument("--out", type=Path, default=Path("results/reproduce"), help="output folder")
     p.set_defaults(func=_cmd_reproduce)
@@ -551,13 +723,16 @@ def build_parser() -> argparse.ArgumentParser:
     _network_options(p, out_default="runs/ppo")
     p.add_argument("--settings", type=Path, help="training settings (TOML); flags override it")
     p.add_argument("--reward", choices=["team", "individual"])
-    p.add_argument("--tx-cost", type=float, help="reward penalty per event (>= 0)")
-    p.add_argument("--steps", type=int, help="total agent-steps (default 2000000)")
-    p.add_argument("--networks", type=int, help="networks in parallel (default 64)")
-    p.add_argument("--max-cycles", type=int, help="training episode length (default 500)")
-    p.add_argument("--checkpoint-every", type=int, help="agent-steps between checkpoints")
+    p.add_argument("--tx-cost", type=_nonnegative_float, help="reward penalty per event (>= 0)")
+    p.add_argument("--steps", type=_positive_int, help="total agent-steps (default 2000000)")
+    p.add_argument("--networks", type=_positive_int, help="networks in parallel (default 64)")
+    p.add_argument("--max-cycles", type=_positive_int, help="training episode length (default 500)")
+    p.add_argument("--checkpoint-every", type=_positive_int, help="agent-steps between checkpoints")
     p.add_argument("--env", choices=["vec", "single"], default="vec", help="all loops learn (vec) or one (single)")
     p.add_argument("--resume", type=Path, help="checkpoint (.zip) to continue from")
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace the run already in --out (its model and checkpoints)"
+    )
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser(
@@ -579,8 +754,8 @@ def build_parser() -> argparse.ArgumentParser:
     _network_options(p, out_default="results/compare")
     p.add_argument("--model", action="append", default=[], metavar="NAME=PATH", help="learned trigger (repeatable)")
     p.add_argument("--quick", action="store_true", help="tiny budget")
-    p.add_argument("--networks", type=int, help="networks per evaluation (default 128)")
-    p.add_argument("--periods", type=int, help="periods per evaluation (default 2000)")
+    p.add_argument("--networks", type=_positive_int, help="networks per evaluation (default 128)")
+    p.add_argument("--periods", type=_positive_int, help="periods per evaluation (default 2000)")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser(
@@ -598,16 +773,30 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Example: ebenv demo --out results/demo",
     )
     p.add_argument("--out", type=Path, default=Path("results/demo"), help="output folder (default results/demo)")
-    p.add_argument("--steps", type=int, default=6_000_000, help="PPO agent-steps (default 6000000, about 30 s)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--steps", type=_positive_int, default=6_000_000, help="PPO agent-steps (default 6000000, about 30 s)"
+    )
+    p.add_argument("--seed", type=_seed, default=0, help="seed (integer >= 0, default 0)")
     p.set_defaults(func=_cmd_demo, json=False)
     return parser
+
+
+def _one_line_warnings(command: str) -> None:
+    """Show our own warnings (divergence, non-convergence) as one line each on stderr."""
+
+    def show(message: Warning | str, category: type[Warning], *_args: Any, **_kwargs: Any) -> None:
+        text = " ".join(str(message).split())
+        print(f"ebenv {command}: warning: {text}", file=sys.stderr)
+
+    warnings.showwarning = show
+    warnings.filterwarnings("ignore", category=UserWarning, module=r"(stable_baselines3|torch|gymnasium)\b")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    _one_line_warnings(args.command)
     try:
         return int(args.func(args))
     except BrokenPipeError:  # the reader went away (e.g. `| head`)
@@ -617,6 +806,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = " ".join(str(exc).split())
         print(f"ebenv {args.command}: error: {message}", file=sys.stderr)
         return EXIT_USAGE
+    except MemoryError:
+        print(f"ebenv {args.command}: error: out of memory; use fewer --networks", file=sys.stderr)
+        return EXIT_USAGE
     except ImportError as exc:
         print(
             f"ebenv {args.command}: error: {exc.name or exc} is not installed; install the extras: "
@@ -624,9 +816,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print(f"ebenv {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut this message
+        detail = " ".join(str(exc).split())
+        print(f"ebenv {args.command}: interrupted{f': {detail}' if detail else ''}", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,14 +20,14 @@ from typing import Any
 import numpy as np
 
 from ebenv.config import preset
-from ebenv.outputs import atomic_write, save_figure, writable_dir
+from ebenv.outputs import ResultSet, result_set, writable_dir
 from ebenv.plots import threshold_panels, threshold_point
 from ebenv.simulate import simulate
 from ebenv.triggers import Threshold
 
 __all__ = ["EXAMPLES", "PAPER_TABLE1", "ReproduceBudget", "reproduce", "table1"]
 
-#: Table 1 of the paper (``Ex:Setup2``: paper_network, Delta = 1).
+#: Table 1 of the paper (its Example 6.1: paper_network, Delta = 1).
 PAPER_TABLE1 = {
     "simulation": {"reliability": 0.1840, "busy_prob": [0.5937, 0.5655, 0.5367, 0.5076, 0.4778]},
     "analysis": {"reliability": 0.1872, "busy_prob": [0.5944, 0.5620, 0.5277, 0.4917, 0.4542]},
@@ -37,10 +36,18 @@ PAPER_TABLE1 = {
 
 #: The reliability-vs-threshold examples of Section VI: (preset, paper example, what it shows).
 EXAMPLES = [
-    ("two_loops_no_retx", "Ex:NoRetx", "two loops, no retransmissions (R = 1, p_alpha = 0.5)"),
-    ("paper_network", "Ex:Retx", "ten synchronised loops, R = 5 retransmissions"),
-    ("two_loops_unsaturated", "Ex:Unsat", "two loops, five slots: unsaturated traffic"),
-    ("async_five_loops", "Ex:Async", "five asynchronous loops, T = 3, R = 2, offsets drawn per reset"),
+    (
+        "two_loops_no_retx",
+        "Example 6.2 (simple network with no retransmissions)",
+        "two loops, no retransmissions (R = 1, p_alpha = 0.5)",
+    ),
+    ("paper_network", "Example 6.3 (retransmissions in the CRM)", "ten synchronised loops, R = 5 retransmissions"),
+    ("two_loops_unsaturated", "Example 6.4 (unsaturated traffic)", "two loops, five slots: unsaturated traffic"),
+    (
+        "async_five_loops",
+        "Example 6.5 (asynchronous traffic)",
+        "five asynchronous loops, T = 3, R = 2, offsets drawn per reset",
+    ),
 ]
 
 
@@ -175,15 +182,24 @@ def curve(name: str, budget: ReproduceBudget, seed: int, tick: Callable[[], None
     }
 
 
-def _figure(c: dict[str, Any], title: str, out: Path) -> list[Path]:
+def _figure(c: dict[str, Any], title: str, rs: ResultSet) -> list[Path]:
     fig, ax_rel, _ = threshold_panels(c["simulation"], c["analysis"], title, log_cost=True)
     ax_rel.get_lines()[0].set_label("analysis (Markov chain, no simulation)")
     ax_rel.legend(fontsize=8)
     fig.tight_layout()
-    return save_figure(fig, out, c["preset"])
+    return rs.save_figure(fig, c["preset"])
 
 
-def _reading(c: dict[str, Any]) -> str:
+def budget_text(budget: ReproduceBudget, quick: bool) -> str:
+    """Which budget a run used, in words (every figure of a report says it)."""
+    name = "the quick budget (`--quick`)" if quick else "the full budget"
+    return (
+        f"{name}: {budget.sim_networks} networks x {budget.sim_periods} periods per simulated threshold, "
+        f"Table 1 from {budget.table_networks} networks x {budget.table_periods} periods"
+    )
+
+
+def _reading(c: dict[str, Any], budget: str) -> str:
     sim = c["simulation"]
     best_r = max(sim, key=lambda s: s["reliability"])
     best_c = min(sim, key=lambda s: s["lqg_cost"])
@@ -200,7 +216,8 @@ def _reading(c: dict[str, Any]) -> str:
         f"Reliability {trend}; it peaks at {best_r['reliability']:.3f} (Delta = {best_r['delta']:g}), the LQG cost is "
         f"lowest, {best_c['lqg_cost']:.3f}, at Delta = {best_c['delta']:g}. Analysis and simulation differ by at most "
         f"{c['max_reliability_difference']:.4f} in reliability and {100 * c['max_cost_relative_difference']:.1f}% in "
-        f"LQG cost over the simulated thresholds."
+        f"LQG cost over the simulated thresholds, with {budget} (the simulation's own 95% error bars are part of "
+        "these differences; the full budget gives smaller ones)."
     )
 
 
@@ -218,34 +235,31 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, seed: int = 0, progre
         if bar is not None:
             bar.update(1)
 
-    written: dict[str, Path] = {}
     t1 = table1(budget, seed)
     tick()
-    atomic_write(out / "table1.md", table1_markdown(t1) + "\n")
-    atomic_write(out / "table1.json", json.dumps(t1, indent=2))
-    written["table1.md"] = out / "table1.md"
-    curves = []
-    sections = ["# The paper reproduced by ebenv", "", "## Table 1 (Ex:Setup2, Delta = 1)", "", table1_markdown(t1), ""]
-    for name, label, what in EXAMPLES:
-        c = curve(name, budget, seed, tick)
-        curves.append(c)
-        atomic_write(out / "curves.json", json.dumps(curves, indent=2))  # never lose a finished curve
-        for p in _figure(c, f"{label}: {what}  [{name}]", out):
-            written[p.name] = p
-        sections += [f"## Section VI, {label}: {what}", "", f"![{name}]({name}.png)", "", _reading(c), ""]
+    curves = [curve(name, budget, seed, tick) for name, _, _ in EXAMPLES]
     if bar is not None:
         bar.close()
-    sections += [
-        "## How these were made",
-        "",
-        f"`ebenv reproduce{' --quick' if quick else ''} --seed {seed}`. Simulation: {budget.sim_networks} networks x "
-        f"{budget.sim_periods} periods per point after {budget.burn_in} burn-in periods; analysis: the Markov chain "
-        "from the threshold alone (no simulation), with exact per-period contention for the synchronous networks "
-        "and Bianchi's per-stage decoupling for the asynchronous one, whose curves average the per-offset fixed "
-        "points over the sampling offsets drawn uniformly at every reset (docs/analysis.md).",
-    ]
-    atomic_write(out / "report.md", "\n".join(sections) + "\n")
-    written["report.md"] = out / "report.md"
-    written["curves.json"] = out / "curves.json"
-    written["table1.json"] = out / "table1.json"
+    words = budget_text(budget, quick)
+    sections = ["# The paper reproduced by ebenv", "", f"Made with {words}.", ""]
+    sections += ["## Table 1 (Example 6.1, Delta = 1)", "", table1_markdown(t1), ""]
+    written: dict[str, Path] = {}
+    with result_set(out) as rs:
+        written["table1.md"] = rs.write_text("table1.md", table1_markdown(t1) + "\n")
+        written["table1.json"] = rs.write_json("table1.json", t1)
+        written["curves.json"] = rs.write_json("curves.json", curves)
+        for c, (name, label, what) in zip(curves, EXAMPLES, strict=True):
+            for path in _figure(c, f"{label}: {what}  [{name}]", rs):
+                written[path.name] = path
+            sections += [f"## {label}: {what}", "", f"![{name}]({name}.png)", "", _reading(c, words), ""]
+        sections += [
+            "## How these were made",
+            "",
+            f"`ebenv reproduce{' --quick' if quick else ''} --seed {seed}`. Simulation: {budget.sim_networks} networks "
+            f"x {budget.sim_periods} periods per point after {budget.burn_in} burn-in periods; analysis: the Markov "
+            "chain from the threshold alone (no simulation), with exact per-period contention for the synchronous "
+            "networks and Bianchi's per-stage decoupling for the asynchronous one, whose curves average the "
+            "per-offset fixed points over the sampling offsets drawn uniformly at every reset (docs/analysis.md).",
+        ]
+        written["report.md"] = rs.write_text("report.md", "\n".join(sections) + "\n")
     return written

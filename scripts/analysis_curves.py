@@ -28,6 +28,7 @@ import numpy as np  # noqa: E402
 
 import ebenv  # noqa: E402
 from ebenv.analysis import analyze  # noqa: E402
+from ebenv.outputs import atomic_path  # noqa: E402
 from ebenv.simulate import simulate  # noqa: E402
 from ebenv.triggers import Threshold  # noqa: E402
 
@@ -148,7 +149,8 @@ def main() -> None:
     fig.tight_layout()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=120)
     print(f"\nwrote {out}")
 
 

@@ -33,6 +33,7 @@ import numpy as np  # noqa: E402
 import ebenv  # noqa: E402
 from ebenv.analysis import analyze  # noqa: E402
 from ebenv.config import ChannelConfig, LoopConfig, NetworkConfig  # noqa: E402
+from ebenv.outputs import atomic_write  # noqa: E402
 from ebenv.simulate import simulate  # noqa: E402
 from ebenv.triggers import Threshold  # noqa: E402
 
@@ -164,7 +165,7 @@ def main() -> None:
     print(text)
     if args.write:
         Path(args.write).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.write).write_text(text + "\n")
+        atomic_write(args.write, text + "\n")
 
 
 if __name__ == "__main__":

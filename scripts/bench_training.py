@@ -17,13 +17,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import time
 from typing import Any
 
 import torch
+
+from ebenv.outputs import write_json
 
 
 def _ours(networks: int) -> Any:
@@ -120,10 +121,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"collection (torch threads {results['torch_threads']})"
     )
     if args.out:
-        tmp = args.out + ".tmp"
-        with open(tmp, "w") as fh:
-            json.dump(results, fh, indent=2)
-        os.replace(tmp, args.out)
+        write_json(args.out, results)
     return results
 
 
