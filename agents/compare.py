@@ -143,6 +143,18 @@ class Comparison:
     analytic_curve: list[dict[str, float]] = field(default_factory=list)
     best_delta: Any = None
     learned: dict[str, Any] = field(default_factory=dict)
+    budget: Budget | None = None
+    seed: int | None = None
+
+    def budget_text(self) -> str:
+        """The evaluation budget in words (every table says which budget its numbers are from)."""
+        if self.budget is None:
+            return ""
+        b = self.budget
+        return (
+            f"Every row: {b.n_networks} networks x {b.n_periods} periods after {b.burn_in} burn-in periods, "
+            f"seed {self.seed}; 95% confidence half-widths from batch means over the networks."
+        )
 
 
 def _evaluate(
@@ -232,7 +244,13 @@ def compare(
     def coin(p: float) -> Any:  # a memoryless Bernoulli trigger, as the chain models it
         return analyze(config, trigger=EventProbability([p] * slots))
 
-    add("never", "", Never(), note="open loop: the cost grows with time when A is not stable")
+    add(
+        "never",
+        "",
+        Never(),
+        analytic=analyze(config, trigger=Never()),
+        note="open loop: the analytic cost is infinite when A is not stable (the simulated one grows with time)",
+    )
     add("always", "", Always(), analytic=coin(1.0))
     period = _best_by_simulation(config, lambda k: Periodic(k, stagger=True), budget.periods, budget, seed)
     tick()
@@ -273,7 +291,7 @@ def compare(
     sweep, curve = threshold_sweep(config, budget, seed, tick)
     if bar is not None:
         bar.close()
-    return Comparison(config, rows, sweep, curve, best_delta=delta, learned=learned)
+    return Comparison(config, rows, sweep, curve, best_delta=delta, learned=learned, budget=budget, seed=seed)
 
 
 # --------------------------------------------------------------------------- outputs
@@ -294,6 +312,8 @@ def markdown_table(comp: Comparison) -> str:
             f"| {r['reliability']:.4f} ± {r['reliability_ci']:.4f} | {r['event_rate']:.3f} "
             f"| {r['mean_delay']:.2f} | {ac} | {ar} |"
         )
+    if comp.budget is not None:
+        lines += ["", comp.budget_text()]
     return "\n".join(lines)
 
 

@@ -199,7 +199,7 @@ def budget_text(budget: ReproduceBudget, quick: bool) -> str:
     )
 
 
-def _reading(c: dict[str, Any], budget: str) -> str:
+def _reading(c: dict[str, Any], budget: str, quick: bool) -> str:
     sim = c["simulation"]
     best_r = max(sim, key=lambda s: s["reliability"])
     best_c = min(sim, key=lambda s: s["lqg_cost"])
@@ -217,7 +217,7 @@ def _reading(c: dict[str, Any], budget: str) -> str:
         f"lowest, {best_c['lqg_cost']:.3f}, at Delta = {best_c['delta']:g}. Analysis and simulation differ by at most "
         f"{c['max_reliability_difference']:.4f} in reliability and {100 * c['max_cost_relative_difference']:.1f}% in "
         f"LQG cost over the simulated thresholds, with {budget} (the simulation's own 95% error bars are part of "
-        "these differences; the full budget gives smaller ones)."
+        f"these differences{'; the full budget gives smaller ones' if quick else ''})."
     )
 
 
@@ -251,7 +251,7 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, seed: int = 0, progre
         for c, (name, label, what) in zip(curves, EXAMPLES, strict=True):
             for path in _figure(c, f"{label}: {what}  [{name}]", rs):
                 written[path.name] = path
-            sections += [f"## {label}: {what}", "", f"![{name}]({name}.png)", "", _reading(c, words), ""]
+            sections += [f"## {label}: {what}", "", f"![{name}]({name}.png)", "", _reading(c, words, quick), ""]
         sections += [
             "## How these were made",
             "",

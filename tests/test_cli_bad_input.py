@@ -206,3 +206,53 @@ def test_train_refuses_a_folder_that_holds_another_run(capsys, tiny_model):
     args = ["train", "--preset", "two_loops_no_retx", "--steps", 256, "--networks", 2, "--max-cycles", 16]
     code, _, err = run(capsys, *args, "--out", tiny_model.parent)
     assert_one_line_error(code, err, "--overwrite")
+
+
+# --------------------------------------------------------------------------- flags, not errors
+
+UNSTABLE_TOML = PAPER_TOML + "[[loops]]\nA = 1.5\nB = 1.0\nW = 1.0\ncount = 10\n"
+
+
+def test_a_diverging_simulation_is_flagged_with_an_infinite_cost(capsys, tmp_path):
+    cfg = tmp_path / "unstable.toml"
+    cfg.write_text(UNSTABLE_TOML)
+    args = ["simulate", "--config", cfg, "--trigger", "never", "--networks", 2, "--periods", 1000]
+    code, out, err = run(capsys, *args, "--json")
+    assert code == 0, err
+    assert len(err.strip().splitlines()) == 1 and "warning" in err and "diverged" in err
+
+    def reject(token):
+        raise AssertionError(f"non-standard JSON token {token}")
+
+    data = json.loads(out, parse_constant=reject)  # no NaN anywhere (the bug: nan cost and busy probabilities)
+    assert data["diverged"] is True and all(data["diverged_per_loop"]) and data["lqg_cost"] == "inf"
+    assert data["busy_prob"] == [0.0] * 5  # nothing transmitted: 0, as the analysis reports it
+    code, out, _ = run(capsys, *args)
+    assert "| LQG cost per loop | inf |" in out and "| diverged | loops 0-9 diverged" in out
+
+
+def test_ctrl_c_during_train_saves_a_checkpoint_and_exits_130(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ebenv.cli", "train", "--steps", "100000000", "--networks", "4", "--out", out],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.time() + 120
+    while not list(out.glob("tb/*")) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)  # TensorBoard's folder appears once training has started
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert (out / "interrupted.zip").is_file() and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and "interrupted" in err
+    from agents.ppo import load_trigger
+
+    assert load_trigger(out / "interrupted.zip").config.M == 10  # loadable, on its recorded network

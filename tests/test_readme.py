@@ -1,5 +1,7 @@
-"""Every Python example in the README runs as written."""
+"""Every Python example in the README runs as written, each on its own (a fresh namespace)."""
 
+import contextlib
+import io
 import re
 from pathlib import Path
 
@@ -13,13 +15,21 @@ def test_readme_has_examples():
     assert len(BLOCKS) >= 3
 
 
-def test_readme_examples_run_in_order(tmp_path, monkeypatch):
-    pytest.importorskip("stable_baselines3")
+@pytest.mark.parametrize("index", range(len(BLOCKS)))
+def test_each_readme_example_runs_on_its_own(tmp_path, monkeypatch, index):
+    block = BLOCKS[index]
+    if "stable_baselines3" in block or "agents." in block:
+        pytest.importorskip("stable_baselines3")
     monkeypatch.chdir(tmp_path)  # the examples write runs/ under the working directory
     namespace: dict = {}
-    for block in BLOCKS:
-        exec(compile(block, str(README), "exec"), namespace)  # noqa: S102 - our own documentation
-    assert 0.1 < namespace["res"].reliability < 0.3
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(compile(block, f"{README}:example {index + 1}", "exec"), namespace)  # noqa: S102 - our own docs
+    if "res" in namespace:  # the Monte-Carlo example: the paper's reliability at Delta = 1 is 0.184
+        assert 0.1 < namespace["res"].reliability < 0.3
+    if "learned" in namespace:  # the PPO example keeps its promise: clearly below the best threshold (3.33)
+        cost = float(printed.getvalue().split()[-1])
+        assert cost < 3.0, printed.getvalue()
 
 
 def test_readme_test_command_is_what_ci_runs():
