@@ -19,8 +19,9 @@ import numpy as np
 
 from ebenv.config import NetworkConfig
 from ebenv.outputs import ResultSet, result_set
-from ebenv.plots import threshold_panels, threshold_point
+from ebenv.plots import threshold_panels
 from ebenv.simulate import SimulationResult, simulate
+from ebenv.sweep import threshold_sweep
 from ebenv.triggers import Always, EventProbability, Never, Periodic, Random, Threshold
 
 __all__ = [
@@ -30,7 +31,6 @@ __all__ = [
     "compare",
     "markdown_table",
     "results_payload",
-    "threshold_sweep",
     "write_outputs",
 ]
 
@@ -187,26 +187,22 @@ def _best_by_simulation(
     return values[int(np.nanargmin(costs))]
 
 
-def threshold_sweep(
+def _threshold_sweep(
     config: NetworkConfig, budget: Budget, seed: int, tick: Callable[[], None] | None = None
 ) -> tuple[list[dict[str, float]], list[dict[str, float]]]:
-    """Simulated points (with CIs) and the analytic curve of cost and reliability against Delta."""
-    from ebenv.analysis import analyze
-
-    points = []
-    for delta in budget.sweep:
-        r = _evaluate(config, Threshold(float(delta)), budget, seed, search=True)
-        points.append(threshold_point(delta, r))
-        if tick:
-            tick()
-    curve = []
-    lo, hi = min(budget.sweep), max(budget.sweep)
-    for delta in np.linspace(lo, hi, budget.analytic_sweep):
-        a = analyze(config, trigger=Threshold(float(delta)))
-        curve.append({"delta": float(delta), "lqg_cost": float(a.lqg_cost), "reliability": float(a.reliability)})
-        if tick:
-            tick()
-    return points, curve
+    """Simulated points (search budget, with CIs) and the analytic curve against Delta."""
+    sw = threshold_sweep(
+        config,
+        budget.sweep,
+        analysis_deltas=budget.analytic_sweep,
+        analysis_at_simulated=False,
+        n_networks=budget.search_networks,
+        n_periods=budget.search_periods,
+        burn_in=budget.burn_in,
+        seed=seed,
+        tick=tick,
+    )
+    return sw.simulation, sw.analysis
 
 
 def compare(
@@ -288,7 +284,7 @@ def compare(
         )
     for name, trigger in learned.items():
         add(name, "", trigger, note="learned (deterministic policy)")
-    sweep, curve = threshold_sweep(config, budget, seed, tick)
+    sweep, curve = _threshold_sweep(config, budget, seed, tick)
     if bar is not None:
         bar.close()
     return Comparison(config, rows, sweep, curve, best_delta=delta, learned=learned, budget=budget, seed=seed)

@@ -21,8 +21,9 @@ import numpy as np
 
 from ebenv.config import preset
 from ebenv.outputs import ResultSet, result_set, writable_dir
-from ebenv.plots import threshold_panels, threshold_point
+from ebenv.plots import threshold_panels
 from ebenv.simulate import simulate
+from ebenv.sweep import threshold_sweep
 from ebenv.triggers import Threshold
 
 __all__ = ["EXAMPLES", "PAPER_TABLE1", "ReproduceBudget", "reproduce", "table1"]
@@ -141,44 +142,22 @@ def table1_markdown(t: dict[str, Any]) -> str:
 
 def curve(name: str, budget: ReproduceBudget, seed: int, tick: Callable[[], None]) -> dict[str, Any]:
     """Analysis and simulation of reliability and LQG cost against Delta for one preset."""
-    from ebenv.analysis import analyze
-
-    cfg = preset(name)
-    cache: dict[float, Any] = {}
-
-    def analysis(delta: float) -> Any:
-        if delta not in cache:
-            cache[delta] = analyze(cfg, trigger=Threshold(delta))
-        return cache[delta]
-
-    sim = []
-    for delta in budget.sim_deltas:
-        r = simulate(
-            cfg,
-            Threshold(float(delta)),
-            n_networks=budget.sim_networks,
-            n_periods=budget.sim_periods,
-            seed=seed,
-            burn_in=budget.burn_in,
-        )
-        sim.append(threshold_point(delta, r))
-        tick()
-    ana = []
-    lo, hi = min(budget.sim_deltas), max(budget.sim_deltas)
-    for delta in np.linspace(lo, hi, budget.analysis_points):
-        a = analysis(round(float(delta), 10))
-        ana.append({"delta": float(delta), "reliability": float(a.reliability), "lqg_cost": float(a.lqg_cost)})
-        tick()
-    # analysis at the simulated points, for the agreement figures in the report
-    at_sim = {d["delta"]: analysis(round(d["delta"], 10)) for d in sim}
-    rel_err = max(abs(at_sim[d["delta"]].reliability - d["reliability"]) for d in sim)
-    cost_err = max(abs(at_sim[d["delta"]].lqg_cost - d["lqg_cost"]) / d["lqg_cost"] for d in sim)
+    sw = threshold_sweep(
+        preset(name),
+        budget.sim_deltas,
+        analysis_deltas=budget.analysis_points,
+        n_networks=budget.sim_networks,
+        n_periods=budget.sim_periods,
+        burn_in=budget.burn_in,
+        seed=seed,
+        tick=tick,
+    )
     return {
         "preset": name,
-        "simulation": sim,
-        "analysis": ana,
-        "max_reliability_difference": rel_err,
-        "max_cost_relative_difference": cost_err,
+        "simulation": sw.simulation,
+        "analysis": sw.analysis,
+        "max_reliability_difference": sw.max_reliability_difference(),
+        "max_cost_relative_difference": sw.max_cost_relative_difference(),
     }
 
 

@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 import ebenv  # noqa: E402
 from ebenv.analysis import analyze  # noqa: E402
 from ebenv.outputs import atomic_path  # noqa: E402
-from ebenv.simulate import simulate  # noqa: E402
+from ebenv.sweep import threshold_sweep  # noqa: E402
 from ebenv.triggers import Threshold  # noqa: E402
 
 
@@ -52,23 +52,20 @@ def main() -> None:
     for name in args.presets:
         cfg = ebenv.preset(name)
         t0 = time.perf_counter()
-        ana = [analyze(cfg, trigger=Threshold(float(d))) for d in deltas]
-        t_ana = time.perf_counter() - t0
+        sw = threshold_sweep(
+            cfg, sim_deltas, analysis_deltas=deltas, n_networks=args.networks, n_periods=args.periods, seed=args.seed
+        )
         data = {
             "delta": deltas,
-            "rel": np.array([a.reliability for a in ana]),
-            "cost": np.array([a.lqg_cost for a in ana]),
+            "rel": np.array([a["reliability"] for a in sw.analysis]),
+            "cost": np.array([a["lqg_cost"] for a in sw.analysis]),
         }
+        models = ["auto", "bianchi"] if cfg.channel.synchronous else ["auto"]
         if cfg.channel.synchronous:
             bi = [analyze(cfg, trigger=Threshold(float(d)), contention="bianchi") for d in deltas]
             data["rel_bianchi"] = np.array([a.reliability for a in bi])
             data["cost_bianchi"] = np.array([a.lqg_cost for a in bi])
-        sims = []
-        t0 = time.perf_counter()
-        for d in sim_deltas:
-            s = simulate(cfg, Threshold(float(d)), n_networks=args.networks, n_periods=args.periods, seed=args.seed)
-            sims.append(s)
-            models = ["auto", "bianchi"] if cfg.channel.synchronous else ["auto"]
+        for d, s in zip(sim_deltas, sw.results, strict=True):
             for model in models:
                 a = analyze(cfg, trigger=Threshold(float(d)), contention=model)
                 fed = analyze(cfg, event_probs=s.event_prob, contention=model)
@@ -84,14 +81,13 @@ def main() -> None:
                         a.extra["contention"],
                     )
                 )
-        t_sim = time.perf_counter() - t0
         data["sim_delta"] = sim_deltas
-        data["sim_rel"] = np.array([s.reliability for s in sims])
-        data["sim_rel_ci"] = np.array([s.ci["reliability"] for s in sims])
-        data["sim_cost"] = np.array([s.lqg_cost for s in sims])
-        data["sim_cost_ci"] = np.array([s.ci["lqg_cost"] for s in sims])
+        for key, stat in (("sim_rel", "reliability"), ("sim_cost", "lqg_cost")):
+            data[key] = np.array([p[stat] for p in sw.simulation])
+            data[f"{key}_ci"] = np.array([p[f"{stat}_ci"] for p in sw.simulation])
         curves[name] = data
-        print(f"{name}: analysis {args.points} points {t_ana:.2f} s, simulation {args.sim_points} points {t_sim:.1f} s")
+        took = time.perf_counter() - t0
+        print(f"{name}: {args.points} analysed and {args.sim_points} simulated thresholds in {took:.1f} s")
 
     print()
     print("| preset | Delta | sim reliability (95% CI) | analysis - sim | LQG rel. error | worst busy gap | model |")
