@@ -29,13 +29,42 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 
 from ebenv.core.observation import Observation, ObservationSpec
 
-__all__ = ["Always", "EventProbability", "Never", "Periodic", "Random", "Threshold", "Trigger"]
+__all__ = [
+    "AnalysisModel",
+    "Always",
+    "EventProbability",
+    "Never",
+    "Periodic",
+    "Random",
+    "Threshold",
+    "Trigger",
+]
+
+#: the triggers :meth:`Trigger.analysis_model` describes
+_ANALYSABLE = "Threshold, EventProbability, Always or Never"
+
+
+@dataclass(frozen=True)
+class AnalysisModel:
+    """What the analytical evaluator (:mod:`ebenv.analysis`) needs to know about a trigger.
+
+    Attributes:
+        kind: ``"threshold"`` (an event when ``|x - xhat_F|^2 > values[m]``),
+            ``"probability"`` (an event with probability ``values[m]``, independent of the
+            state), ``"always"`` or ``"never"`` (``values`` is ``(1.0,)`` / ``(0.0,)``).
+        values: one value per memory index ``m = 0, 1, ..``; the last one repeats for larger
+            indices.
+    """
+
+    kind: Literal["threshold", "probability", "always", "never"]
+    values: tuple[float, ...]
 
 
 def _per_memory(name: str, value: float | Sequence[float], low: float, high: float | None) -> tuple[float, ...]:
@@ -78,6 +107,16 @@ class Trigger:
     def __call__(self, obs: Observation) -> np.ndarray:
         raise NotImplementedError
 
+    @property
+    def offset_batchable(self) -> bool:
+        """Whether an asynchronous engine may decide several sampling offsets in one call.
+
+        True exactly for the deterministic loop-by-loop triggers (``Threshold``, ``Periodic``,
+        ``Always``, ``Never``, not their subclasses): each loop's decision depends on its own
+        observation and the period only, so batching gives the same trajectory bit for bit.
+        """
+        return type(self) in _OFFSET_BATCHABLE
+
     def decide_array(
         self,
         array: np.ndarray,
@@ -113,6 +152,15 @@ class Trigger:
         """Name and parameters, JSON-ready."""
         return {"trigger": type(self).__name__}
 
+    def analysis_model(self) -> AnalysisModel:
+        """The trigger as the analysis models it (:class:`AnalysisModel`).
+
+        Raises:
+            ValueError: the analysis cannot model this trigger: it takes a Threshold,
+                EventProbability, Always or Never (not Periodic, Random or a learned policy).
+        """
+        raise ValueError(f"the analysis models a {_ANALYSABLE} trigger, not {self!r}")
+
     def __repr__(self) -> str:
         params = {k: v for k, v in self.to_dict().items() if k != "trigger"}
         return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in params.items())})"
@@ -138,6 +186,9 @@ class Threshold(Trigger):
     def to_dict(self) -> dict[str, Any]:
         return {"trigger": "Threshold", "delta": self.delta}
 
+    def analysis_model(self) -> AnalysisModel:
+        return AnalysisModel("threshold", self._values)
+
 
 class EventProbability(Trigger):
     """Event with probability ``p[m]`` at memory index ``m = min(d_{k-1}, F)``.
@@ -159,6 +210,9 @@ class EventProbability(Trigger):
 
     def to_dict(self) -> dict[str, Any]:
         return {"trigger": "EventProbability", "p": list(self.p)}
+
+    def analysis_model(self) -> AnalysisModel:
+        return AnalysisModel("probability", self._values)
 
 
 class Random(Trigger):
@@ -210,9 +264,19 @@ class Always(Trigger):
     def __call__(self, obs: Observation) -> np.ndarray:
         return np.ones(obs.shape, dtype=bool)
 
+    def analysis_model(self) -> AnalysisModel:
+        return AnalysisModel("always", (1.0,))
+
 
 class Never(Trigger):
     """No sample is ever an event (open loop on the model)."""
 
     def __call__(self, obs: Observation) -> np.ndarray:
         return np.zeros(obs.shape, dtype=bool)
+
+    def analysis_model(self) -> AnalysisModel:
+        return AnalysisModel("never", (0.0,))
+
+
+#: Triggers whose decisions an asynchronous engine may batch over sampling offsets.
+_OFFSET_BATCHABLE = (Threshold, Periodic, Always, Never)

@@ -455,3 +455,65 @@ def test_lqg_cost_can_be_skipped_without_changing_the_rest():
     assert fast.lqg_cost is None and full.lqg_cost is not None
     assert fast.reliability == full.reliability
     assert np.array_equal(fast.busy_prob, full.busy_prob)
+
+
+# --------------------------------------------------------------------------- triggers as the analysis sees them
+
+
+def test_triggers_describe_themselves_to_the_analysis():
+    from ebenv.triggers import Always, AnalysisModel, Never
+
+    assert Threshold(1.5).analysis_model() == AnalysisModel("threshold", (1.5,))
+    assert Threshold([0.5, 2.0]).analysis_model() == AnalysisModel("threshold", (0.5, 2.0))
+    assert EventProbability([0.1, 0.4]).analysis_model() == AnalysisModel("probability", (0.1, 0.4))
+    assert Always().analysis_model() == AnalysisModel("always", (1.0,))
+    assert Never().analysis_model() == AnalysisModel("never", (0.0,))
+
+
+@pytest.mark.parametrize("name", ["periodic", "random", "learned"])
+def test_triggers_the_analysis_cannot_model_are_refused(name):
+    from ebenv.triggers import Periodic, Random
+
+    trig = {"periodic": Periodic(3), "random": Random(0.2), "learned": lambda obs: obs.pred_error_sq > 1.0}[name]
+    if name != "learned":
+        with pytest.raises(ValueError, match="Threshold, EventProbability, Always or Never"):
+            trig.analysis_model()
+    with pytest.raises(ValueError, match="Threshold, EventProbability, Always or Never"):
+        analyze(ebenv.preset("two_loops_no_retx"), trigger=trig)
+
+
+def test_object_with_analysis_model_is_read_through_it():
+    from ebenv.triggers import AnalysisModel
+
+    class Custom:
+        def analysis_model(self):
+            return AnalysisModel("threshold", (1.0,))
+
+    cfg = ebenv.preset("two_loops_no_retx")
+    assert analyze(cfg, trigger=Custom()).reliability == analyze(cfg, trigger=Threshold(1.0)).reliability
+
+
+def test_duck_typed_trigger_is_deprecated():
+    duck = type("Duck", (), {"delta": 1.0})()
+    with pytest.warns(DeprecationWarning, match="Threshold"):
+        analyze(ebenv.preset("two_loops_no_retx"), trigger=duck)
+
+
+def test_binomial_pmf_matches_scipy():
+    from scipy.stats import binom
+
+    from ebenv.analysis.contention import _binom
+
+    for n in (0, 1, 2, 7, 50, 400):
+        for p in (0.0, 1e-12, 0.01, 0.3171, 0.5, 0.99, 1.0):
+            np.testing.assert_allclose(_binom(n, p), binom.pmf(np.arange(n + 1), n, p), rtol=0, atol=1e-13)
+    assert _binom(-1, 0.5).size == 0
+
+
+def test_analysis_uses_no_private_scipy_names():
+    import pathlib
+
+    root = pathlib.Path(ebenv.__file__).parent / "analysis"
+    for path in root.rglob("*.py"):
+        text = path.read_text()
+        assert "scipy.special._" not in text and "scipy.sparse._" not in text, path

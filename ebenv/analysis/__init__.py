@@ -11,16 +11,23 @@ Modules, one job each:
   delay distributions;
 * :mod:`~ebenv.analysis.coupling` -- busy probabilities from transmission probabilities
   (synchronous, asynchronous with given offsets, averaged over offsets);
+* :mod:`~ebenv.analysis.contention` -- exact resolution of one period's contention;
 * :mod:`~ebenv.analysis.fixedpoint` -- the vectorised, safeguarded fixed-point solver;
 * :mod:`~ebenv.analysis.network` -- the coupled network fixed point;
-* :mod:`~ebenv.analysis.events` -- triggers to event probabilities and error moments;
-* :mod:`~ebenv.analysis.api` -- :func:`analyze` and :class:`AnalysisResult`;
+* :mod:`~ebenv.analysis.events` -- triggers to event probabilities and error moments, one
+  module per event model;
+* :mod:`~ebenv.analysis.solver` -- restarted GMRES for the grid model's window systems;
+* :mod:`~ebenv.analysis.stability` -- mean-square stability and Stein-equation sums;
+* :mod:`~ebenv.analysis.classes` -- loops into classes, offset configurations into problems;
+* :mod:`~ebenv.analysis.perclass` -- delays, stability verdicts and LQG costs per class;
+* :mod:`~ebenv.analysis.pooling` -- classes to loops and to the network;
+* :mod:`~ebenv.analysis.api` -- :func:`analyze` (the steps in order) and :class:`AnalysisResult`;
 * :mod:`~ebenv.analysis.optimize` -- inverse problems and threshold optimisation.
 
 See ``docs/analysis.md`` for the derivation and the corrections to the paper.
 """
 
-from ebenv.analysis.api import AnalysisResult, analyze, event_models
+from ebenv.analysis.api import AnalysisResult, analyze
 from ebenv.analysis.chain import (
     attempt_probs,
     delay_pmf,
@@ -29,13 +36,21 @@ from ebenv.analysis.chain import (
     mean_delay,
     stationary,
 )
-from ebenv.analysis.events import GridModel, InterpolatedModel, MonteCarloModel, ProbabilityModel
+from ebenv.analysis.events import (
+    EventModel,
+    GridModel,
+    InterpolatedModel,
+    MonteCarloModel,
+    ProbabilityModel,
+    event_models,
+)
 from ebenv.analysis.fixedpoint import FixedPointResult, solve_fixed_point
 from ebenv.analysis.network import NetworkSolution, solve_network
-from ebenv.analysis.optimize import optimize_threshold, reliability_curve, thresholds_for_event_probs
+from ebenv.analysis.optimize import optimize_threshold, thresholds_for_event_probs
 
 __all__ = [
     "AnalysisResult",
+    "EventModel",
     "FixedPointResult",
     "GridModel",
     "InterpolatedModel",
@@ -50,7 +65,6 @@ __all__ = [
     "interdelivery_pmf",
     "mean_delay",
     "optimize_threshold",
-    "reliability_curve",
     "solve_fixed_point",
     "solve_network",
     "stationary",

@@ -1,14 +1,20 @@
 """``analyze``: the steady-state analysis of a network, from event probabilities or a trigger.
 
-Nothing here simulates the network: the loops' chains are coupled through the busy-channel
-fixed point (``network.py``); a threshold trigger is turned into event probabilities by a
-single-loop model (``events.py``) solved jointly with the fixed point.
+Nothing here simulates the network. :func:`analyze` runs six named steps, each a function
+of this module or of the module named:
+
+1. :func:`_check_inputs` -- validate the arguments, event probabilities as ``(M, F+1)``;
+2. :func:`_build_models` -- one event model per loop (:mod:`~ebenv.analysis.events`);
+3. :func:`~ebenv.analysis.classes.group_models` and :func:`~ebenv.analysis.classes.layout`
+   -- loops into classes, offset configurations into a batch of problems;
+4. :func:`_solve` -- the busy-channel fixed point (:mod:`~ebenv.analysis.network`), a
+   threshold's event probabilities solved jointly with it;
+5. :func:`~ebenv.analysis.perclass.class_quantities` -- delays, stability, LQG cost per class;
+6. :func:`_pool` -- classes to loops and to the network (:mod:`~ebenv.analysis.pooling`).
 """
 
 from __future__ import annotations
 
-import itertools
-import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
@@ -16,16 +22,16 @@ from typing import Any
 
 import numpy as np
 
-from ebenv.analysis import chain
-from ebenv.analysis.events import EventModel, GridModel, InterpolatedModel, MonteCarloModel, ProbabilityModel
+from ebenv.analysis.classes import ASYNC_METHODS, Classes, Groups, group_models, layout
+from ebenv.analysis.events import EventModel, ProbabilityModel, event_models, probability_models
 from ebenv.analysis.fixedpoint import check_solver_settings
-from ebenv.analysis.network import solve_network
-from ebenv.analysis.stability import Stability
+from ebenv.analysis.network import NetworkSolution, solve_network
+from ebenv.analysis.perclass import ClassQuantities, class_quantities
+from ebenv.analysis.pooling import loop_stability, loop_weights, ratio, weighted_sum
 from ebenv.config import NetworkConfig
 from ebenv.outputs import plain
-from ebenv.triggers import Always, Never
 
-__all__ = ["AnalysisResult", "analyze", "event_models"]
+__all__ = ["AnalysisResult", "analyze"]
 
 
 @dataclass
@@ -108,130 +114,6 @@ class AnalysisResult:
         return {f.name: plain(getattr(self, f.name)) for f in fields(self)}
 
 
-# --------------------------------------------------------------------------- models
-
-
-def _trigger_kind(trigger: Any) -> str:
-    if isinstance(trigger, Never | Always):
-        return "constant"
-    if hasattr(trigger, "delta"):
-        return "threshold"
-    if hasattr(trigger, "p") and np.ndim(trigger.p) == 1:
-        return "probability"
-    raise ValueError(
-        "trigger must be a Threshold (attribute .delta) or an EventProbability (attribute .p, "
-        f"one probability per memory index), got {trigger!r}"
-    )
-
-
-def event_models(
-    config: NetworkConfig,
-    trigger: Any,
-    *,
-    method: str = "auto",
-    grid_cells: int | None = None,
-    mc_paths: int = 20000,
-    mc_horizon: int = 400,
-    seed: int | None = 0,
-    interpolate: bool = True,
-) -> list[EventModel]:
-    """One event model per loop (identical loops share one model object).
-
-    Args:
-        config: the network.
-        trigger: a ``Threshold`` or ``EventProbability`` for every loop, or a sequence of
-            ``M`` of them.
-        method: ``"grid"`` (scalar plants, ``F <= 3``), ``"montecarlo"``, or ``"auto"``
-            (grid where it applies).
-        grid_cells: grid resolution (see :class:`GridModel`).
-        mc_paths, mc_horizon, seed: Monte-Carlo settings (see :class:`MonteCarloModel`).
-        interpolate: wrap threshold models in a Chebyshev interpolant in ``c``.
-    """
-    if method not in ("auto", "grid", "montecarlo"):
-        raise ValueError(f"method must be 'auto', 'grid' or 'montecarlo', got {method!r}")
-    triggers = list(trigger) if isinstance(trigger, Sequence) and not isinstance(trigger, str) else None
-    if triggers is not None and len(triggers) != config.M:
-        raise ValueError(f"give one trigger for all loops or one per loop (M = {config.M}), got {len(triggers)}")
-    per_loop = triggers if triggers is not None else [trigger] * config.M
-    cache: dict[Any, EventModel] = {}
-    out: list[EventModel] = []
-    F = config.memory
-    for loop, trig in zip(config.loops, per_loop, strict=True):
-        kind = _trigger_kind(trig)
-        if kind == "threshold":
-            delta = trig.delta
-            key = (kind, loop, tuple(np.atleast_1d(np.asarray(delta, float)).tolist()))
-        else:
-            p_given = [1.0 if isinstance(trig, Always) else 0.0] if kind == "constant" else trig.p
-            kind = "probability"
-            key = (kind, loop, tuple(float(v) for v in p_given))
-        if key not in cache:
-            if kind == "probability":
-                p = np.asarray(p_given, dtype=np.float64)
-                if F is not None:
-                    p = p[np.minimum(np.arange(F + 1), p.size - 1)]
-                cache[key] = ProbabilityModel(loop, p)
-            else:
-                use_grid = method == "grid" or (
-                    method == "auto" and loop.n == 1 and F is not None and F <= 3 and float(loop.W[0, 0]) > 0
-                )
-                if use_grid:
-                    model: EventModel = GridModel(loop, delta, F, cells=grid_cells)
-                else:
-                    model = MonteCarloModel(loop, delta, F, paths=mc_paths, horizon=mc_horizon, seed=seed)
-                cache[key] = InterpolatedModel(model) if interpolate else model
-        out.append(cache[key])
-    return out
-
-
-# --------------------------------------------------------------------------- offsets
-
-
-def _compositions(n: int, parts: int) -> list[tuple[int, ...]]:
-    """All ways to put ``n`` identical loops into ``parts`` offsets."""
-    out = []
-    for bars in itertools.combinations(range(n + parts - 1), parts - 1):
-        prev, comp = -1, []
-        for b in bars:
-            comp.append(b - prev - 1)
-            prev = b
-        comp.append(n + parts - 1 - prev - 1)
-        out.append(tuple(comp))
-    return out
-
-
-def _offset_problems(
-    group_sizes: list[int], T: int, max_combinations: int, samples: int, seed: int | None
-) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Counts ``(B, U*T)`` of loops of group ``u`` at offset ``t`` and weights ``(B,)``.
-
-    Exact enumeration (multinomial weights) when there are at most ``max_combinations``
-    configurations, else ``samples`` configurations drawn uniformly (equal weights).
-    """
-    per_group = [math.comb(n + T - 1, T - 1) for n in group_sizes]
-    total = math.prod(per_group)
-    if total <= max_combinations:
-        comps = [_compositions(n, T) for n in group_sizes]
-        counts, weights = [], []
-        log_T = math.log(T)
-        for combo in itertools.product(*comps):
-            row = np.concatenate([np.asarray(c, dtype=np.float64) for c in combo])
-            logw = 0.0
-            for n, comp in zip(group_sizes, combo, strict=True):
-                logw += math.lgamma(n + 1) - sum(math.lgamma(k + 1) for k in comp) - n * log_T
-            counts.append(row)
-            weights.append(math.exp(logw))
-        w = np.asarray(weights)
-        return np.asarray(counts), w / w.sum(), True
-    rng = np.random.default_rng(seed)
-    counts = np.zeros((samples, len(group_sizes) * T))
-    for u, n in enumerate(group_sizes):
-        draws = rng.integers(0, T, size=(samples, n))
-        for t in range(T):
-            counts[:, u * T + t] = np.sum(draws == t, axis=1)
-    return counts, np.full(samples, 1.0 / samples), False
-
-
 # --------------------------------------------------------------------------- analyze
 
 
@@ -265,7 +147,8 @@ def analyze(
         trigger: instead of ``event_probs``: a ``Threshold(delta)`` (event probabilities
             computed jointly with the fixed point), an ``EventProbability(p)``, ``Never()``
             (``EventProbability([0])``) or ``Always()`` (``EventProbability([1])``), or one
-            per loop.
+            per loop; read through :meth:`~ebenv.triggers.Trigger.analysis_model` (other
+            triggers -- ``Periodic``, ``Random``, learned policies -- raise ``ValueError``).
         async_method: asynchronous networks with random offsets (``T`` set, ``offsets``
             ``None``): ``"offsets"`` averages the per-offset fixed points over the offset
             draws (what a simulation averaging over resets measures), ``"mean_field"`` solves
@@ -292,115 +175,140 @@ def analyze(
         ValueError: invalid inputs, solver settings included. A fixed point that does not
         converge is not an error: ``converged`` is ``False`` and a ``RuntimeWarning`` is issued.
     """
+    tol, max_iter, g = _check_inputs(
+        config,
+        event_probs,
+        trigger,
+        async_method=async_method,
+        tol=tol,
+        max_iter=max_iter,
+        counts={
+            "delay_len": delay_len,
+            "max_offset_combinations": max_offset_combinations,
+            "offset_samples": offset_samples,
+            "mc_paths": mc_paths,
+        },
+    )
+    models = _build_models(config, g, trigger, method=method, grid_cells=grid_cells, mc_paths=mc_paths, seed=seed)
+    groups = group_models(models)
+    classes = layout(
+        config,
+        groups,
+        async_method=async_method,
+        contention=contention,
+        max_offset_combinations=max_offset_combinations,
+        offset_samples=offset_samples,
+        seed=seed,
+    )
+    sol = _solve(config, groups, classes, tol=tol, max_iter=max_iter)
+    # event probabilities alone fix neither lambda_F nor the cost (how events are chosen matters)
+    quantities = class_quantities(
+        sol, groups, classes, delay_len=delay_len, judge=g is None, with_cost=bool(lqg) and g is None
+    )
+    return _pool(config, groups, classes, sol, quantities)
+
+
+# --------------------------------------------------------------------------- the steps
+
+
+def _check_count(name: str, value: Any) -> int:
+    """An integer ``>= 1`` (not a boolean), else a ``ValueError`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or int(value) < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def _check_inputs(
+    config: Any,
+    event_probs: Sequence[float] | np.ndarray | None,
+    trigger: Any,
+    *,
+    async_method: str,
+    tol: float,
+    max_iter: int,
+    counts: dict[str, Any],
+) -> tuple[float, int, np.ndarray | None]:
+    """Step 1: validate the arguments of :func:`analyze`.
+
+    Returns:
+        ``tol``, ``max_iter`` (checked) and the event probabilities as an ``(M, F+1)`` array,
+        or ``None`` when a trigger is given.
+
+    Raises:
+        ValueError: anything invalid (the trigger itself is checked in step 2).
+    """
     if not isinstance(config, NetworkConfig):
         raise ValueError(f"config must be a NetworkConfig, got {type(config).__name__}")
     if (event_probs is None) == (trigger is None):
         raise ValueError("give exactly one of event_probs=[...] or trigger=...")
-    if async_method not in ("offsets", "mean_field"):
+    if async_method not in ASYNC_METHODS:
         raise ValueError(f"async_method must be 'offsets' or 'mean_field', got {async_method!r}")
     tol, max_iter = check_solver_settings(tol, max_iter)
-    for name, value in (
-        ("delay_len", delay_len),
-        ("max_offset_combinations", max_offset_combinations),
-        ("offset_samples", offset_samples),
-        ("mc_paths", mc_paths),
-    ):
+    for name, value in counts.items():
         _check_count(name, value)
+    if event_probs is None:
+        return tol, max_iter, None
     M = config.M
-    ch = config.channel
-    R = ch.R
-    # ---- per-loop event models
-    with_cost = bool(lqg)
-    if event_probs is not None:
-        g = np.asarray(event_probs, dtype=np.float64)
-        if g.ndim == 1:
-            g = np.broadcast_to(g, (M, g.size))
-        if g.ndim != 2 or g.shape[0] != M or g.shape[1] < 1:
-            raise ValueError(f"event_probs must have length F+1 or shape (M = {M}, F+1), got shape {g.shape}")
-        if not np.all(np.isfinite(g)) or np.any((g < 0) | (g > 1)):
-            raise ValueError(f"event_probs must be probabilities in [0, 1], got {g.tolist()}")
-        cache: dict[Any, EventModel] = {}
-        models = []
-        for j in range(M):
-            key = (config.loops[j], tuple(g[j]))
-            if key not in cache:
-                cache[key] = ProbabilityModel(config.loops[j], g[j])
-            models.append(cache[key])
-        with_cost = False
-    else:
-        models = event_models(config, trigger, method=method, grid_cells=grid_cells, mc_paths=mc_paths, seed=seed)
-    Fs = {m.F for m in models}
-    if len(Fs) != 1:
-        raise ValueError(f"all loops need the same memory F, got {sorted(Fs)}")
-    F = Fs.pop()
-    unique: list[EventModel] = []
-    model_index = np.empty(M, dtype=np.int64)
-    for j, m in enumerate(models):
-        for u, um in enumerate(unique):
-            if um is m:
-                model_index[j] = u
-                break
-        else:
-            unique.append(m)
-            model_index[j] = len(unique) - 1
-    U = len(unique)
-    group_sizes = [int(np.sum(model_index == u)) for u in range(U)]
-    # ---- classes and coupling
-    T = ch.T
-    weights = np.ones(1)
-    if ch.synchronous or (ch.offsets is None and async_method == "mean_field"):
-        mode = "sync" if ch.synchronous else "async_average"
-        class_model = np.arange(U)
-        counts = np.asarray(group_sizes, dtype=np.float64)[None, :]
-        offsets = None
-        loop_class = model_index.copy()
-    elif ch.offsets is not None:
-        mode = "async_offsets"
-        pairs = sorted({(int(model_index[j]), int(ch.offsets[j])) for j in range(M)})
-        class_model = np.array([p[0] for p in pairs])
-        offs = np.array([p[1] for p in pairs])
-        loop_class = np.array([pairs.index((int(model_index[j]), int(ch.offsets[j]))) for j in range(M)])
-        counts = np.bincount(loop_class, minlength=len(pairs)).astype(np.float64)[None, :]
-        offsets = offs[None, :]
-    else:
-        mode = "async_offset_average"
-        counts, weights, _exact = _offset_problems(group_sizes, T, max_offset_combinations, offset_samples, seed)
-        class_model = np.repeat(np.arange(U), T)
-        offsets = np.tile(np.arange(T), U)[None, :]
-        loop_class = None
-    B, K = counts.shape
-    if contention not in ("auto", "bianchi", "exact"):
-        raise ValueError(f"contention must be 'auto', 'bianchi' or 'exact', got {contention!r}")
-    if contention == "auto":
-        contention = "exact" if mode == "sync" and K <= 64 else "bianchi"
-    if contention == "exact" and mode != "sync":
-        raise ValueError("contention='exact' needs a synchronous network (ChannelConfig.T = None)")
-    fixed = all(isinstance(m, ProbabilityModel) for m in unique)
+    g = np.asarray(event_probs, dtype=np.float64)
+    if g.ndim == 1:
+        g = np.broadcast_to(g, (M, g.size))
+    if g.ndim != 2 or g.shape[0] != M or g.shape[1] < 1:
+        raise ValueError(f"event_probs must have length F+1 or shape (M = {M}, F+1), got shape {g.shape}")
+    if not np.all(np.isfinite(g)) or np.any((g < 0) | (g > 1)):
+        raise ValueError(f"event_probs must be probabilities in [0, 1], got {g.tolist()}")
+    return tol, max_iter, g
 
-    if fixed:
-        g_cls = np.stack([unique[u].p for u in class_model])  # (K, F+1)
-        events: Any = g_cls
+
+def _build_models(
+    config: NetworkConfig,
+    event_probs: np.ndarray | None,
+    trigger: Any,
+    *,
+    method: str,
+    grid_cells: int | None,
+    mc_paths: int,
+    seed: int | None,
+) -> list[EventModel]:
+    """Step 2: one event model per loop, from the checked event probabilities or the trigger(s)."""
+    if event_probs is not None:
+        return probability_models(config, event_probs)
+    return event_models(config, trigger, method=method, grid_cells=grid_cells, mc_paths=mc_paths, seed=seed)
+
+
+def _solve(config: NetworkConfig, groups: Groups, classes: Classes, *, tol: float, max_iter: int) -> NetworkSolution:
+    """Step 4: the busy-channel fixed point of every problem of the batch.
+
+    Coin-flip models give fixed event probabilities; threshold models are evaluated at the
+    current delivery probabilities at every step of the fixed point. A fixed point that
+    stays above ``tol`` is reported by a :class:`RuntimeWarning` (and ``converged=False``).
+    """
+    ch = config.channel
+    models, class_model, F = groups.models, classes.class_model, groups.F
+    events: Any
+    if all(isinstance(m, ProbabilityModel) for m in models):
+        events = np.stack([models[u].p for u in class_model])  # (K, F+1)
     else:
 
         def events(c: np.ndarray, rows: np.ndarray) -> np.ndarray:
             out = np.empty(c.shape + (F + 1,))
-            for u in range(U):
+            for u, model in enumerate(models):
                 cols = class_model == u
-                out[:, cols] = unique[u].event_probs(c[:, cols])
+                out[:, cols] = model.event_probs(c[:, cols])
             return out
 
+    mode = classes.mode
     sol = solve_network(
         events,
-        counts,
+        classes.counts,
         np.asarray(ch.p_alpha),
         ch.p_loss,
         mode="async_offsets" if mode in ("async_offsets", "async_offset_average") else mode,
-        T=T,
-        offsets=offsets,
-        batch=B,
+        T=ch.T,
+        offsets=classes.offsets,
+        batch=classes.counts.shape[0],
         tol=tol,
         max_iter=max_iter,
-        contention=contention,
+        contention=classes.contention,
         raise_on_failure=False,
     )
     fp = sol.fixed_point
@@ -410,65 +318,48 @@ def analyze(
             f"problem(s) (worst residual {float(np.max(fp.residual)):.3g} > tol {tol:.3g}); the result has "
             "converged=False: try a larger max_iter or a looser tol",
             RuntimeWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
-    # ---- per class quantities
-    c = sol.c  # (B, K)
-    g_all = sol.event_probs  # (B, K, F+1)
-    pmf = chain.delay_pmf(g_all, c, delay_len)
-    inter = chain.interdelivery_pmf(g_all, c, delay_len)
-    with np.errstate(invalid="ignore"):
-        mdelay = chain.mean_delay(g_all, c)
-    judged = event_probs is None  # event probabilities alone do not fix lambda_F
-    verdicts = _class_stability(unique, class_model, c, counts) if judged else None
-    cost_cls = None
-    if with_cost:
-        cost_cls = np.zeros((B, K))
-        for u in range(U):
-            cols = (class_model[None, :] == u) & (counts > 0)
-            if np.any(cols):
-                cost_cls[cols] = _costs(unique[u], c[cols])
-        # an interpolated cost is finite between its nodes: the verdict has the last word
-        cost_cls = np.where(_unstable_mask(verdicts, B, K), np.inf, cost_cls)
-    # ---- to loops: weight of class (b, a) for a loop j
-    if loop_class is not None:
-        W_loop = np.zeros((M, B, K))
-        W_loop[np.arange(M), 0, loop_class] = 1.0
-    else:
-        W_loop = np.zeros((M, B, K))
-        for j in range(M):
-            u = model_index[j]
-            cols = class_model == u
-            W_loop[j][:, cols] = weights[:, None] * counts[:, cols] / group_sizes[u]
+    return sol
 
+
+def _pool(
+    config: NetworkConfig, groups: Groups, classes: Classes, sol: NetworkSolution, q: ClassQuantities
+) -> AnalysisResult:
+    """Step 6: per-class results to per-loop expectations and network totals."""
+    M = config.M
+    counts, weights = classes.counts, classes.weights
+    W_loop = loop_weights(groups, classes)
     used = counts > 0
 
     def per_loop(x: np.ndarray) -> np.ndarray:
         """Expected value for each loop of a per-class quantity ``x`` (``(B, K, ...)``)."""
         x = np.asarray(x, dtype=np.float64)
         x = np.where(used.reshape(used.shape + (1,) * (x.ndim - 2)), x, 0.0)
-        return _weighted_sum(W_loop, x)
+        return weighted_sum(W_loop, x)
 
+    g_all = sol.event_probs
     n_loops = weights[:, None] * counts  # expected number of loops in class (b, a), weighted
     rel_loop = per_loop(sol.reliability)
     rate_loop = per_loop(sol.event_rate)
     tx_loop = per_loop(sol.tx)
-    busy_loop = _ratio(per_loop(sol.tx * sol.busy), tx_loop)
+    busy_loop = ratio(per_loop(sol.tx * sol.busy), tx_loop)
     occ = sol.pi
-    event_loop = _ratio(per_loop(occ * g_all), per_loop(occ))
-    delivery_loop = _ratio(rel_loop, rate_loop)
-    pmf_loop = per_loop(pmf)
-    inter_loop = per_loop(inter)
-    mdelay_loop = per_loop(mdelay)
+    event_loop = ratio(per_loop(occ * g_all), per_loop(occ))
+    delivery_loop = ratio(rel_loop, rate_loop)
+    pmf_loop = per_loop(q.delay_pmf)
+    inter_loop = per_loop(q.interdelivery_pmf)
+    mdelay_loop = per_loop(q.mean_delay)
     nl = n_loops[..., None]
-    busy = _ratio(np.sum(nl * sol.tx * sol.busy, axis=(0, 1)), np.sum(nl * sol.tx, axis=(0, 1)))
-    event_prob = _ratio(np.sum(nl * occ * g_all, axis=(0, 1)), np.sum(nl * occ, axis=(0, 1)))
-    cost_loop = per_loop(cost_cls) if cost_cls is not None else None
-    stable_loop, reasons = _loop_stability(verdicts, W_loop) if verdicts is not None else (None, None)
+    busy = ratio(np.sum(nl * sol.tx * sol.busy, axis=(0, 1)), np.sum(nl * sol.tx, axis=(0, 1)))
+    event_prob = ratio(np.sum(nl * occ * g_all, axis=(0, 1)), np.sum(nl * occ, axis=(0, 1)))
+    cost_loop = per_loop(q.cost) if q.cost is not None else None
+    stable_loop, reasons = loop_stability(q.verdicts, W_loop) if q.verdicts is not None else (None, None)
     se = None
-    ses = [m.event_probs_se for m in unique if m.event_probs_se is not None]
+    ses = [m.event_probs_se for m in groups.models if m.event_probs_se is not None]
     if ses:
         se = np.max(np.stack(ses), axis=0)
+    fp = sol.fixed_point
     return AnalysisResult(
         reliability=float(np.mean(rel_loop)),
         reliability_per_loop=rel_loop,
@@ -478,7 +369,7 @@ def analyze(
         tx_prob_per_loop=tx_loop,
         event_prob=event_prob,
         event_prob_per_loop=event_loop,
-        delivery_prob=float(_ratio(np.sum(rel_loop), np.sum(rate_loop))),
+        delivery_prob=float(ratio(np.sum(rel_loop), np.sum(rate_loop))),
         delivery_prob_per_loop=delivery_loop,
         event_rate=float(np.mean(rate_loop)),
         event_rate_per_loop=rate_loop,
@@ -492,120 +383,12 @@ def analyze(
         converged=bool(np.all(fp.converged)),
         iterations=int(np.max(fp.iterations)),
         residual=float(np.max(fp.residual)),
-        mode=mode,
-        n_offset_combinations=int(B),
-        memory=int(F),
+        mode=classes.mode,
+        n_offset_combinations=int(counts.shape[0]),
+        memory=int(groups.F),
         event_prob_se=se,
         stable_per_loop=stable_loop,
         stable=bool(np.all(stable_loop)) if stable_loop is not None else None,
         stability_reason_per_loop=reasons,
-        extra={"R": R, "M": M, "contention": contention},
+        extra={"R": config.channel.R, "M": M, "contention": classes.contention},
     )
-
-
-def _check_count(name: str, value: Any) -> int:
-    """An integer ``>= 1`` (not a boolean), else a ``ValueError`` naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or int(value) < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    return int(value)
-
-
-def _weighted_sum(weights: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``sum_{b,k} weights[j, b, k] x[b, k, ...]`` per loop ``j``, with ``0 * inf = 0``.
-
-    A class with weight 0 for a loop (another plant's class, an offset configuration the
-    loop is not in) must not turn the loop's value into ``nan`` when the class' value is
-    infinite; a positive weight on ``+inf`` gives ``+inf``.
-    """
-    finite = np.isfinite(x)
-    out = np.tensordot(weights, np.where(finite, x, 0.0), axes=([1, 2], [0, 1]))
-    if not np.all(finite):
-        hits = np.tensordot(weights, (~finite).astype(np.float64), axes=([1, 2], [0, 1])) > 0
-        out = np.where(hits, np.inf, out)
-    return out
-
-
-def _class_stability(
-    models: list[EventModel], class_model: np.ndarray, c: np.ndarray, counts: np.ndarray
-) -> dict[tuple[int, int], Stability]:
-    """The stability verdict of every used class ``(b, k)`` at its delivery probability.
-
-    Less delivery never helps (``lambda_F`` is non-increasing in ``c``), so a model that is
-    stable at the smallest ``c`` of its classes is stable at all of them: one verdict then
-    serves every class (a threshold on an unstable plant with ``F >= 2`` costs an
-    eigenvalue problem per verdict).
-    """
-    out: dict[tuple[int, int], Stability] = {}
-    for u, model in enumerate(models):
-        cells = [(int(b), int(k)) for b, k in zip(*np.nonzero(counts > 0), strict=True) if class_model[k] == u]
-        if not cells:
-            continue
-        lowest = min(float(c[b, k]) for b, k in cells)
-        first = model.stability(lowest)
-        if first.stable:
-            out.update(dict.fromkeys(cells, first))
-            continue
-        memo: dict[float, Stability] = {round(lowest, 12): first}
-        for b, k in cells:
-            key = round(float(c[b, k]), 12)
-            if key not in memo:
-                memo[key] = model.stability(key)
-            out[(b, k)] = memo[key]
-    return out
-
-
-def _unstable_mask(verdicts: dict[tuple[int, int], Stability] | None, B: int, K: int) -> np.ndarray:
-    """``(B, K)``: True where a used class is unstable."""
-    mask = np.zeros((B, K), dtype=bool)
-    for (b, k), v in (verdicts or {}).items():
-        mask[b, k] = not v.stable
-    return mask
-
-
-def _loop_stability(
-    verdicts: dict[tuple[int, int], Stability], W_loop: np.ndarray
-) -> tuple[np.ndarray, list[str | None]]:
-    """Per loop: stable in every class it has weight in; the reason of its worst class."""
-    M = W_loop.shape[0]
-    stable = np.ones(M, dtype=bool)
-    reasons: list[str | None] = [None] * M
-    for j in range(M):
-        worst: Stability | None = None
-        for (b, k), v in verdicts.items():
-            if W_loop[j, b, k] > 0 and not v.stable and (worst is None or v.growth > worst.growth):
-                worst = v
-        if worst is not None:
-            stable[j] = False
-            reasons[j] = worst.reason
-    return stable, reasons
-
-
-def _ratio(x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
-    x = np.asarray(x, dtype=np.float64)
-    y = np.asarray(y, dtype=np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(y > 0, x / np.where(y > 0, y, 1.0), 0.0)
-
-
-def _costs(model: EventModel, c: np.ndarray, nodes: int = 7) -> np.ndarray:
-    """LQG cost of ``model`` at every delivery probability of ``c``.
-
-    Few distinct values are computed directly; many (offset averages) by a Chebyshev
-    interpolant of ``log(cost - tr(PW))`` on ``[min c, max c]`` through ``nodes`` exact values.
-    """
-    keys = np.round(np.asarray(c, dtype=np.float64), 12)
-    distinct = np.unique(keys)
-    if distinct.size <= nodes + 1 or isinstance(model, ProbabilityModel):
-        table = {float(k): model.lqg_cost(float(k)) for k in distinct}
-        return np.array([table[float(k)] for k in keys])
-    from numpy.polynomial import chebyshev
-
-    lo, hi = float(distinct[0]), float(distinct[-1])
-    x = np.cos(np.pi * (np.arange(nodes) + 0.5) / nodes)
-    base = model.lqg_cost(hi) - model.error_moment(hi)
-    vals = np.array([model.error_moment(lo + (hi - lo) * (0.5 + 0.5 * t)) for t in x])
-    if not np.all(np.isfinite(vals)) or np.any(vals <= 0):
-        return np.array([model.lqg_cost(float(k)) for k in keys])
-    coef = chebyshev.chebfit(x, np.log(vals), nodes - 1)
-    t = 2.0 * (keys - lo) / (hi - lo) - 1.0
-    return base + np.exp(chebyshev.chebval(t, coef))

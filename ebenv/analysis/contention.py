@@ -22,24 +22,36 @@ Collisions remove nobody, so the chain over ``n`` is a pure death chain: ``O(M R
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.signal import fftconvolve
-from scipy.stats import binom
-
-try:  # the ufunc behind binom.pmf, without the distribution machinery's per-call overhead
-    from scipy.special._ufuncs import _binom_pmf
-except ImportError:  # pragma: no cover - private scipy name
-    _binom_pmf = None
+from scipy.special import gammaln
 
 __all__ = ["exact_contention", "others_pmf"]
 
 
+@functools.lru_cache(maxsize=256)
+def _log_comb(n: int) -> np.ndarray:
+    """``log C(n, k)``, ``k = 0..n`` (read-only, cached: the fixed point asks for the same
+    ``n`` at every iteration)."""
+    k = np.arange(n + 1, dtype=np.float64)
+    out = gammaln(n + 1.0) - gammaln(k + 1.0) - gammaln(n - k + 1.0)
+    out.flags.writeable = False
+    return out
+
+
 def _binom(n: int, p: float) -> np.ndarray:
-    """``binom.pmf(arange(n + 1), n, p)`` (the same numbers, by the same ufunc)."""
-    k = np.arange(n + 1)
-    if _binom_pmf is not None and n >= 0 and 0.0 <= p <= 1.0:
-        return _binom_pmf(k.astype(np.float64), float(n), float(p))
-    return binom.pmf(k, n, p)
+    """The binomial pmf ``P(k; n, p)``, ``k = 0..n`` (``scipy.stats.binom.pmf`` to about
+    ``1e-13``, without its per-call overhead)."""
+    if n < 0:
+        return np.zeros(0)
+    if p <= 0.0 or p >= 1.0:
+        out = np.zeros(n + 1)
+        out[0 if p <= 0.0 else n] = 1.0
+        return out
+    k = np.arange(n + 1, dtype=np.float64)
+    return np.exp(_log_comb(n) + k * np.log(p) + (n - k) * np.log1p(-p))
 
 
 def _conv(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -1,6 +1,5 @@
 """Inverse problems and threshold design on top of :func:`~ebenv.analysis.analyze`.
 
-* :func:`reliability_curve` -- the analysis along a list of constant thresholds;
 * :func:`thresholds_for_event_probs` -- the thresholds (one per memory index) that realise
   given event probabilities ``p_gamma,1..F, p_gamma,f`` in the network;
 * :func:`optimize_threshold` -- the threshold (constant, or one per memory index) that
@@ -18,34 +17,17 @@ import numpy as np
 import scipy.optimize
 
 from ebenv.analysis.api import AnalysisResult, analyze
-from ebenv.analysis.events import GridModel, MonteCarloModel
+from ebenv.analysis.events import EventModel
+from ebenv.analysis.events.factory import threshold_model
 from ebenv.config import NetworkConfig
+from ebenv.triggers import Threshold
 
-__all__ = ["OptimizationResult", "optimize_threshold", "reliability_curve", "thresholds_for_event_probs"]
-
-
-class _Threshold:
-    """Minimal stand-in with the ``.delta`` attribute of ``ebenv.triggers.Threshold``."""
-
-    def __init__(self, delta: float | Sequence[float]) -> None:
-        self.delta = delta if np.ndim(delta) == 0 else tuple(float(d) for d in delta)
-
-    def __repr__(self) -> str:
-        return f"Threshold({self.delta!r})"
+__all__ = ["OptimizationResult", "optimize_threshold", "thresholds_for_event_probs"]
 
 
-def _threshold(delta: float | Sequence[float]) -> Any:
-    try:
-        from ebenv.triggers import Threshold
-
-        return Threshold(delta if np.ndim(delta) == 0 else tuple(float(d) for d in delta))
-    except ImportError:  # pragma: no cover - the triggers module ships with ebenv
-        return _Threshold(delta)
-
-
-def reliability_curve(config: NetworkConfig, deltas: Sequence[float], **kwargs: Any) -> list[AnalysisResult]:
-    """:func:`analyze` at every constant threshold of ``deltas`` (keyword arguments passed on)."""
-    return [analyze(config, trigger=_threshold(float(d)), **kwargs) for d in deltas]
+def _threshold(delta: float | Sequence[float]) -> Threshold:
+    """A ``Threshold`` trigger (a tuple of floats for one value per memory index)."""
+    return Threshold(delta if np.ndim(delta) == 0 else tuple(float(d) for d in delta))
 
 
 def thresholds_for_event_probs(
@@ -86,10 +68,8 @@ def thresholds_for_event_probs(
     c = float(res.delivery_prob_per_loop[loop])
     lp = config.loops[loop]
 
-    def model(deltas: Sequence[float]) -> Any:
-        if lp.n == 1 and F <= 3:
-            return GridModel(lp, deltas, F, cells=model_kwargs.get("cells"))
-        return MonteCarloModel(lp, deltas, F, **model_kwargs)
+    def model(deltas: Sequence[float]) -> EventModel:
+        return threshold_model(lp, deltas, F, grid_cells=model_kwargs.get("cells"), mc_options=model_kwargs)
 
     deltas = [0.0] * (F + 1)
     for m in range(F + 1):

@@ -1,263 +1,34 @@
-"""Event probabilities and estimation-error moments of one loop, given its delivery probability.
+"""Threshold trigger on a scalar plant with memory ``F <= 3``, by deterministic grid integration.
 
-Under Bianchi's assumption every event of a loop is delivered independently with the same
-probability ``c = P(delivery | event)``. Given ``c``, a trigger turns into the event
-probabilities ``g[m] = P(event | m)``, ``m = 0..F`` (the paper's ``p_gamma,1..F, p_gamma,f``)
-and into the second moment ``E[xtilde' M xtilde]`` of the estimation error after the period's
-outcome, which the LQG cost needs. Three models do this (all take ``c`` as an array and
-return arrays with ``c``'s shape in front):
+The window stage's state is the vector of the last ``F`` noises: the newest is integrated
+exactly (Gaussian CDF), the ``F - 1`` older ones live on a grid (midpoint rule, error
+``O(h^2)``). ``F = 2`` solves its window equations densely, ``F = 3`` by
+:func:`~ebenv.analysis.solver.gmres` on a matrix-free operator (one read-only sparse matrix
+per model, its ``c``-dependence moved into a per-solve buffer).
 
-* :class:`ProbabilityModel` -- a trigger given as event probabilities (``EventProbability``):
-  events are coin flips, independent of the state, so the error after ``d`` undelivered
-  periods is the unconditioned sum of ``d`` noises;
-* :class:`GridModel` -- a :class:`~ebenv.triggers.Threshold` on a scalar plant with memory
-  ``F <= 3``: deterministic integration on a grid of the last ``F`` noises (exact in the newest
-  noise, midpoint in the older ones; error ``O(h^2)``);
-* :class:`MonteCarloModel` -- any plant, any memory (``None`` included): decoupled single-loop
-  paths after a delivery, reweighted by ``(1 - c)^(events so far)``, so one set of paths
-  serves every ``c``; it reports the standard error of the event probabilities.
-
-The derivation is in ``docs/analysis.md``.
+Thread safety: the threshold-independent arrays are cached read-only and shared, and no
+operator writes into shared arrays; but a model memoises per-``c`` results and warm-starts a
+solve from its earlier ones, so give each thread its own model (results then do not depend
+on what other threads do).
 """
 
 from __future__ import annotations
 
 import functools
 import math
-import threading
 from collections.abc import Callable, Sequence
-from typing import Any
 
 import numpy as np
+import scipy.sparse
 import scipy.sparse.linalg
 from scipy.special import ndtr
 
-from ebenv.analysis.stability import Stability, geometric_moment_sum, judge, spectral_radius
+from ebenv.analysis.events.base import EventModel, error_weight, thresholds_per_memory
+from ebenv.analysis.solver import gmres
+from ebenv.analysis.stability import Stability, judge
 from ebenv.config import LoopConfig
-from ebenv.control import lqr, noise_factor
 
-__all__ = [
-    "EventModel",
-    "GridModel",
-    "InterpolatedModel",
-    "MonteCarloModel",
-    "ProbabilityModel",
-    "error_weight",
-]
-
-
-def error_weight(loop: LoopConfig) -> np.ndarray:
-    """``M = L'(B'PB + Q2)L``: the LQG cost is ``tr(P W) + E[xtilde' M xtilde]`` (separation)."""
-    P, L = lqr(loop)
-    S = loop.B.T @ P @ loop.B + loop.Q2
-    return L.T @ S @ L
-
-
-def _per_memory(values: float | Sequence[float], F: int) -> np.ndarray:
-    """Thresholds for ``m = 0..F`` (the last given value repeats, as in ``Threshold``)."""
-    vals = np.atleast_1d(np.asarray(values, dtype=np.float64)).ravel()
-    if vals.size == 0 or np.any(~np.isfinite(vals)) or np.any(vals < 0):
-        raise ValueError(f"thresholds must be finite and >= 0, got {vals.tolist()}")
-    return vals[np.minimum(np.arange(F + 1), vals.size - 1)]
-
-
-_local = threading.local()
-
-try:  # the kernel of scipy's CSR matrix-vector product (y += A x)
-    from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
-except ImportError:  # pragma: no cover - private scipy name
-    _csr_matvec = None
-
-
-def _workspace(shape: tuple[int, ...]) -> np.ndarray:
-    """A per-thread scratch array of ``shape`` (GMRES' basis), kept between calls: a fresh
-    array of a few MB costs its page faults at every solve."""
-    buf = getattr(_local, "buf", None)
-    size = math.prod(shape)
-    if buf is None or buf.size < size:
-        buf = _local.buf = np.empty(size)
-    return buf[:size].reshape(shape)
-
-
-def _gmres(
-    mv: Callable[[np.ndarray], np.ndarray],
-    rhs: np.ndarray,
-    rtol: float = 1e-11,
-    restart: int = 30,
-    max_restarts: int = 40,
-    x0: np.ndarray | None = None,
-) -> np.ndarray:
-    """Restarted GMRES for a batch of systems ``mv(x) = rhs`` (``rhs`` is ``(nc, N)``).
-
-    ``mv`` maps a ``(nc, N)`` batch to ``(nc, N)``; every system runs the same iterations
-    and has its own Krylov basis and least-squares problem. The basis is orthogonalised by
-    classical Gram-Schmidt applied twice (two BLAS-2 products per pass instead of ``2k``
-    vector operations; one pass loses orthogonality here) and the small least-squares
-    problems are updated by Givens rotations in scalar arithmetic, so an iteration costs one
-    ``mv`` and four matrix-vector products with the basis.
-    """
-    nc, N = rhs.shape
-    x = np.zeros_like(rhs) if x0 is None else np.array(x0, dtype=np.float64).reshape(rhs.shape)
-    bnorm = np.sqrt(np.einsum("ij,ij->i", rhs, rhs)).tolist()
-    if all(b == 0.0 for b in bnorm):
-        return x
-    tol = [rtol * b for b in bnorm]
-    start_zero = x0 is None
-    for _ in range(max_restarts):
-        r = rhs.copy() if start_zero else rhs - mv(x)
-        start_zero = False
-        beta = np.sqrt(np.einsum("ij,ij->i", r, r)).tolist()
-        active = [beta[i] > tol[i] for i in range(nc)]
-        if not any(active):
-            return x
-        V = _workspace((nc, restart + 1, N))
-        for i in range(nc):
-            np.multiply(r[i], 1.0 / beta[i] if beta[i] > 0 else 1.0, out=V[i, 0])
-        Rm = [[[0.0] * restart for _ in range(restart + 1)] for _ in range(nc)]  # rotated Hessenberg
-        cs = [[0.0] * restart for _ in range(nc)]
-        sn = [[0.0] * restart for _ in range(nc)]
-        g = [[beta[i]] + [0.0] * restart for i in range(nc)]
-        kk = restart
-        for k in range(restart):
-            w = mv(V[:, k])
-            done = True
-            for i in range(nc):
-                Vk, wi = V[i, : k + 1], w[i]
-                h = Vk @ wi
-                wi -= h @ Vk
-                h2 = Vk @ wi  # second pass: orthogonal to rounding
-                wi -= h2 @ Vk
-                h += h2
-                hn = math.sqrt(float(wi @ wi))
-                np.multiply(wi, 1.0 / hn if hn > 1e-300 else 1.0, out=V[i, k + 1])
-                col = h.tolist() + [hn]
-                ci, si = cs[i], sn[i]
-                for j in range(k):
-                    t = ci[j] * col[j] + si[j] * col[j + 1]
-                    col[j + 1] = -si[j] * col[j] + ci[j] * col[j + 1]
-                    col[j] = t
-                d = math.hypot(col[k], col[k + 1])
-                ck, sk = (col[k] / d, col[k + 1] / d) if d > 0.0 else (1.0, 0.0)
-                ci[k], si[k] = ck, sk
-                col[k] = d
-                Ri = Rm[i]
-                for j in range(k + 1):
-                    Ri[j][k] = col[j]
-                gi = g[i]
-                gi[k + 1] = -sk * gi[k]
-                gi[k] = ck * gi[k]
-                done = done and (abs(gi[k + 1]) <= tol[i] or hn <= 1e-14 * bnorm[i])
-            if done:
-                kk = k + 1
-                break
-        for i in range(nc):
-            if not active[i]:
-                continue
-            # back substitution R y = g on the kk x kk upper triangle
-            y = [0.0] * kk
-            Ri, gi = Rm[i], g[i]
-            for j in range(kk - 1, -1, -1):
-                s = gi[j] - sum(Ri[j][q] * y[q] for q in range(j + 1, kk))
-                y[j] = s / Ri[j][j] if Ri[j][j] != 0.0 else 0.0
-            x[i] += np.asarray(y) @ V[i, :kk]
-    return x
-
-
-class EventModel:
-    """Base class: ``F``, :meth:`event_probs`, :meth:`error_moment`."""
-
-    #: memory of the chain: :meth:`event_probs` returns ``F + 1`` values
-    F: int
-    #: standard errors of the last event probabilities (Monte Carlo), else ``None``
-    event_probs_se: np.ndarray | None = None
-
-    def event_probs(self, c: np.ndarray | float) -> np.ndarray:
-        """``g[..., m] = P(event | m)`` for delivery probability ``c``: shape ``c.shape + (F+1,)``."""
-        raise NotImplementedError
-
-    def error_moment(self, c: float) -> float:
-        """Stationary ``E[xtilde_k' M xtilde_k]`` (``M`` from :func:`error_weight`), ``inf`` if unbounded."""
-        raise NotImplementedError
-
-    def lqg_cost(self, c: float) -> float:
-        """Stationary mean stage cost ``tr(P W) + E[xtilde' M xtilde]`` (``inf`` if unstable)."""
-        return float(np.trace(lqr(self.loop)[0] @ self.loop.W)) + self.error_moment(c)
-
-    def stability(self, c: float) -> Stability:
-        """Mean-square stability of the loop at delivery probability ``c``:
-        ``rho(A)^2 lambda_F < 1`` (:mod:`~ebenv.analysis.stability`)."""
-        raise NotImplementedError
-
-    loop: LoopConfig
-
-
-# --------------------------------------------------------------------------- event probabilities
-
-
-class ProbabilityModel(EventModel):
-    """Events as coin flips with probability ``p[m]`` (an ``EventProbability`` trigger).
-
-    The error moment is in closed form (``docs/analysis.md``, "Stability and the ends of the
-    range"): a finite head over the memory indices ``m < F`` plus a geometric tail at ``F``
-    summed by a Stein equation, so it is exact for event probabilities down to 0 (the
-    open-loop variance of a stable plant) and ``inf`` exactly when the loop is not
-    mean-square stable. ``max_delay`` is accepted for compatibility and no longer used.
-    """
-
-    def __init__(self, loop: LoopConfig, p: Sequence[float], max_delay: int = 20000) -> None:
-        self.loop = loop
-        self.p = np.asarray(p, dtype=np.float64)
-        if self.p.ndim != 1 or self.p.size < 1 or np.any((self.p < 0) | (self.p > 1)):
-            raise ValueError(f"event probabilities must be a list of values in [0, 1], got {self.p.tolist()}")
-        self.F = self.p.size - 1
-        self.max_delay = max_delay
-        self._rho_sq = spectral_radius(loop.A) ** 2
-        self._weight: np.ndarray | None = None
-
-    def event_probs(self, c: np.ndarray | float) -> np.ndarray:
-        c = np.asarray(c, dtype=np.float64)
-        return np.broadcast_to(self.p, c.shape + self.p.shape).copy()
-
-    def _survival(self, c: float) -> np.ndarray:
-        """``S[d] = P(no delivery in the d periods after a delivery)``, ``d = 0..F``."""
-        h = c * self.p[: self.F]
-        return np.concatenate([[1.0], np.cumprod(1.0 - h)])
-
-    def stability(self, c: float) -> Stability:
-        cval = float(np.clip(c, 0.0, 1.0))
-        reachable = bool(self._survival(cval)[-1] > 0.0)
-        return judge(self._rho_sq, 1.0 - cval * float(self.p[-1]), reachable=reachable)
-
-    def error_moment(self, c: float) -> float:
-        # xtilde_k = sum of the d_k noises since the last delivery, independent of the events:
-        # E = sum_d S(d) tr(M V_d) / sum_d S(d), V_d = sum_{i<d} A^i W A^i'. The tail d >= F is
-        # geometric with ratio q = 1 - c p_F; numerator and denominator are multiplied by
-        # 1 - q, which keeps both finite as q -> 1 (rare or no deliveries).
-        cval = float(np.clip(c, 0.0, 1.0))
-        if not self.stability(cval).stable:
-            return math.inf
-        A, W = self.loop.A, self.loop.W
-        if self._weight is None:
-            self._weight = error_weight(self.loop)
-        Mw = self._weight
-        S = self._survival(cval)
-        V = np.zeros_like(W)
-        head_num = head_den = 0.0
-        for d in range(self.F):
-            head_num += S[d] * float(np.trace(Mw @ V))
-            head_den += S[d]
-            V = A @ V @ A.T + W
-        if S[-1] <= 0.0:  # always delivered before reaching F
-            return head_num / head_den
-        rate = cval * float(self.p[-1])
-        Y = geometric_moment_sum(A, V, W, rate)
-        num = rate * head_num + S[-1] * float(np.trace(Mw @ Y))
-        den = rate * head_den + S[-1]
-        out = num / den
-        return out if math.isfinite(out) else math.inf
-
-
-# --------------------------------------------------------------------------- grid (scalar plants)
+__all__ = ["GridModel"]
 
 
 def _gauss_moments(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -394,7 +165,7 @@ class GridModel(EventModel):
         self.F = F
         self.A = float(loop.A[0, 0])
         self.W = float(loop.W[0, 0])
-        self.delta = _per_memory(delta, F)
+        self.delta = thresholds_per_memory(delta, F)
         self.Mw = float(error_weight(loop)[0, 0])
         if self.W <= 0.0:
             raise ValueError("GridModel needs W > 0 (with W = 0 the error is always 0: no events)")
@@ -470,7 +241,7 @@ class GridModel(EventModel):
                     (wts.reshape(-1), idx.reshape(-1), np.arange(0, 4 * n * n + 1, 4)), shape=(n * n, (n + 1) * n)
                 )
                 self.cdf_idx.append((gather, idx, wts))
-        self._window_template: tuple[Any, ...] | None = None
+        self._window_matrix: scipy.sparse.csr_matrix | None = None
         # window masses of the last solve at several c (the interpolant's nodes), as c * X_F
         # (smooth in c): their polynomial interpolant starts a later solve at one c
         self._window_nodes: tuple[np.ndarray, np.ndarray] | None = None
@@ -507,46 +278,43 @@ class GridModel(EventModel):
         """``v -> v - scale * T_F(v)`` for one delivery probability ``c`` (``v`` is ``(1, n**D)``).
 
         The arithmetic of :meth:`_step` at stage ``F`` (``D = 2``) folded into one sparse
-        matrix from the cumulative mass ``C`` (``(n+1, n)``, its last row is the marginal
-        ``S``) to the next masses: per output cell, the four interpolation weights times
-        ``c * phi``, and ``(1 - c) * phi`` on ``S``. This is GMRES' matrix-vector product.
+        matrix from the cumulative mass ``C`` to the next masses: per output cell, the four
+        interpolation weights times ``phi``, and ``phi`` on the marginal ``S``. The matrix
+        does not depend on ``c``: it reads ``C`` (``(n+2, n)``: the cumulative rows ``0..n``
+        scaled by ``c * scale``, then a copy of ``S`` scaled by ``(1 - c) * scale``). This is
+        GMRES' matrix-vector product.
+
+        The matrix is built once per model and never written; the buffer ``C`` belongs to
+        the returned closure (one per solve), so operators at different ``c`` can be applied
+        concurrently.
         """
         n = self.n
         N = n * n
-        if self._window_template is None:
+        op = self._window_matrix
+        if op is None:
+            # built once; a race between threads builds two equal read-only matrices
             _, idx, wts = self.cdf_idx[self.F]
             phi_row, s_col, indptr = _window_structure(*self._grid_key)
             cols = np.empty((N, 5), dtype=np.int32)
             cols[:, :4] = idx
-            cols[:, 4] = s_col
+            cols[:, 4] = s_col + n  # the scaled copy of S, row n + 1 of C
             base = np.empty((N, 5))
             base[:, :4] = wts * phi_row[:, None]
             base[:, 4] = phi_row
-            op = scipy.sparse.csr_matrix((base.reshape(-1).copy(), cols.reshape(-1), indptr), shape=(N, N + n))
-            self._window_template = (op, base)
-        # the matrix is shared: its values are those of the latest operator (the solves that
-        # use it run one after the other)
-        op, base = self._window_template
-        np.multiply(base, np.array([c * scale] * 4 + [(1.0 - c) * scale]), out=op.data.reshape(N, 5))
-        C = np.zeros((n + 1, n))
+            op = scipy.sparse.csr_matrix((base.reshape(-1), cols.reshape(-1), indptr), shape=(N, N + 2 * n))
+            for arr in (op.data, op.indices, op.indptr):
+                arr.flags.writeable = False
+            self._window_matrix = op
+        f_event, f_none = c * scale, (1.0 - c) * scale
+        C = np.zeros((n + 2, n))
         Cflat = C.reshape(-1)
-        if _csr_matvec is None or op.indices.dtype != np.int32 or op.indptr.dtype != np.int32:  # pragma: no cover
-
-            def mv(v: np.ndarray) -> np.ndarray:
-                np.cumsum(v.reshape(n, n), axis=0, out=C[1:])
-                return v - op @ Cflat
-
-            return mv
-        # op @ Cflat by the kernel scipy's product calls, without its per-call dispatch (the
-        # same arithmetic: a zeroed output accumulated row by row)
-        indptr_, indices_, data_ = op.indptr, op.indices, op.data
-        y = np.empty(N)
+        head = C[: n + 1]
 
         def mv(v: np.ndarray) -> np.ndarray:
-            np.cumsum(v.reshape(n, n), axis=0, out=C[1:])
-            y.fill(0.0)
-            _csr_matvec(N, N + n, indptr_, indices_, data_, Cflat, y)
-            return v - y
+            np.cumsum(v.reshape(n, n), axis=0, out=C[1 : n + 1])
+            np.multiply(C[n], f_none, out=C[n + 1])
+            np.multiply(head, f_event, out=head)
+            return v - op @ Cflat
 
         return mv
 
@@ -588,7 +356,7 @@ class GridModel(EventModel):
 
             else:
                 mv = self._window_operator(float(c[i]), scale)
-            out[i] = _gmres(mv, rhs[i].reshape(1, -1), rtol=self.rtol, x0=x0).reshape(rhs.shape[1:])
+            out[i] = gmres(mv, rhs[i].reshape(1, -1), rtol=self.rtol, x0=x0).reshape(rhs.shape[1:])
         if masses and c.size >= 4:
             order = np.argsort(c)
             self._window_nodes = (c[order].copy(), (c[order, None] * out.reshape(c.size, -1)[order]).copy())
@@ -757,161 +525,3 @@ class GridModel(EventModel):
             return float(np.abs(vals[0]))
         except scipy.sparse.linalg.ArpackNoConvergence:
             return 1.0
-
-
-# --------------------------------------------------------------------------- Monte Carlo
-
-
-class MonteCarloModel(EventModel):
-    """Threshold trigger on any plant and memory, by decoupled single-loop Monte Carlo.
-
-    ``paths`` independent error paths start right after a delivery and run ``horizon``
-    periods without delivery. Under Bianchi's assumption a path survives each of its events
-    undelivered with probability ``1 - c``, so a path that has had ``K_d`` events before its
-    ``d``-th period carries weight ``(1 - c)^K_d``: the histograms of ``K_d`` by memory index
-    give the event probabilities and the error moment for every ``c`` at once.
-
-    Args:
-        loop: the loop.
-        delta: threshold, or one per memory index.
-        F: the trigger memory, or ``None`` (unlimited; the chain lumps ``m >= lump``).
-        paths: number of paths.
-        horizon: periods per path (the window estimate uses periods ``F .. horizon - 1``).
-        seed: seed of the paths' noise.
-        lump: chain memory used for ``F = None``.
-    """
-
-    def __init__(
-        self,
-        loop: LoopConfig,
-        delta: float | Sequence[float],
-        F: int | None,
-        paths: int = 20000,
-        horizon: int = 400,
-        seed: int | None = 0,
-        lump: int = 16,
-    ) -> None:
-        self.loop = loop
-        self.memory = F
-        Fc = F if F is not None else lump
-        self.F = Fc
-        self.horizon = horizon = max(int(horizon), Fc + 2)
-        self.paths = paths
-        deltas = _per_memory(delta, horizon if F is None else Fc)
-        n = loop.n
-        A = loop.A
-        AF = np.linalg.matrix_power(A, F) if F is not None else None
-        Wf = noise_factor(loop.W)
-        Mw = error_weight(loop)
-        rng = np.random.default_rng(seed)
-        K = np.zeros(paths, dtype=np.int64)
-        ks = np.empty((horizon, paths), dtype=np.int32)
-        evs = np.empty((horizon, paths), dtype=bool)
-        qs = np.empty((horizon, paths))
-        eps = np.zeros((paths, n))
-        ring = np.zeros((F + 1 if F is not None else 1, paths, n))
-        for d in range(horizon):
-            eps = eps @ A.T + rng.standard_normal((paths, n)) @ Wf.T
-            if F is not None:
-                ring[d % (F + 1)] = eps
-            s = eps if F is None or d < F else eps - ring[(d - F) % (F + 1)] @ AF.T
-            ev = np.einsum("pi,pi->p", s, s) > deltas[d if F is None else min(d, Fc)]
-            ks[d] = K
-            evs[d] = ev
-            qs[d] = np.einsum("pi,ij,pj->p", eps, Mw, eps)
-            K += ev
-        self._ks, self._evs, self._qs = ks, evs, qs
-        self._K_end = K
-        self._q_end = qs[-1]
-        self._eps_end = eps
-        self._weight = Mw
-        self._rho_sq = spectral_radius(A) ** 2
-        self.event_probs_se = None
-
-    def _stage_rows(self, m: int) -> slice:
-        return slice(m, m + 1) if m < self.F else slice(self.F, self.horizon)
-
-    def event_probs(self, c: np.ndarray | float) -> np.ndarray:
-        c_arr = np.asarray(c, dtype=np.float64)
-        flat = np.clip(c_arr.ravel(), 0.0, 1.0)
-        out = np.empty((flat.size, self.F + 1))
-        ses = np.empty_like(out)
-        for i, ci in enumerate(flat):
-            for m in range(self.F + 1):
-                rows = self._stage_rows(m)
-                w = (1.0 - ci) ** self._ks[rows]
-                x = (w * self._evs[rows]).sum(axis=0)
-                y = w.sum(axis=0)
-                ybar = y.mean()
-                g = x.sum() / y.sum() if ybar > 0 else float(self._evs[rows].mean())
-                out[i, m] = g
-                resid = x - g * y
-                ses[i, m] = math.sqrt(resid.var() / resid.size) / ybar if ybar > 0 else math.nan
-        self.event_probs_se = ses[-1] if flat.size else None
-        return out.reshape(c_arr.shape + (self.F + 1,))
-
-    def stability(self, c: float) -> Stability:
-        ci = float(np.clip(c, 0.0, 1.0))
-        g_F = float(self.event_probs(np.array([ci]))[0, -1])
-        return judge(self._rho_sq, 1.0 - ci * g_F)
-
-    def error_moment(self, c: float) -> float:
-        ci = float(np.clip(c, 0.0, 1.0))
-        g = self.event_probs(np.array([ci]))[0]
-        if not judge(self._rho_sq, 1.0 - ci * float(g[-1])).stable:
-            return math.inf
-        w = (1.0 - ci) ** self._ks
-        q = self._qs * (1.0 - ci * self._evs)
-        total = (w * q).mean(axis=1).sum()
-        mass = w.mean(axis=1).sum()
-        # beyond the horizon: survival 1 - c g_F per period, the survivors' covariance
-        # propagated by the plant (eps' = A eps + w), summed by the Stein equation; both sums
-        # are multiplied by the delivery rate c g_F so that c g_F -> 0 stays finite
-        rate = ci * float(g[-1])
-        w_end = (1.0 - ci) ** self._K_end
-        s_end = float(w_end.mean())
-        if s_end <= 0.0:
-            return float(total / mass)
-        A, W = self.loop.A, self.loop.W
-        post = np.einsum("p,pi,pj->ij", w_end, self._eps_end, self._eps_end) / (w_end.sum())
-        Y = geometric_moment_sum(A, A @ post @ A.T + W, W, rate)
-        tail = s_end * (1.0 - rate) * float(np.trace(self._weight @ Y))
-        out = (rate * total + tail) / (rate * mass + s_end)
-        return float(out) if math.isfinite(out) else math.inf
-
-
-class InterpolatedModel(EventModel):
-    """A model whose event probabilities are a Chebyshev interpolant in ``c`` on ``[0, 1]``.
-
-    The event probabilities of a threshold trigger are analytic in ``c``; with ``nodes = 9``
-    the interpolant of :class:`GridModel` agrees with it to about ``1e-6`` for ``c > 0.05``. The error moment
-    is not interpolated (it has a ``1/c`` singularity at 0): it is computed by the wrapped
-    model and memoised.
-    """
-
-    def __init__(self, model: EventModel, nodes: int = 9) -> None:
-        from numpy.polynomial import chebyshev
-
-        self.model = model
-        self.loop = model.loop
-        self.F = model.F
-        self._cheb = chebyshev
-        x = np.cos(np.pi * (np.arange(nodes) + 0.5) / nodes)
-        g = model.event_probs(0.5 + 0.5 * x)
-        self.event_probs_se = model.event_probs_se
-        self._coef = chebyshev.chebfit(x, g, nodes - 1)
-        self._moments: dict[float, float] = {}
-
-    def event_probs(self, c: np.ndarray | float) -> np.ndarray:
-        c_arr = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
-        vals = self._cheb.chebval(2.0 * c_arr - 1.0, self._coef)  # (F+1, ...)
-        return np.clip(np.moveaxis(np.asarray(vals), 0, -1), 0.0, 1.0)
-
-    def stability(self, c: float) -> Stability:
-        return self.model.stability(c)
-
-    def error_moment(self, c: float) -> float:
-        key = round(float(c), 12)
-        if key not in self._moments:
-            self._moments[key] = self.model.error_moment(key)
-        return self._moments[key]
