@@ -89,3 +89,48 @@ def test_asynchronous_slot_invariants(case):
         assert not np.any(res.attempts[0][closed & ~res.event[0]])
         assert np.array_equal(res.delivered[0][closed], res.delivery_slot[0][closed] > 0)
         assert np.all(res.collisions[0][closed] <= res.attempts[0][closed])
+
+
+class _PerOffset:
+    """Array decisions behind a callable that is not batchable: the slot-by-slot frame loop."""
+
+    offset_batchable = False
+
+    def __init__(self, events):
+        self.events = events
+
+    def __call__(self, obs):
+        return self.events
+
+
+@st.composite
+def async_batches(draw):
+    M = draw(st.integers(1, 6))
+    R = draw(st.integers(1, 4))
+    T = draw(st.integers(max(R, 2 * R - 2), 2 * R + 3))  # batched frames need T >= 2R - 2
+    p_alpha = tuple(draw(st.lists(st.sampled_from([0.0, 0.2, 0.5, 1.0]), min_size=R, max_size=R)))
+    p_loss = draw(st.sampled_from([0.0, 0.3]))
+    given = draw(st.booleans())
+    offsets = tuple(draw(st.lists(st.integers(0, T - 1), min_size=M, max_size=M))) if given else None
+    ch = ChannelConfig(R=R, p_alpha=p_alpha, T=T, offsets=offsets, p_loss=p_loss)
+    memory = draw(st.sampled_from([None, 1, 2, 4]))
+    cfg = NetworkConfig((LOOP,) * M, ch, memory=memory, horizon=10)
+    return cfg, draw(st.integers(1, 4)), draw(st.integers(0, 2**32 - 1))
+
+
+@given(async_batches())
+def test_batched_asynchronous_frames_equal_slot_by_slot_frames(case):
+    cfg, N, seed = case
+    fast, slow = NetworkEngine(cfg, N, seed=seed), NetworkEngine(cfg, N, seed=seed)
+    fast.record_slots = slow.record_slots = True
+    rng = np.random.default_rng(seed)
+    for _ in range(12):
+        events = rng.random((N, cfg.M)) < 0.6
+        a, b = fast.step(events), slow.step(_PerOffset(events))
+        for name in ("closed", "cost", "event", "delivered", "decision_delay", "delay", "attempts", "collisions"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        assert np.array_equal(a.delivery_slot, b.delivery_slot)
+        assert np.array_equal(a.stage_attempts, b.stage_attempts)
+        assert np.array_equal(a.stage_collisions, b.stage_collisions)
+        assert np.array_equal(fast.slot_codes, slow.slot_codes)
+        assert np.array_equal(fast.observation().array, slow.observation().array)

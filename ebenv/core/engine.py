@@ -21,6 +21,25 @@ the frame start and its ``R`` attempts take slots ``0 .. R-1``; in asynchronous 
 slots that start there, spilling into the next frame when ``o_j + R > T``. A loop's period
 *closes* (observer, controller, cost, plant update) in the slot of its last attempt.
 
+Parts. The loops' matrices and the arithmetic of closing a period are :class:`~ebenv.core.plant.Plant`;
+where each loop's attempts fall in an asynchronous frame is :class:`~ebenv.core.timeline.Timeline`;
+the slot record for rendering is :class:`~ebenv.core.slots.SlotRecorder` with the codes
+:class:`~ebenv.core.slots.SlotCode`; masked copies are :func:`~ebenv.core.blend.blend`. This class
+holds the state and runs the frames: synchronous (:meth:`NetworkEngine._step_sync`, slots
+``0..R-1`` contended in order, bookkeeping for all slots at once) and asynchronous, either
+batched over offsets (:meth:`NetworkEngine._step_async_batched`, for array decisions and
+:func:`offset_batchable` callables when ``T >= 2R - 2``) or slot by slot
+(:meth:`NetworkEngine._step_async`, every other case). Both asynchronous loops draw the same
+random numbers in the same order and give the same trajectory bit for bit. Every buffer is
+allocated at reset; :meth:`NetworkEngine.observation` changes nothing.
+
+Decisions inside an asynchronous frame. A callable is evaluated at the sampling instants with
+the exact observation of every loop that samples there. The slot-by-slot loop calls it once per
+distinct offset; the entries of loops in flight are their provisional values (as if their
+remaining attempts fail), which the engine does not use. The batched loop calls it at most
+twice (frame start: every loop that does not spill; slot ``T - R + 1``: every loop that does)
+and shows loops in flight with their last closed values.
+
 Layout. Internally every per-loop array is ``(M, N, ...)`` (loop-major, networks contiguous),
 which makes the per-slot collision count a fast reduction; the public views are ``(N, M)``.
 Loops of different state dimension are zero-padded to the largest (the padding stays zero).
@@ -45,10 +64,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ebenv.config import NetworkConfig
-from ebenv.control import lqr, noise_factor
+from ebenv.core.blend import Mask, blend, clear
 from ebenv.core.observation import Observation, ObservationSpec
+from ebenv.core.plant import Plant
+from ebenv.core.slots import SlotCode, SlotRecorder
+from ebenv.core.timeline import Timeline
 
-__all__ = ["DIVERGENCE_BOUND", "Decisions", "DivergenceWarning", "NetworkEngine", "StepResult", "validate_offsets"]
+__all__ = [
+    "DIVERGENCE_BOUND",
+    "Decisions",
+    "DivergenceWarning",
+    "NetworkEngine",
+    "SlotCode",
+    "StepResult",
+    "offset_batchable",
+    "validate_offsets",
+]
 
 #: Default bound on the squared norms ``|x|^2``, ``|eps|^2``, ``|s|^2`` beyond which a loop is
 #: declared diverged: far above any stable run, and small enough that states, float32
@@ -78,7 +109,7 @@ class StepResult:
         event: the closed period was an event (``gamma = 1``).
         delivered: it was delivered (``delta = 1``).
         decision_delay: ``d_{k-1}`` at the decision (periods since the last delivery); the
-            memory index is ``memory_index = min(decision_delay, F)``.
+            memory index is ``min(decision_delay, F)``.
         delay: ``d_k`` after the period's outcome (0 on delivery).
         stage_attempts: ``(R, N)`` attempts in stage r during this frame, per network.
         stage_collisions: ``(R, N)`` collided attempts in stage r during this frame, per network.
@@ -98,13 +129,7 @@ class StepResult:
     stage_attempts: np.ndarray
     stage_collisions: np.ndarray
     details: Callable[[], dict[str, np.ndarray]] = field(repr=False)
-    memory: int | None = None
     diverged: np.ndarray | None = None
-
-    @property
-    def memory_index(self) -> np.ndarray:
-        """``m = min(d_{k-1}, F)`` at the decision."""
-        return self.decision_delay if self.memory is None else np.minimum(self.decision_delay, self.memory)
 
     @property
     def attempts(self) -> np.ndarray:
@@ -148,16 +173,18 @@ def validate_offsets(offsets: object, M: int, N: int, T: int, name: str = "offse
     return np.broadcast_to(off.T if off.ndim == 2 else off[:, None], (M, N)).copy()
 
 
-def _norm(mats: np.ndarray) -> float:
-    """Largest spectral norm of a stack of matrices."""
-    return float(max(np.linalg.norm(m, 2) for m in mats)) if len(mats) else 0.0
+def offset_batchable(decisions: object) -> bool:
+    """Whether asynchronous decisions may be taken for several offsets in one call.
 
-
-def _pad(mats: list[np.ndarray], rows: int, cols: int) -> np.ndarray:
-    out = np.zeros((len(mats), rows, cols))
-    for j, mat in enumerate(mats):
-        out[j, : mat.shape[0], : mat.shape[1]] = mat
-    return out
+    True for an array, for the deterministic loop-by-loop built-in triggers (exactly
+    ``Threshold``, ``Periodic``, ``Always``, ``Never``: each loop's decision depends on its own
+    observation and ``Observation.step`` only, and they draw no random numbers), and for any
+    callable with a true attribute ``offset_batchable``. Such decisions give exactly the same
+    trajectory whether they are taken per offset or batched.
+    """
+    if not callable(decisions):
+        return True
+    return bool(getattr(decisions, "offset_batchable", False))
 
 
 class NetworkEngine:
@@ -196,80 +223,36 @@ class NetworkEngine:
         self.divergence_bound = float(divergence_bound)
         self.N = int(n_networks)
         self.M = M = config.M
-        self.n = n = config.n_max
-        self.m = m = config.m_max
+        self.n = config.n_max
+        self.m = config.m_max
         ch = config.channel
         self.R = ch.R
         self.frame = ch.frame
         self.synchronous = ch.synchronous
         self.F = config.memory
         self.p_loss = ch.p_loss
-        self.spec = ObservationSpec(n=n, memory=self.F, R=self.R)
+        self.spec = ObservationSpec.from_config(config)
         self._p_alpha = np.asarray(ch.p_alpha, dtype=np.float32)
 
-        loops = config.loops
-        gains = [lqr(loop)[1] for loop in loops]
-        self._A = _pad([lp.A for lp in loops], n, n)
-        self._B = _pad([lp.B for lp in loops], n, m)
-        self._L = _pad(gains, m, n)
-        self._Wf = _pad([noise_factor(lp.W) for lp in loops], n, n)
-        self._X0f = _pad([noise_factor(lp.X0) for lp in loops], n, n)
-        self._Q1 = _pad([lp.Q1 for lp in loops], n, n)
-        self._Q2 = _pad([lp.Q2 for lp in loops], m, m)
-        F = self.F if self.F is not None else 1
-        with np.errstate(over="ignore", invalid="ignore"):
-            self._AF = np.stack([np.linalg.matrix_power(a, F) for a in self._A])
-        self._check_s = self.F is not None and self.F > 1  # otherwise s is eps or w
-        self._safe = self._overflow_safe()
-        self.scalar = n == 1 and m == 1
-        self._has_q2 = bool(np.any(self._Q2 != 0))
+        #: the loops' matrices and the arithmetic of closing a period
+        self.plant = Plant(config)
+        self._Wf, self._X0f = self.plant.Wf, self.plant.X0f
+        self._safe = self.plant.overflow_safe(self.divergence_bound)
         self._cnt_dtype = np.uint8 if M < 255 else np.uint32
         #: the engine's only random generator; ``reset(seed)`` reseeds this same object.
         self.rng = np.random.default_rng(seed)
         self.k = 0
-        #: when True, ``slot_codes`` holds what each loop of network 0 did in each slot of the
-        #: last frame (codes of :mod:`ebenv.envs.render`); for rendering only.
+        #: when True, :attr:`slot_codes` holds what each loop of network 0 did in each slot of
+        #: the last frame (:class:`~ebenv.core.slots.SlotCode` values); for rendering only.
         self.record_slots = False
-        self.slot_codes = np.zeros((self.frame, M), dtype=np.uint8)
+        self._recorder = SlotRecorder(self.frame, M)
         self.reset(seed)
 
-    def _overflow_safe(self) -> bool:
-        """Whether one period from states inside the divergence bound stays far from overflow.
-
-        When not (absurd matrices), the engine computes under ``np.errstate(over/invalid="ignore")``
-        and relies on the divergence check alone.
-        """
-        r = np.sqrt(self.divergence_bound)
-        gain = _norm(self._L)
-        noise = 20.0 * max(_norm(self._Wf), _norm(self._X0f)) * (1.0 + _norm(self._AF))
-        state = r * (_norm(self._A) + 2.0 * _norm(self._B) * gain + 1.0) + noise
-        cost = (_norm(self._Q1) + _norm(self._Q2) * 4.0 * gain * gain) * (state * state + r * r)
-        return bool(np.isfinite(self._AF).all() and state < 1e100 and cost < 1e250)
-
-    # ------------------------------------------------------------------ linear algebra helpers
-
-    def _mat(self, mats: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Apply one matrix per loop: ``mats (M, a, b)`` to ``v (M, N, b)`` -> ``(M, N, a)``."""
-        if mats.shape[1] == 1 and mats.shape[2] == 1:
-            return mats * v
-        return np.matmul(v, mats.transpose(0, 2, 1))
-
-    def _quad(self, mats: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """``v' Q v`` per loop and network: ``(M, N)``."""
-        if mats.shape[1] == 1:
-            return mats[:, :, 0] * (v[..., 0] * v[..., 0])
-        return np.einsum("mni,mij,mnj->mn", v, mats, v)
-
-    def _gauss(self, factor: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """``factor @ z`` per loop for standard normal ``z``, into ``out`` when given."""
-        if out is None:
-            return self._mat(factor, self.rng.standard_normal((self.M, self.N, self.n)))
-        self.rng.standard_normal(out=out)
-        if self.scalar:
-            out *= factor
-            return out
-        out[...] = self._mat(factor, out)
-        return out
+    @property
+    def slot_codes(self) -> np.ndarray:
+        """``(frame, M)`` uint8 :class:`~ebenv.core.slots.SlotCode` of each loop of network 0 in
+        each slot of the last frame (recorded while :attr:`record_slots` is True)."""
+        return self._recorder.codes
 
     # ------------------------------------------------------------------ reset
 
@@ -285,7 +268,6 @@ class NetworkEngine:
             self._reseed(seed)
         M, N, n, R = self.M, self.N, self.n, self.R
         self.k = 0
-        self._closing_period = 0
         if self.synchronous:
             self.offsets = np.zeros((M, N), dtype=np.int64)
         else:
@@ -295,7 +277,7 @@ class NetworkEngine:
                 self.offsets = self.rng.integers(0, self.frame, size=(M, N))
             else:
                 self.offsets = validate_offsets(offsets, M, N, self.frame)
-        x0 = self._gauss(self._X0f)
+        x0 = self.plant.gauss(self.rng, self._X0f, np.empty((M, N, n)))
         # x, eps and s live in one block, so that one dot product checks all three for divergence
         self._state_block = np.empty((3, M, N, n))
         self._state_flat = self._state_block.reshape(-1)
@@ -321,13 +303,70 @@ class NetworkEngine:
         self.decision_delay = np.zeros((M, N), dtype=np.int64)
         self.w = np.zeros((M, N, n))  # the noise of the period in flight
         self.since = np.full((M, N), R, dtype=np.int64)  # slots since the sample (>= R: idle)
-        self._details_stale = False
-        self._busy_from_record = False
-        self._groups = None if self.synchronous else [self.offsets == s for s in range(self.frame)]
+        self._busy_from_record = False  # sync: last_busy is to be derived from the slot record
+        self._allocate()
         self._diverged = np.zeros((M, N), dtype=bool)
         self._diverged_at = np.full((M, N), -1, dtype=np.int64)
         self._any_diverged = False
         self._flag_initial_divergence(None)
+
+    def _allocate(self) -> None:
+        """Every work buffer of a step, allocated once per reset (no allocation per frame)."""
+        M, N, n, R, T = self.M, self.N, self.n, self.R, self.frame
+        block = np.empty((3, M, N, n))  # x, eps, s of the next state: swapped with the state in sync mode
+        self._scratch_flat = block.reshape(-1)
+        self._buf = {
+            "block": block,
+            "x": block[0],
+            "eps": block[1],
+            "s": block[2],
+            "d": np.empty((M, N), dtype=np.int64),
+            "outcome": np.empty((M, N), dtype=np.int8),
+            "busy": np.empty((M, N), dtype=np.float32),
+            "cost": np.empty((M, N)),
+            "post": np.empty((M, N, n)),
+            "tmp": np.empty((M, N, n)),
+            "keep": np.empty((M, N), dtype=bool),
+            "full": np.empty((M, N), dtype=bool),
+        }
+        # slot record of the last frame: (slots, M, N) transmissions and deliveries, (slots, N) counts
+        self._att = np.zeros((T, M, N), dtype=bool)
+        self._alone = np.zeros((T, M, N), dtype=bool)
+        self._cnt = np.zeros((T, N), dtype=self._cnt_dtype)
+        if self.synchronous:
+            self._u = np.empty((R, M, N), dtype=np.float32)
+            self._u_loss = np.empty((R, M, N), dtype=np.float32) if self.p_loss > 0 else None
+            self._slot_weights = np.arange(1, R + 1, dtype=np.uint8)[:, None, None]
+            self._groups: list[Mask] | None = None
+            self._timeline: Timeline | None = None
+        else:
+            self._w_frame = np.empty((M, N, n))
+            self._pre = np.empty((T, M, N), dtype=bool)  # would transmit if still contending
+            self._u_frame = np.empty((T, 2, M, N) if self.p_loss > 0 else (T, M, N), dtype=np.float32)
+            self._kept = np.empty((T, M, N), dtype=bool) if self.p_loss > 0 else None
+            self._window = np.empty((T, M, N), dtype=bool)
+            self._carry = np.empty((M, N), dtype=bool)
+            self._coll = np.empty((T, M, N), dtype=bool)
+            self._work_u8 = np.empty((T, M, N), dtype=np.uint8)
+            self._closed = np.zeros((M, N), dtype=bool)
+            self._res = {
+                "cost": np.zeros((M, N)),
+                "event": np.zeros((M, N), dtype=bool),
+                "delivered": np.zeros((M, N), dtype=bool),
+                "attempts": np.zeros((M, N), dtype=np.uint8),
+                "collisions": np.zeros((M, N), dtype=np.uint8),
+                "delivery_slot": np.zeros((M, N), dtype=np.uint8),
+                "decision_delay": np.zeros((M, N), dtype=np.int64),
+                "delay": np.zeros((M, N), dtype=np.int64),
+            }
+            self._offsets_changed()
+
+    def _offsets_changed(self) -> None:
+        """Recompute what depends on the asynchronous offsets."""
+        self._groups = [Mask(self.offsets == s) for s in range(self.frame)]
+        for group in self._groups:
+            group.any = bool(group.mask.any())
+        self._timeline = Timeline(self.offsets, self.frame, self.R, self._p_alpha)
 
     def _reseed(self, seed: int) -> None:
         """Reseed :attr:`rng` in place (the same object), as ``default_rng(seed)`` would start."""
@@ -361,12 +400,13 @@ class NetworkEngine:
             return
         M, n, R = self.M, self.n, self.R
         if self.synchronous:
-            self._sensed_busy()  # materialise the busy fractions of the other networks
-            self._slot_details()
+            if self._busy_from_record:  # keep the other networks' busy fractions
+                self.last_busy[...] = self._record_busy()
+                self._busy_from_record = False
         elif self.config.channel.offsets is None:
             self.offsets[:, sel] = self.rng.integers(0, self.frame, size=(M, count))
-            self._groups = [self.offsets == s for s in range(self.frame)]
-        x0 = self._mat(self._X0f, self.rng.standard_normal((M, count, n)))
+            self._offsets_changed()
+        x0 = Plant.mat(self._X0f, self.rng.standard_normal((M, count, n)))
         for arr in (self.x, self.eps, self.s):
             arr[:, sel] = x0
         F = self.F
@@ -425,20 +465,19 @@ class NetworkEngine:
         v = self._scratch_flat
         return bool(v @ v < self.divergence_bound)
 
-    def _guard(self, new: dict[str, np.ndarray], mask: np.ndarray | None) -> None:
+    def _guard(self, new: dict[str, np.ndarray], mask: np.ndarray | None, period: int) -> None:
         """Flag loops whose new state is out of bounds and keep every diverged loop frozen.
 
         ``new`` holds the next state of the closing loops (``mask``; None: all); for diverged
         loops it is overwritten with their current (last in-bound) state. Called only when
         :meth:`_within_bound` fails or some loop has diverged.
         """
-        arrays = (new["x"], new["eps"], new["s"]) if self._check_s else (new["x"], new["eps"])
+        arrays = (new["x"], new["eps"], new["s"]) if self.plant.check_s else (new["x"], new["eps"])
         bad = self._out_of_bound(*arrays)
         if mask is not None:
             bad &= mask
         fresh = bad & ~self._diverged
         if fresh.any():
-            period = self.k if self.synchronous else self._closing_period
             self._diverged |= fresh
             self._diverged_at[fresh] = period + 1
             self._any_diverged = True
@@ -452,12 +491,17 @@ class NetworkEngine:
     # ------------------------------------------------------------------ observation
 
     def observation(self) -> Observation:
-        """What every sensor knows before its next sample.
+        """What every sensor knows before its next sample (computed; the engine is unchanged).
 
         In asynchronous mode a loop whose attempts are still in flight at the end of the frame
         reports the outcome of the attempts made so far, as if its remaining ones (in the next
         frame) fail: it decides its next sample before it learns their outcome.
         """
+        return self._observation(provisional=True)
+
+    def _observation(self, provisional: bool) -> Observation:
+        """The observation; without ``provisional`` loops in flight show their last closed
+        values (exact for every loop that is not in flight, which is all a batched decision reads)."""
         fields = {
             "pred_error": self.s,
             "est_error": self.eps,
@@ -465,7 +509,7 @@ class NetworkEngine:
             "outcome": self.last_outcome,
             "busy": self.last_busy,
         }
-        if not self.synchronous:
+        if provisional and not self.synchronous:
             in_flight = self.since < self.R
             if self._any_diverged:
                 in_flight &= ~self._diverged  # frozen loops show their frozen state
@@ -473,12 +517,12 @@ class NetworkEngine:
                 # loops in flight at a frame end started in it (period k - 1 once k was advanced);
                 # during a frame (a callable deciding) the values of in-flight loops other than
                 # the ones sampling are provisional and unused.
-                self._closing_period = self.k - 1
                 if self._safe:
-                    new = self._close_values()
+                    new = self._close_values(self.k - 1)
                 else:
                     with np.errstate(over="ignore", invalid="ignore"):
-                        new = self._close_values()
+                        new = self._close_values(self.k - 1)
+                flight = Mask(in_flight)
                 for key, name in (
                     ("s", "pred_error"),
                     ("eps", "est_error"),
@@ -486,9 +530,8 @@ class NetworkEngine:
                     ("outcome", "outcome"),
                     ("busy", "busy"),
                 ):
-                    cur = fields[name]
-                    mask = in_flight[..., None] if cur.ndim == 3 else in_flight
-                    fields[name] = np.where(mask, new[key], cur)
+                    fields[name] = value = fields[name].copy()
+                    blend(value, new[key], flight)
         views: dict = {k: (v.transpose(1, 0, 2) if v.ndim == 3 else v.T) for k, v in fields.items()}
         if self.synchronous:
             views["busy"] = self._sensed_busy  # derived from the slot record when first read
@@ -500,8 +543,9 @@ class NetworkEngine:
 
     # ------------------------------------------------------------------ step
 
-    def _decide(self, decisions: Decisions) -> np.ndarray:
-        value = decisions(self.observation()) if callable(decisions) else decisions
+    def _decide(self, decisions: Decisions, provisional: bool = True) -> np.ndarray:
+        """The ``(M, N)`` boolean decisions (a fresh array), from an array or a callable."""
+        value = decisions(self._observation(provisional)) if callable(decisions) else decisions
         arr = np.asarray(value)
         if arr.shape != (self.N, self.M):
             arr = arr.reshape(self.N, self.M) if arr.size == self.N * self.M else None
@@ -514,10 +558,19 @@ class NetworkEngine:
 
         Args:
             decisions: ``(N, M)`` booleans (True: the loop's sample in this frame is an event),
-                or a function ``Observation -> (N, M)`` evaluated at each sampling instant
-                (asynchronous mode calls it once per distinct offset, with the exact state).
+                or a function ``Observation -> (N, M)`` evaluated at the sampling instants.
+                Synchronous mode calls it once. Asynchronous mode calls it once per distinct
+                offset, with the exact state at that slot; a callable that is
+                :func:`offset_batchable` (deterministic and loop by loop, e.g. ``Threshold``)
+                is called at most twice per frame instead (see :mod:`ebenv.core.timeline`),
+                with the exact state of every loop sampling at that call.
         """
-        run = self._step_sync if self.synchronous else self._step_async
+        if self.synchronous:
+            run = self._step_sync
+        elif self._timeline is not None and self._timeline.phase2 is not None and offset_batchable(decisions):
+            run = self._step_async_batched
+        else:
+            run = self._step_async
         if self._safe:
             result = run(decisions)
         else:
@@ -528,22 +581,18 @@ class NetworkEngine:
         self.k += 1
         return result
 
-    def _start(self, group: np.ndarray | None, dec: np.ndarray) -> None:
-        """Sample: loops in ``group`` (None: all) start a period with decisions ``dec``."""
-        if group is None:
-            self.event = dec
-            np.copyto(self.active, dec)
-            np.copyto(self.decision_delay, self.d)
-            for reg in (self.delivered, self.attempts, self.collisions, self.delivery_slot, self.busy_count):
-                reg.fill(0)
-            self.since.fill(0)
-        else:
-            np.copyto(self.event, dec, where=group)
-            np.copyto(self.active, dec, where=group)
-            np.copyto(self.decision_delay, self.d, where=group)
-            for reg in (self.delivered, self.attempts, self.collisions, self.delivery_slot, self.busy_count):
-                np.copyto(reg, 0, where=group, casting="unsafe")
-            np.copyto(self.since, 0, where=group)
+    def _start(self, group: Mask, dec: np.ndarray, w_frame: np.ndarray | None) -> None:
+        """Asynchronous sample: loops in ``group`` start a period with decisions ``dec`` and
+        the frame's noise ``w_frame`` (None: the batched frame keeps the noise and ``since``
+        itself)."""
+        blend(self.event, dec, group)
+        blend(self.active, dec, group)
+        blend(self.decision_delay, self.d, group)
+        for reg in (self.delivered, self.attempts, self.collisions, self.delivery_slot, self.busy_count):
+            clear(reg, group)
+        if w_frame is not None:
+            clear(self.since, group)
+            blend(self.w, w_frame, group)
 
     def _contend(
         self,
@@ -562,10 +611,7 @@ class NetworkEngine:
             alone &= u_loss >= self.p_loss
         collided = att & (cnt >= 2)
         if self.record_slots:
-            code = np.where(cnt[0] > att_u8[:, 0], 1, 0)
-            code = np.where(att[:, 0], 4, code)
-            code = np.where(collided[:, 0], 3, code)
-            self.slot_codes[slot] = np.where(alone[:, 0], 2, code)
+            self._recorder.record(slot, att[:, 0], alone[:, 0], cnt[0], cnt[0] >= 2)
         self.delivered |= alone
         self.active ^= alone
         self.attempts += att_u8
@@ -588,19 +634,12 @@ class NetworkEngine:
         Only the sequential part (who is still contending in slot r) runs slot by slot; the
         bookkeeping (attempts, collisions, sensing, delivery slot) is done for all slots at once.
         """
-        M, N, R = self.M, self.N, self.R
+        R = self.R
         dec = self._decide(decisions)
-        self._gauss(self._Wf, out=self.w)
+        self.plant.gauss(self.rng, self._Wf, self.w)
         self.event = dec
         np.copyto(self.active, dec)
         np.copyto(self.decision_delay, self.d)
-        if not hasattr(self, "_u"):
-            self._u = np.empty((R, M, N), dtype=np.float32)
-            self._u_loss = np.empty((R, M, N), dtype=np.float32) if self.p_loss > 0 else None
-            self._att = np.empty((R, M, N), dtype=bool)
-            self._alone = np.empty((R, M, N), dtype=bool)
-            self._cnt = np.empty((R, N), dtype=self._cnt_dtype)
-            self._slot_weights = np.arange(1, R + 1, dtype=np.uint8)[:, None, None]
         u = self.rng.random(out=self._u, dtype=np.float32)
         u_loss = None if self._u_loss is None else self.rng.random(out=self._u_loss, dtype=np.float32)
         att, alone, cnt, active = self._att, self._alone, self._cnt, self.active
@@ -616,65 +655,57 @@ class NetworkEngine:
                 a_r &= kept[r]
             active ^= a_r
         np.logical_or.reduce(alone, axis=0, out=self.delivered)
-        self._details_stale = True  # attempts, collisions, sensing: computed from the record on demand
         multi = cnt >= 2
         stage_attempts = cnt.astype(np.int64)
         stage_collisions = stage_attempts * multi
         if self.record_slots:
-            att_u8 = att.view(np.uint8)
-            collided = att & multi[:, None, :]
-            for r in range(R):
-                code = np.where(cnt[r, 0] > att_u8[r, :, 0], 1, 0)
-                code = np.where(att[r, :, 0], 4, code)
-                code = np.where(collided[r, :, 0], 3, code)
-                self.slot_codes[r] = np.where(alone[r, :, 0], 2, code)
-        closed = self._close(None)
+            self._recorder.record(slice(0, R), att[:, :, 0], alone[:, :, 0], cnt[:, 0], multi[:, 0])
+        closed = self._close(None, self.k)
         return self._result(None, closed, stage_attempts, stage_collisions)
 
-    def _slot_details(self) -> None:
-        """Fill the per-period registers (attempts, collisions, busy slots, delivery slot) from
-        the last synchronous frame's slot record, once."""
-        if not self._details_stale:
-            return
+    def _record_details(self) -> dict[str, np.ndarray]:
+        """``(M, N)`` attempts, collisions, busy slots and delivery slot of every loop in the last
+        synchronous frame, computed from its slot record (fresh arrays; the engine is unchanged)."""
         att, alone, cnt = self._att, self._alone, self._cnt
         att_u8 = att.view(np.uint8)
-        np.add.reduce(att_u8, axis=0, out=self.attempts)
         collided = att & (cnt >= 2)[:, None, :]
-        np.add.reduce(collided.view(np.uint8), axis=0, out=self.collisions)
-        np.add.reduce((cnt[:, None, :] > att_u8).view(np.uint8), axis=0, out=self.busy_count)
-        np.add.reduce(alone.view(np.uint8) * self._slot_weights, axis=0, out=self.delivery_slot)
-        self._details_stale = False
+        return {
+            "attempts": np.add.reduce(att_u8, axis=0, dtype=np.uint8),
+            "collisions": np.add.reduce(collided.view(np.uint8), axis=0, dtype=np.uint8),
+            "busy_count": np.add.reduce((cnt[:, None, :] > att_u8).view(np.uint8), axis=0, dtype=np.uint8),
+            "delivery_slot": np.add.reduce(alone.view(np.uint8) * self._slot_weights, axis=0, dtype=np.uint8),
+        }
 
-    def _details(self) -> dict[str, np.ndarray]:
-        self._slot_details()
-        return {"attempts": self.attempts.T, "collisions": self.collisions.T, "delivery_slot": self.delivery_slot.T}
+    def _record_busy(self) -> np.ndarray:
+        """``(M, N)`` busy fraction of the last synchronous frame, from its slot record."""
+        return np.multiply(self._record_details()["busy_count"], np.float32(1.0 / self.R))
 
     def _sensed_busy(self) -> np.ndarray:
         """``(N, M)`` fraction of the last period's slots in which another loop transmitted."""
         if self.synchronous and self._busy_from_record:
-            self._slot_details()
-            np.multiply(self.busy_count, np.float32(1.0 / self.R), out=self.last_busy)
-            self._busy_from_record = False
+            return self._record_busy().T
         return self.last_busy.T
 
     def _step_async(self, decisions: Decisions) -> StepResult:
+        """One asynchronous frame, slot by slot: at each slot the loops with that offset sample
+        (a callable is evaluated there, with provisional values for loops in flight), then the
+        loops inside their window contend, and the periods whose last attempt it was close."""
         M, N, R, T = self.M, self.N, self.R, self.frame
-        assert self._groups is not None
+        assert self._groups is not None and self._timeline is not None
         fixed = None if callable(decisions) else self._decide(decisions)
-        w_frame = self._gauss(self._Wf)
+        w_frame = self.plant.gauss(self.rng, self._Wf, self._w_frame)
         stage_attempts = np.zeros((R, N), dtype=np.int64)
         stage_collisions = np.zeros((R, N), dtype=np.int64)
         closed_mask = np.zeros((M, N), dtype=bool)
         closed_vals: dict[str, np.ndarray] = {}
         for slot in range(T):
             group = self._groups[slot]
-            if group.any():
+            if group.any:
                 dec = fixed if fixed is not None else self._decide(decisions)
-                self._start(group, dec)
-                np.copyto(self.w, w_frame, where=group[..., None])
+                self._start(group, dec, w_frame)
             in_window = self.since < R
             if self.record_slots:
-                self.slot_codes[slot] = 0
+                self._recorder.codes[slot] = SlotCode.IDLE
             if in_window.any():
                 u = self.rng.random((M, N), dtype=np.float32)
                 p = self._p_alpha[np.minimum(self.since, R - 1)]
@@ -683,12 +714,14 @@ class NetworkEngine:
                 self._contend(slot, att, u_loss, self.since, stage_attempts, stage_collisions)
                 closing = in_window & (self.since == R - 1)
                 if closing.any():
-                    vals = self._close(closing)
+                    spilled = self._timeline.spilled.mask[np.unravel_index(int(np.argmax(closing)), closing.shape)]
+                    closing_mask = Mask(closing)
+                    vals = self._close(closing_mask, self.k - 1 if spilled else self.k, copy=False)
                     closed_mask |= closing
                     for key, val in vals.items():
                         if key not in closed_vals:
                             closed_vals[key] = np.zeros_like(val)
-                        np.copyto(closed_vals[key], val, where=closing)
+                        blend(closed_vals[key], val, closing_mask)
             self.since += 1
         if not closed_vals:
             zero = np.zeros((M, N))
@@ -704,6 +737,121 @@ class NetworkEngine:
             }
         return self._result(closed_mask, closed_vals, stage_attempts, stage_collisions)
 
+    def _step_async_batched(self, decisions: Decisions) -> StepResult:
+        """One asynchronous frame with the decisions of all offsets taken at two points.
+
+        Exactly the trajectory of the slot-by-slot :meth:`_step_async` (same random numbers in
+        the same order), for decisions that are an array or an :func:`offset_batchable`
+        callable: those are evaluated at the frame start for the loops that do not spill and
+        at slot ``phase2`` for those that do, when each of them has closed its last period.
+        Contention runs slot by slot only for its sequential part (who is still contending);
+        attempts, collisions, sensing and delivery slots are counted for many slots at once.
+        """
+        R, T = self.R, self.frame
+        tl = self._timeline
+        assert tl is not None and tl.phase2 is not None
+        fixed = None if callable(decisions) else self._decide(decisions)
+        w_prev = self.w  # the noise of the periods in flight (started in the last frame)
+        w_frame = self.plant.gauss(self.rng, self._Wf, self._w_frame)
+        carry = np.less(self.since, R, out=self._carry)  # spilled loops with a period in flight
+        carry &= tl.spilled.mask
+        steady = int(np.count_nonzero(carry)) == tl.n_spilled
+        window = tl.window if steady else tl.frame_window(carry, self._window)
+        draw = tl.draw_slots if steady else window.any(axis=(1, 2))
+        n_draw = int(np.count_nonzero(draw))
+        pre, kept = self._pre, self._kept
+        if n_draw:
+            if n_draw == T:
+                u = self.rng.random(dtype=np.float32, out=self._u_frame)
+            else:
+                u = self.rng.random((n_draw, *self._u_frame.shape[1:]), dtype=np.float32)
+            uu = u[:, 0] if kept is not None else u
+            if n_draw == T:
+                np.less(uu, tl.p, out=pre)
+                if kept is not None:
+                    np.greater_equal(u[:, 1], np.float32(self.p_loss), out=kept)
+            else:
+                pre.fill(False)
+                p = tl.p if np.ndim(tl.p) == 0 else tl.p[draw]
+                pre[draw] = uu < p
+                if kept is not None:
+                    kept.fill(False)
+                    kept[draw] = u[:, 1] >= np.float32(self.p_loss)
+        else:
+            pre.fill(False)
+        pre &= window
+        # phase 1: every loop that does not spill samples (its last period closed in the last frame)
+        dec = fixed if fixed is not None else self._decide(decisions, provisional=False)
+        self._start(tl.nonspilled, dec, None)
+        res, closed = self._res, self._closed
+        closed.fill(False)
+        att, alone, cnt, active = self._att, self._alone, self._cnt, self.active
+        P = tl.phase2 if tl.any_spilled else T
+        for s in range(T):
+            if s == P:
+                self._count(0, P, window)
+                if carry.any():  # the spilled periods of the last frame have ended: close them
+                    vals = self._close(Mask(carry), self.k - 1, copy=False, w=w_prev)
+                    for key, out in res.items():
+                        np.multiply(vals[key], carry, out=out, casting="unsafe")
+                    closed |= carry
+                else:
+                    for out in res.values():
+                        out.fill(0)
+                dec = fixed if fixed is not None else self._decide(decisions, provisional=False)
+                self._start(tl.spilled, dec, None)
+            a = np.logical_and(pre[s], active, out=att[s])
+            c = np.add.reduce(a.view(np.uint8), axis=0, dtype=self._cnt_dtype, out=cnt[s])
+            al = np.logical_and(a, c == 1, out=alone[s])
+            if kept is not None:
+                al &= kept[s]
+            active ^= al
+        self._count(P if P < T else 0, T, window)
+        # every period that does not spill ends in this frame
+        vals = self._close(tl.nonspilled, self.k, copy=False, w=w_frame)
+        self.w, self._w_frame = w_frame, w_prev  # every loop's period in flight now has this frame's noise
+        if P == T:
+            for key, out in res.items():
+                np.copyto(out, vals[key])
+                clear(out, tl.spilled)
+        else:
+            for key, out in res.items():
+                blend(out, vals[key], tl.nonspilled)
+        closed |= tl.nonspilled.mask
+        np.copyto(self.since, tl.since_end)
+        # per-stage totals: stage r of a loop is slot (o + r) mod T of this frame
+        # (one gather of att + 2 * collided: its sum is attempts + 2 collisions, its half collisions)
+        multi = cnt >= 2
+        code = np.logical_and(att, multi[:, None, :], out=self._coll).view(np.uint8)
+        code <<= 1
+        code |= att.view(np.uint8)
+        by_stage = np.take(code.reshape(-1), tl.stage_index)
+        total = np.add.reduce(by_stage, axis=1, dtype=np.int64)
+        by_stage >>= 1
+        stage_collisions = np.add.reduce(by_stage, axis=1, dtype=np.int64)
+        stage_attempts = total - 2 * stage_collisions
+        if self.record_slots:
+            self._recorder.record(slice(0, T), att[:, :, 0], alone[:, :, 0], cnt[:, 0], multi[:, 0])
+        return self._result(closed, res, stage_attempts, stage_collisions)
+
+    def _count(self, start: int, stop: int, window: np.ndarray) -> None:
+        """Add slots ``start .. stop-1`` of the frame's record to the per-period registers."""
+        if stop <= start:
+            return
+        sl = slice(start, stop)
+        att, alone, cnt = self._att[sl], self._alone[sl], self._cnt[sl]
+        att_u8 = att.view(np.uint8)
+        work = self._work_u8[sl]
+        np.add(self.attempts, np.add.reduce(att_u8, axis=0, dtype=np.uint8), out=self.attempts)
+        np.logical_and(att, (cnt >= 2)[:, None, :], out=work.view(bool))
+        self.collisions += np.add.reduce(work, axis=0, dtype=np.uint8)
+        np.greater(cnt[:, None, :], att_u8, out=work.view(bool))
+        work &= window[sl].view(np.uint8)
+        self.busy_count += np.add.reduce(work, axis=0, dtype=np.uint8)
+        np.multiply(alone.view(np.uint8), self._timeline.stage1[sl], out=work)
+        self.delivery_slot += np.add.reduce(work, axis=0, dtype=np.uint8)
+        self.delivered |= np.logical_or.reduce(alone, axis=0)
+
     def _result(
         self,
         closed: np.ndarray | None,
@@ -711,8 +859,15 @@ class NetworkEngine:
         stage_attempts: np.ndarray,
         stage_collisions: np.ndarray,
     ) -> StepResult:
-        if closed is None:
-            details = self._details
+        if closed is None:  # synchronous: derived from the slot record on first access
+            cache: dict[str, np.ndarray] = {}
+
+            def details() -> dict[str, np.ndarray]:
+                if not cache:
+                    rec = self._record_details()
+                    cache.update({k: rec[k].T for k in ("attempts", "collisions", "delivery_slot")})
+                return cache
+
         else:
             fixed = {k: vals[k].T for k in ("attempts", "collisions", "delivery_slot")}
 
@@ -729,131 +884,57 @@ class NetworkEngine:
             stage_attempts=stage_attempts,
             stage_collisions=stage_collisions,
             details=details,
-            memory=self.F,
         )
 
     # ------------------------------------------------------------------ closing a period
 
-    def _scratch(self) -> dict[str, np.ndarray]:
-        """Preallocated outputs of :meth:`_close_values` (reused: no allocation per step)."""
-        if not hasattr(self, "_buf"):
-            M, N, n = self.M, self.N, self.n
-            block = np.empty((3, M, N, n))  # x, eps, s: swapped with the state block in sync mode
-            self._scratch_flat = block.reshape(-1)
-            self._buf = {
-                "block": block,
-                "x": block[0],
-                "eps": block[1],
-                "s": block[2],
-                "d": np.empty((M, N), dtype=np.int64),
-                "outcome": np.empty((M, N), dtype=np.int8),
-                "busy": np.empty((M, N), dtype=np.float32),
-                "cost": np.empty((M, N)),
-                "post": np.empty((M, N, n)),
-                "tmp": np.empty((M, N, n)),
-                "keep": np.empty((M, N), dtype=bool),
-                "full": np.empty((M, N), dtype=bool),
-            }
-        return self._buf
-
-    def _close_values(self) -> dict[str, np.ndarray]:
+    def _close_values(self, period: int, w: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Observer, controller, cost and plant update of the period in flight, for all loops.
+
+        Args:
+            period: the period index ``k`` being closed (it picks the ring-buffer slot of
+                ``w_{k-F}``; every loop closing together shares it).
 
         Returns the next state (``x``, ``eps``, ``s``, ``d``, ``outcome``, ``busy``) and the
         period's ``cost`` in preallocated buffers, without touching the engine's state.
         """
-        b = self._scratch()
-        deliv = self.delivered
-        keep = np.logical_not(deliv, out=b["keep"])
-        keep3 = keep[..., None]
-        x, w = self.x, self.w
-        post = np.multiply(self.eps, keep3, out=b["post"])  # posterior estimation error xtilde_k
-        tmp = b["tmp"]
-        if self.scalar:
-            A, B = self._A, self._B
-            np.subtract(x, post, out=tmp)  # xhat_{k|k}
-            tmp *= -self._L  # u_k
-            cost = np.multiply(x[..., 0], x[..., 0], out=b["cost"])
-            cost *= self._Q1[:, :, 0]
-            if self._has_q2:
-                cost += self._Q2[:, :, 0] * (tmp[..., 0] * tmp[..., 0])
-            x_next = np.multiply(B, tmp, out=b["x"])
-            x_next += w
-            np.multiply(A, x, out=tmp)
-            x_next += tmp
-            eps_next = np.multiply(A, post, out=b["eps"])
-            eps_next += w
-        else:
-            u = -self._mat(self._L, x - post)
-            b["x"][...] = self._mat(self._A, x) + self._mat(self._B, u) + w
-            x_next = b["x"]
-            eps_next = b["eps"]
-            eps_next[...] = self._mat(self._A, post) + w
-            cost = b["cost"]
-            cost[...] = self._quad(self._Q1, x)
-            if self._has_q2:
-                cost += self._quad(self._Q2, u)
+        b = self._buf
         F = self.F
-        s_next = b["s"]
-        if F is None:
-            s_next[...] = eps_next
-        elif F == 1:
-            s_next[...] = w
-        else:
-            full = np.greater_equal(self.d, F - 1, out=b["full"])
-            full &= keep
-            w_old = self._ring[self._ring_index()]
-            if self.scalar:
-                np.multiply(self._A, self.s, out=s_next)
-                np.multiply(self._AF, w_old, out=tmp)
-            else:
-                s_next[...] = self._mat(self._A, self.s)
-                tmp[...] = self._mat(self._AF, w_old)
-            tmp *= full[..., None]
-            s_next -= tmp
-            s_next *= keep3  # a delivery restarts the window: s_{k+1} = w_k
-            s_next += w
-        d_next = np.add(self.d, 1, out=b["d"])
-        d_next *= keep
-        outcome = np.negative(self.event.view(np.int8), out=b["outcome"])  # -1 event, 0 none
-        outcome += deliv.view(np.int8) * np.int8(2)  # delivered: -1 + 2 = 1
+        w_old = self._ring[period % F] if F is not None and F > 1 else None
+        w = self.w if w is None else w
+        self.plant.close(b, self.x, self.eps, self.s, self.d, w, w_old, self.delivered, self.event)
         busy = b["busy"]
         if not self.synchronous:  # synchronous mode derives it from the slot record on demand
             np.multiply(self.busy_count, np.float32(1.0 / self.R), out=busy)
-        return {"x": x_next, "eps": eps_next, "s": s_next, "d": d_next, "outcome": outcome, "busy": busy, "cost": cost}
+        return {
+            "x": b["x"],
+            "eps": b["eps"],
+            "s": b["s"],
+            "d": b["d"],
+            "outcome": b["outcome"],
+            "busy": busy,
+            "cost": b["cost"],
+        }
 
-    def _ring_index(self) -> int:
-        """Ring-buffer slot holding ``w_{k-F}`` for the period being closed now.
+    def _close(
+        self, mask: Mask | None, period: int, copy: bool = True, w: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        """Commit the closing of period ``period`` for the loops in ``mask`` (None: all).
 
-        All loops closing in one slot share an offset, hence the same period index: ``k`` if
-        their attempts end inside this frame, ``k - 1`` if they spilled over from the last one.
+        Returns the closed period's values. In synchronous mode (and with ``copy=False``) they
+        are the engine's own registers and buffers, valid until they change.
         """
-        assert self.F is not None
-        k = self.k if self.synchronous else self._closing_period
-        return k % self.F
-
-    def _close(self, mask: np.ndarray | None) -> dict[str, np.ndarray]:
-        """Commit the closing of the period in flight for loops in ``mask`` (None: all).
-
-        Returns the closed period's values. In synchronous mode they are the engine's own
-        registers, valid until the next :meth:`step`.
-        """
-        if not self.synchronous:
-            # the slot position of this close: every closing loop's offset is (slot - R + 1) mod T
-            assert mask is not None
-            j, n = np.unravel_index(int(np.argmax(mask)), mask.shape)
-            spilled = self.offsets[j, n] + self.R > self.frame
-            self._closing_period = self.k - 1 if spilled else self.k
-        new = self._close_values()
+        w = self.w if w is None else w  # the closing periods' noise
+        new = self._close_values(period, w)
         if self._any_diverged or not self._within_bound():
-            self._guard(new, mask)
+            self._guard(new, None if mask is None else mask.mask, period)
         F = self.F
         if F is not None and F > 1:
-            idx = self._ring_index()
+            idx = period % F
             if mask is None:
-                self._ring[idx] = self.w
+                self._ring[idx] = w
             else:
-                np.copyto(self._ring[idx], self.w, where=mask[..., None])
+                blend(self._ring[idx], w, mask)
         if mask is None:
             # swap the state with the scratch buffers (no copy)
             b = self._buf
@@ -873,16 +954,13 @@ class NetworkEngine:
             delay = self.d
             self._busy_from_record = True
         else:
-            m3 = mask[..., None]
-            np.copyto(self.x, new["x"], where=m3)
-            np.copyto(self.eps, new["eps"], where=m3)
-            np.copyto(self.s, new["s"], where=m3)
-            np.copyto(self.d, new["d"], where=mask)
-            np.copyto(self.last_outcome, new["outcome"], where=mask)
-            np.copyto(self.last_busy, new["busy"], where=mask)
-            period_cost = new["cost"].copy()
-            delay = new["d"].copy()
-        period = {
+            blend(self._state_block, self._buf["block"], mask)  # x, eps and s at once
+            blend(self.d, new["d"], mask)
+            blend(self.last_outcome, new["outcome"], mask)
+            blend(self.last_busy, new["busy"], mask)
+            period_cost = new["cost"].copy() if copy else new["cost"]
+            delay = new["d"].copy() if copy else new["d"]
+        values = {
             "cost": period_cost,
             "event": self.event,
             "delivered": self.delivered,
@@ -892,6 +970,6 @@ class NetworkEngine:
             "decision_delay": self.decision_delay,
             "delay": delay,
         }
-        if mask is not None:
-            period = {k: (v if k in ("cost", "delay") else v.copy()) for k, v in period.items()}
-        return period
+        if mask is not None and copy:
+            values = {k: (v if k in ("cost", "delay") else v.copy()) for k, v in values.items()}
+        return values

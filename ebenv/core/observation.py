@@ -24,8 +24,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ebenv.config import NetworkConfig
 
 __all__ = ["Observation", "ObservationSpec"]
 
@@ -37,6 +41,12 @@ class ObservationSpec:
     n: int
     memory: int | None
     R: int
+
+    @classmethod
+    def from_config(cls, config: NetworkConfig) -> ObservationSpec:
+        """The layout of ``config``'s observations, without building an engine: ``n`` the
+        largest state dimension, ``memory`` the network's ``F``, ``R`` its attempts per period."""
+        return cls(n=config.n_max, memory=config.memory, R=config.channel.R)
 
     @property
     def delay_cap(self) -> int:

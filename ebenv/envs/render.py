@@ -6,10 +6,12 @@ from collections import deque
 
 import numpy as np
 
+from ebenv.core.slots import SlotCode
+
 __all__ = ["SlotLog", "ansi_line", "timeline_image"]
 
 # slot codes recorded by the engine: what loop j did in a slot
-IDLE, SENSED_BUSY, DELIVERED, COLLIDED, LOST = 0, 1, 2, 3, 4
+IDLE, SENSED_BUSY, DELIVERED, COLLIDED, LOST = SlotCode  # the engine's slot codes, one enum
 _COLOURS = np.array(
     [
         [245, 245, 245],  # idle
