@@ -7,7 +7,8 @@ The main entry points:
 * simulation: :func:`simulate` (Monte Carlo with confidence intervals) over the batched
   :class:`~ebenv.core.engine.NetworkEngine`;
 * environments: :func:`parallel_env` and :func:`env` (PettingZoo), the Gymnasium id
-  ``"ebenv/EventLoop-v0"``, and ``ebenv.envs.vec.NetworkVecEnv`` (stable-baselines3);
+  ``"ebenv/EventLoop-v0"`` (``gym.make``, and ``gym.make_vec`` for the batched
+  ``ebenv.envs.vector.EventLoopVectorEnv``), and ``ebenv.envs.vec.NetworkVecEnv`` (stable-baselines3);
 * analysis: :func:`analyze` (the Markov chain with Bianchi's decoupling, ``ebenv.analysis``);
 * triggers: :mod:`ebenv.triggers`.
 """
@@ -25,7 +26,15 @@ from ebenv.simulate import SimulationResult, simulate
 __version__ = "0.1.0"
 
 if ENV_ID not in _gym.registry:
-    _gym.register(id=ENV_ID, entry_point="ebenv.envs.single:SingleLoopEnv")
+    # gym.make adds TimeLimit(max_episode_steps): the default network's horizon, so that it ends
+    # an episode in the same step as the env's own truncation; make_vec builds the batched
+    # ebenv.envs.vector.EventLoopVectorEnv (see docs/model.md)
+    _gym.register(
+        id=ENV_ID,
+        entry_point="ebenv.envs.single:SingleLoopEnv",
+        vector_entry_point="ebenv.envs.vector:EventLoopVectorEnv",
+        max_episode_steps=preset("paper_network").horizon,
+    )
 
 __all__ = [
     "DIVERGENCE_BOUND",

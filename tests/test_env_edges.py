@@ -376,3 +376,44 @@ def test_module_env_id_works_in_a_fresh_interpreter():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "SingleLoopEnv"
+
+
+def vector_trace(trigger, seed):
+    from ebenv.envs.vector import EventLoopVectorEnv
+
+    env = EventLoopVectorEnv(2, CFG, others=trigger, max_cycles=30)
+    obs, _ = env.reset(seed=seed)
+    out = []
+    for _ in range(30):
+        act = trigger.decide_array(obs, env.obs_spec, rng=env.np_random, step=env.period).astype(int)
+        obs, rew, _, _, _ = env.step(act)
+        out.append(np.concatenate([obs.ravel(), rew, act]))
+    return np.concatenate(out).tobytes()
+
+
+@pytest.mark.parametrize("trigger", TRIGGERS, ids=repr)
+def test_every_trigger_is_reproducible_from_the_seed_in_the_gymnasium_vector_env(trigger):
+    first = vector_trace(trigger, 0)
+    assert vector_trace(trigger, 0) == first
+    assert vector_trace(trigger, 1) != first
+
+
+def test_vector_env_terminates_on_divergence_with_finite_values():
+    from ebenv.envs.vector import EventLoopVectorEnv
+
+    env = EventLoopVectorEnv(3, net([UNSTABLE, STABLE], horizon=1000), loop=1, others=Never())
+    env.reset(seed=0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for _ in range(300):
+            obs, rew, term, trunc, info = env.step(np.zeros(3, dtype=int))
+            assert np.isfinite(obs).all() and np.isfinite(rew).all()
+            if term.any():
+                break
+    assert no_runtime_warnings_but(caught) == []
+    ended = term.copy()
+    assert ended.any() and not trunc.any()  # the unstable loop 0 diverged in these networks
+    assert info["diverged"].tolist() == info["_diverged"].tolist() == ended.tolist()
+    assert not info["loop_diverged"].any()  # the learner (loop 1) did not
+    obs, rew, term, trunc, info = env.step(np.zeros(3, dtype=int))
+    assert not term[ended].any() and np.all(rew[ended] == 0.0) and not env.engine.diverged[ended].any()

@@ -79,3 +79,37 @@ def test_ppo_trains_a_few_thousand_steps_on_the_vec_env():
     assert model.num_timesteps >= 4000
     action, _ = model.predict(vec.reset(), deterministic=True)
     assert action.shape == (80,) and set(np.unique(action)) <= {0, 1}
+
+
+def test_registration_time_limit_agrees_with_the_env_truncation():
+    assert gym.spec(ebenv.ENV_ID).max_episode_steps == ebenv.preset("paper_network").horizon
+    for presets in ebenv.presets():  # the limit is every preset's horizon: no earlier cut
+        assert ebenv.preset(presets).horizon == gym.spec(ebenv.ENV_ID).max_episode_steps
+    env = gym.make(ebenv.ENV_ID, max_cycles=5)
+    assert isinstance(env, gym.wrappers.TimeLimit)
+    for episode in range(2):  # the env truncates at its horizon, the wrapper agrees, once
+        env.reset(seed=episode)
+        flags = [env.step(1)[2:4] for _ in range(5)]
+        assert flags == [(False, False)] * 4 + [(False, True)]
+    long = gym.make(ebenv.ENV_ID, max_cycles=1500, max_episode_steps=1500)
+    assert long.spec.max_episode_steps == 1500
+
+
+def test_vec_env_attribute_methods_honour_indices():
+    vec = NetworkVecEnv("paper_network", n_networks=2, seed=0)
+    assert vec.get_attr("tx_cost") == [0.0] * 20
+    assert vec.get_attr("tx_cost", indices=3) == [0.0] and vec.get_attr("M", indices=[0, 19]) == [10, 10]
+    vec.set_attr("tx_cost", 0.5)
+    vec.set_attr("tx_cost", 0.25, indices=range(20))
+    vec.set_attr("tx_cost", 0.25, indices=list(range(19, -1, -1)))
+    assert vec.tx_cost == 0.25
+    with pytest.raises(ValueError, match="every environment"):
+        vec.set_attr("tx_cost", 1.0, indices=[0, 1])
+    with pytest.raises(ValueError, match="every environment"):
+        vec.set_attr("tx_cost", 1.0, indices=0)
+    assert vec.tx_cost == 0.25
+    with pytest.raises(IndexError, match="out of range"):
+        vec.get_attr("tx_cost", indices=[20])
+    assert vec.env_is_wrapped(gym.Wrapper, indices=[1, 2]) == [False, False]
+    assert vec.env_method("get_attr", "M", indices=[4, 5]) == [[10] * 20] * 2  # one call per index
+    assert list(vec._get_indices(None)) == list(range(20))  # SB3's helper is the one used

@@ -110,3 +110,39 @@ def test_unknown_agent_bad_action_and_step_after_end():
     env.step({})
     with pytest.raises(RuntimeError, match="reset"):
         env.step({})
+
+
+def test_state_space_matches_state():
+    from pettingzoo.test import state_test
+
+    state_test(ebenv.env(), ebenv.parallel_env(), num_cycles=20)
+    for config in ("paper_network", "async_five_loops"):
+        env = ebenv.parallel_env(config, max_cycles=30)
+        env.reset(seed=0)
+        M, n = env.config.M, env.config.n_max
+        assert env.state_space.shape == (M * (2 * n + 1),) and env.state_space.dtype == np.float32
+        while env.agents:
+            state = env.state()
+            assert env.state_space.contains(state)
+            assert state[2 * M * n :].tolist() == env.engine.state_views()["delay"][0].tolist()
+            env.step({a: 1 for a in env.agents})
+        assert ebenv.env(config).unwrapped.state_space == env.state_space  # the AEC form has it too
+
+
+def test_parallel_env_and_single_env_share_one_base():
+    from ebenv.envs.base import EngineAdapter, loop_info, loop_infos
+    from ebenv.envs.checks import INFO_KEYS
+
+    for face in (ebenv.parallel_env(), ebenv.SingleLoopEnv()):
+        assert isinstance(face, EngineAdapter)
+    env = ebenv.parallel_env()
+    env.reset(seed=0)
+    env.step({a: 1 for a in env.agents})
+    res = env.engine.step(np.ones((1, 10), dtype=bool))
+    assert all(tuple(info) == INFO_KEYS for info in loop_infos(res))
+    assert [loop_info(res, 0, j) for j in range(10)] == loop_infos(res)
+    for env in (ebenv.parallel_env("async_five_loops"), ebenv.SingleLoopEnv("async_five_loops")):
+        env.reset(seed=0)
+        res = env.engine.step(np.ones((1, 5), dtype=bool))  # the first frame: spilling loops not closed
+        assert [loop_info(res, 0, j) for j in range(5)] == loop_infos(res)
+        assert not all(info["closed"] for info in loop_infos(res))

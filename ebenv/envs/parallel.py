@@ -10,58 +10,39 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec
 
-from ebenv.config import NetworkConfig, preset
-from ebenv.core.engine import DIVERGENCE_BOUND, NetworkEngine, StepResult
-from ebenv.core.observation import ObservationSpec
+from ebenv.config import NetworkConfig
+from ebenv.core.engine import DIVERGENCE_BOUND
+from ebenv.envs.base import (
+    RENDER_MODES,
+    REWARD_MODES,
+    EngineAdapter,
+    Episode,
+    Renderer,
+    check_render_mode,
+    divergence_flags,
+    loop_infos,
+    observation_space,
+    resolve_options,
+    rewards_from,
+    state_space,
+)
 from ebenv.envs.checks import binary_action, neutral_info, reset_offsets
-from ebenv.envs.render import SlotLog, ansi_line, timeline_image
 
-__all__ = ["EventNetworkParallelEnv", "env", "observation_space", "parallel_env", "resolve_options"]
-
-REWARD_MODES = ("individual", "team")
-RENDER_MODES = ("human", "ansi", "rgb_array")
-
-
-def observation_space(spec: ObservationSpec) -> spaces.Box:
-    """The float32 Box of one agent's observation (see :mod:`ebenv.core.observation`)."""
-    low = np.full(spec.size, -np.inf, dtype=np.float32)
-    high = np.full(spec.size, np.inf, dtype=np.float32)
-    low[spec.delay], high[spec.delay] = 0.0, 1.0
-    low[spec.outcome], high[spec.outcome] = -1.0, 1.0
-    low[spec.busy], high[spec.busy] = 0.0, 1.0
-    return spaces.Box(low, high, dtype=np.float32)
+# observation_space, resolve_options, rewards_from and the mode tuples live in ebenv.envs.base;
+# they are re-exported here for code that imported them from this module.
+__all__ = [
+    "RENDER_MODES",
+    "REWARD_MODES",
+    "EventNetworkParallelEnv",
+    "env",
+    "observation_space",
+    "parallel_env",
+    "resolve_options",
+    "rewards_from",
+]
 
 
-def resolve_options(
-    config: NetworkConfig | str | None, reward: str, tx_cost: float, max_cycles: int | None
-) -> NetworkConfig:
-    """Validate the options shared by all environments and return the network to run."""
-    if config is None:
-        config = preset("paper_network")
-    elif isinstance(config, str):
-        config = preset(config)
-    elif not isinstance(config, NetworkConfig):
-        raise ValueError(f"config must be a NetworkConfig, a preset name or None, got {type(config).__name__}")
-    if reward not in REWARD_MODES:
-        raise ValueError(f"reward must be one of {REWARD_MODES}, got {reward!r}")
-    if not isinstance(tx_cost, int | float) or not np.isfinite(tx_cost) or tx_cost < 0:
-        raise ValueError(f"tx_cost must be a finite number >= 0, got {tx_cost!r}")
-    if max_cycles is not None:
-        config = config.replace(horizon=max_cycles)
-    return config
-
-
-def rewards_from(result: StepResult, reward: str, tx_cost: float) -> np.ndarray:
-    """``(N, M)`` rewards: minus the stage cost, minus ``tx_cost`` per event; team: the loop mean."""
-    r = -result.cost
-    if tx_cost:
-        r = r - tx_cost * result.event
-    if reward == "team":
-        r = np.broadcast_to(r.mean(axis=1, keepdims=True), r.shape)
-    return r
-
-
-class EventNetworkParallelEnv(ParallelEnv):
+class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
     """A network of M event-triggered control loops sharing one CSMA channel.
 
     Each loop ``loop_j`` is an agent whose sensor decides, every sampling period, whether its
@@ -104,6 +85,11 @@ class EventNetworkParallelEnv(ParallelEnv):
     their info spec from ``reset`` (TorchRL, BenchMARL) keep every field. Only the step that
     terminates the episode by divergence adds ``diverged`` (True) and ``loop_diverged`` (this
     agent's loop diverged).
+
+    ## Global state
+    ``state()`` is every loop's plant state ``x`` (``M * n``), estimation error (``M * n``)
+    and delay since the last delivery (``M``) as float32, inside ``state_space`` (a Box,
+    see :func:`ebenv.envs.base.state_space`).
 
     ## Randomness
     ``np_random`` *is* the engine's generator (one object, reseeded in place by
@@ -150,41 +136,19 @@ class EventNetworkParallelEnv(ParallelEnv):
         render_mode: str | None = None,
         divergence_bound: float = DIVERGENCE_BOUND,
     ) -> None:
-        self.config = resolve_options(config, reward, tx_cost, max_cycles)
-        if render_mode is not None and render_mode not in RENDER_MODES:
-            raise ValueError(f"render_mode must be one of {RENDER_MODES} or None, got {render_mode!r}")
-        self.reward_mode = reward
-        self.tx_cost = float(tx_cost)
-        self.render_mode = render_mode
+        self.render_mode = check_render_mode(render_mode)
+        self._setup(config, reward=reward, tx_cost=tx_cost, max_cycles=max_cycles, divergence_bound=divergence_bound)
         self.horizon = self.config.horizon
         self.possible_agents = [f"loop_{j}" for j in range(self.config.M)]
         self.agent_name_mapping = {a: j for j, a in enumerate(self.possible_agents)}
-        self.engine = NetworkEngine(self.config, 1, divergence_bound=divergence_bound)
-        self.engine.record_slots = render_mode is not None
         self.spec = self.engine.spec
+        self.state_space = state_space(self.config)
         self._obs_space = observation_space(self.spec)
         self._act_space = spaces.Discrete(2)
-        self._log = SlotLog()
-        self._last_line = ""
+        self._renderer = Renderer(self.engine, render_mode)
+        self._episode = Episode()
         self.agents: list[str] = []
         self._t = 0
-        self._started = False
-
-    @property
-    def np_random(self) -> np.random.Generator:
-        """The engine's generator (the same object); seeded by ``reset(seed=...)``."""
-        return self.engine.rng
-
-    @np_random.setter
-    def np_random(self, value: np.random.Generator) -> None:
-        if not isinstance(value, np.random.Generator):
-            raise ValueError(f"np_random must be a numpy.random.Generator, got {type(value).__name__}")
-        self.engine.rng = value
-
-    @property
-    def period(self) -> int:
-        """Index ``k`` of the sampling period the next actions decide (steps since reset)."""
-        return self.engine.k
 
     @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo expects
     def observation_space(self, agent: str) -> spaces.Box:
@@ -204,9 +168,8 @@ class EventNetworkParallelEnv(ParallelEnv):
         self.engine.reset(seed=seed, offsets=offsets)
         self.agents = self.possible_agents[:]
         self._t = 0
-        self._started = True
-        self._log.clear()
-        self._last_line = ""
+        self._episode.state = "running"
+        self._renderer.clear()
         return self._observations(), {a: neutral_info() for a in self.agents}
 
     def _decisions(self, actions: dict[str, Any]) -> np.ndarray:
@@ -227,59 +190,34 @@ class EventNetworkParallelEnv(ParallelEnv):
         return dec
 
     def step(self, actions: dict[str, Any]):
-        if not self._started:
-            raise RuntimeError("step() called before reset(); call reset() first")
-        if not self.agents:
-            raise RuntimeError("step() called after the episode ended; call reset() first")
-        dec = self._decisions(actions)
-        res = self.engine.step(dec)
+        """One sampling period of every loop; see the class docstring for what it returns."""
+        self._episode.check_step()
+        res = self.engine.step(self._decisions(actions))
         self._t += 1
         agents = self.possible_agents
-        rewards = dict(zip(agents, rewards_from(res, self.reward_mode, self.tx_cost)[0].tolist()))
+        rewards = dict(zip(agents, self.rewards(res)[0].tolist()))
         obs = self._observations()
-        loop_div = [False] * len(agents) if res.diverged is None else res.diverged[0].tolist()
-        diverged = any(loop_div)
-        done = self._t >= self.horizon or diverged
-        terminations = dict.fromkeys(agents, diverged)
-        truncations = dict.fromkeys(agents, done and not diverged)
-        closed = [True] * len(agents) if res.closed is None else res.closed[0].tolist()
-        ev, de, cost = res.event[0], res.delivered[0], res.cost[0]
-        at, co, sl = res.attempts[0], res.collisions[0], res.delivery_slot[0]
-        infos = {
-            a: {"closed": c, "event": e, "delivered": d, "attempts": n, "delivery_slot": s, "collisions": k, "cost": x}
-            for a, c, e, d, n, s, k, x in zip(
-                agents, closed, ev.tolist(), de.tolist(), at.tolist(), sl.tolist(), co.tolist(), cost.tolist()
-            )
-        }
-        if diverged:
-            for a, v in zip(agents, loop_div):
+        infos = dict(zip(agents, loop_infos(res)))
+        diverged = divergence_flags(res)
+        terminated = diverged is not None and bool(diverged[0])
+        if terminated:
+            for a, v in zip(agents, res.diverged[0].tolist()):
                 infos[a]["diverged"] = True
                 infos[a]["loop_diverged"] = v
-        if self.render_mode is not None:
-            self._log.push(self.engine.slot_codes)
-            self._last_line = ansi_line(self._t - 1, ev, de, sl, cost)
-            if self.render_mode == "human":
-                print(self._last_line)
+        done = terminated or self._t >= self.horizon
+        self._renderer.record(res, self._t - 1)
         if done:
             self.agents = []
-        return obs, rewards, terminations, truncations, infos
+            self._episode.state = "ended"
+        return obs, rewards, dict.fromkeys(agents, terminated), dict.fromkeys(agents, done and not terminated), infos
 
     def render(self) -> str | np.ndarray | None:
-        if self.render_mode is None:
-            import gymnasium
-
-            gymnasium.logger.warn("render() called without a render_mode; pass render_mode= at construction")
-            return None
-        if self.render_mode == "ansi":
-            return self._last_line or f"k={self._t:6d} | (no period yet)"
-        if self.render_mode == "rgb_array":
-            return timeline_image(self._log, self.config.M, self.engine.frame, self._log.frames.maxlen or 32)
-        return None
+        """The rendering of ``render_mode`` (see :class:`ebenv.envs.base.Renderer`)."""
+        return self._renderer.render()
 
     def state(self) -> np.ndarray:
-        """Global state: every loop's plant state, estimation error and delay, flattened."""
-        v = self.engine.state_views()
-        return np.concatenate([v["x"][0].ravel(), v["est_error"][0].ravel(), v["delay"][0].ravel()]).astype(np.float32)
+        """Global state: every loop's plant state, estimation error and delay (in ``state_space``)."""
+        return self.global_state()
 
     def close(self) -> None:
         pass

@@ -9,33 +9,47 @@ import numpy as np
 from gymnasium import spaces
 
 from ebenv.config import NetworkConfig
-from ebenv.core.engine import DIVERGENCE_BOUND, NetworkEngine
-from ebenv.core.observation import Observation
+from ebenv.core.engine import DIVERGENCE_BOUND
+from ebenv.envs.base import (
+    RENDER_MODES,
+    EngineAdapter,
+    Episode,
+    OneLearner,
+    Renderer,
+    check_render_mode,
+    divergence_flags,
+    loop_info,
+    observation_space,
+)
 from ebenv.envs.checks import binary_action, neutral_info, reset_offsets
-from ebenv.envs.parallel import RENDER_MODES, observation_space, resolve_options, rewards_from
-from ebenv.envs.render import SlotLog, ansi_line, timeline_image
-from ebenv.triggers import Threshold
 
 __all__ = ["ENV_ID", "SingleLoopEnv"]
 
 ENV_ID = "ebenv/EventLoop-v0"
 
 
-class SingleLoopEnv(gym.Env):
+class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
     """One loop of the network learns when to transmit; the other M-1 run a baseline trigger.
 
     Observation, action and reward are those of one agent of
     :class:`~ebenv.envs.parallel.EventNetworkParallelEnv` (same table). The episode is
-    truncated after ``config.horizon`` periods (``max_cycles`` overrides it), and terminated
-    (``terminated=True``, ``info["diverged"] = True``; ``info["loop_diverged"]``: the learning
-    loop itself) when any loop of the network diverges (``docs/model.md``); the observation and
-    reward of that step are finite. ``step`` raises after either until ``reset``.
+    truncated by the env itself after ``config.horizon`` periods (``max_cycles`` overrides
+    it), and terminated (``terminated=True``, ``info["diverged"] = True``;
+    ``info["loop_diverged"]``: the learning loop itself) when any loop of the network diverges
+    (``docs/model.md``); the observation and reward of that step are finite. ``step`` raises
+    after either until ``reset``.
 
-    ``np_random`` is the engine's generator (one object, reseeded by ``reset(seed=...)``): the
-    other loops' trigger draws from it, and so should anything that decides the learner's
-    action from a trigger (``trigger.decide_array(obs, env.spec, rng=env.np_random,
-    step=env.period)``). ``reset`` returns the same info keys as ``step`` (neutral values); the
-    step that terminates by divergence adds ``diverged`` and ``loop_diverged``.
+    ``gym.make("ebenv/EventLoop-v0")`` adds Gymnasium's ``TimeLimit`` with the registered
+    ``max_episode_steps`` = 1000, the horizon of every preset: it truncates in the same step as
+    the env (never twice, never earlier) for any horizon up to 1000. For a longer horizon
+    pass ``max_episode_steps=`` the same value (or ``-1``, no wrapper) to ``gym.make``.
+
+    ``np_random`` is the engine's generator (one object, reseeded in place by
+    ``reset(seed=...)``): the other loops' trigger draws from it, and so should anything that
+    decides the learner's action from a trigger (``trigger.decide_array(obs, env.obs_spec,
+    rng=env.np_random, step=env.period)``). ``reset`` returns the same info keys as ``step``
+    (neutral values); the step that terminates by divergence adds ``diverged`` and
+    ``loop_diverged``.
 
     Args:
         config: a :class:`~ebenv.config.NetworkConfig` or a preset name (default ``"paper_network"``).
@@ -62,98 +76,49 @@ class SingleLoopEnv(gym.Env):
         render_mode: str | None = None,
         divergence_bound: float = DIVERGENCE_BOUND,
     ) -> None:
-        self.config = resolve_options(config, reward, tx_cost, max_cycles)
-        if isinstance(loop, bool) or not isinstance(loop, int | np.integer) or not 0 <= loop < self.config.M:
-            raise ValueError(f"loop must be an integer in [0, M = {self.config.M}), got {loop!r}")
-        if render_mode is not None and render_mode not in RENDER_MODES:
-            raise ValueError(f"render_mode must be one of {RENDER_MODES} or None, got {render_mode!r}")
-        self.loop = int(loop)
-        self.others = others if others is not None else Threshold(1.0)
-        if not callable(self.others):
-            raise ValueError(f"others must be a trigger (callable on observations), got {type(self.others).__name__}")
-        self.reward_mode = reward
-        self.tx_cost = float(tx_cost)
-        self.render_mode = render_mode
-        self.engine = NetworkEngine(self.config, 1, divergence_bound=divergence_bound)
-        self.engine.record_slots = render_mode is not None
+        self.render_mode = check_render_mode(render_mode)
+        self._setup(config, reward=reward, tx_cost=tx_cost, max_cycles=max_cycles, divergence_bound=divergence_bound)
+        self._setup_learner(loop, others, self.config.M)
         self.spec = self.engine.spec
         self.observation_space = observation_space(self.engine.spec)
         self.action_space = spaces.Discrete(2)
-        self._log = SlotLog()
-        self._line = ""
+        self._renderer = Renderer(self.engine, render_mode)
+        self._episode = Episode()
         self._t = 0
-        self._action = False
-        self._state = "new"  # "new" (never reset), "running", "ended"
-
-    # the Gymnasium generator is the engine's: ``_np_random`` is what gymnasium reads and writes
-    @property
-    def _np_random(self) -> np.random.Generator:  # type: ignore[override]
-        return self.engine.rng
-
-    @_np_random.setter
-    def _np_random(self, value: np.random.Generator | None) -> None:
-        if value is not None:
-            self.engine.rng = value
-
-    @property
-    def period(self) -> int:
-        """Index ``k`` of the sampling period the next action decides (steps since reset)."""
-        return self.engine.k
 
     def _obs(self) -> np.ndarray:
         return self.engine.observation().array[0, self.loop].copy()
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode; ``seed`` reseeds :attr:`np_random` in place; ``options``: ``{"offsets": ...}``."""
         offsets = reset_offsets(options, self.config)
-        super().reset(seed=seed)
+        self._reseed(seed)
         self.engine.reset(seed=seed, offsets=offsets)
         self._t = 0
-        self._state = "running"
-        self._log.clear()
-        self._line = ""
+        self._episode.state = "running"
+        self._renderer.clear()
         return self._obs(), neutral_info()
 
-    def _decide(self, obs: Observation) -> np.ndarray:
-        dec = np.array(self.others(obs), dtype=bool, copy=True)
-        dec[:, self.loop] = self._action
-        return dec
-
     def step(self, action: Any):
-        if self._state == "new":
-            raise RuntimeError("step() called before reset(); call reset() first")
-        if self._state == "ended":
-            raise RuntimeError("step() called after the episode ended (truncated or terminated); call reset() first")
+        """One sampling period; ``action`` 0 or 1 (an int or bool) for the learning loop."""
+        self._episode.check_step()
         self._action = binary_action(action, "action")
         res = self.engine.step(self._decide)
         self._t += 1
         j = self.loop
-        reward = float(rewards_from(res, self.reward_mode, self.tx_cost)[0, j])
-        info = {
-            "closed": True if res.closed is None else bool(res.closed[0, j]),
-            "event": bool(res.event[0, j]),
-            "delivered": bool(res.delivered[0, j]),
-            "attempts": int(res.attempts[0, j]),
-            "delivery_slot": int(res.delivery_slot[0, j]),
-            "collisions": int(res.collisions[0, j]),
-            "cost": float(res.cost[0, j]),
-        }
-        terminated = res.diverged is not None and bool(res.diverged[0].any())
+        reward = float(self.rewards(res)[0, j])
+        info = loop_info(res, 0, j)
+        diverged = divergence_flags(res)
+        terminated = diverged is not None and bool(diverged[0])
         if terminated:
             info["diverged"] = True
             info["loop_diverged"] = bool(res.diverged[0, j])
-        if self.render_mode is not None:
-            self._log.push(self.engine.slot_codes)
-            self._line = ansi_line(self._t - 1, res.event[0], res.delivered[0], res.delivery_slot[0], res.cost[0])
-            if self.render_mode == "human":
-                print(self._line)
+        self._renderer.record(res, self._t - 1)
         truncated = self._t >= self.config.horizon and not terminated
         if terminated or truncated:
-            self._state = "ended"
+            self._episode.state = "ended"
         return self._obs(), reward, terminated, truncated, info
 
     def render(self) -> str | np.ndarray | None:
-        if self.render_mode == "ansi":
-            return self._line
-        if self.render_mode == "rgb_array":
-            return timeline_image(self._log, self.config.M, self.engine.frame, self._log.frames.maxlen or 32)
-        return None
+        """The rendering of ``render_mode`` (see :class:`ebenv.envs.base.Renderer`)."""
+        return self._renderer.render()

@@ -16,6 +16,14 @@ networks go on. Each network counts its own episode length.
 Actions must be integers 0/1 (or bools) of shape ``(num_envs,)``; anything else raises
 ``ValueError`` (the same rule as the PettingZoo env, :mod:`ebenv.envs.checks`).
 
+Attributes. The ``num_envs`` environments are views of one object (one engine, one set of
+options), so :meth:`NetworkVecEnv.get_attr` returns that object's attribute once per index,
+and :meth:`NetworkVecEnv.set_attr` sets it for all of them: ``indices`` must then name every
+environment (``None``, or all of ``range(num_envs)`` in any order); a proper subset raises
+``ValueError`` instead of silently changing the others too. :meth:`NetworkVecEnv.env_method`
+calls the method once per index, :meth:`NetworkVecEnv.env_is_wrapped` is False for each.
+Indices outside ``[0, num_envs)`` raise ``IndexError``.
+
 Importing this module imports stable-baselines3 (the ``rl`` extra).
 """
 
@@ -29,14 +37,14 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from ebenv.config import NetworkConfig
-from ebenv.core.engine import DIVERGENCE_BOUND, NetworkEngine
-from ebenv.envs.checks import binary_actions, reset_offsets
-from ebenv.envs.parallel import observation_space, resolve_options, rewards_from
+from ebenv.core.engine import DIVERGENCE_BOUND, StepResult
+from ebenv.envs.base import EngineAdapter, Episode, divergence_flags, info_column, observation_space
+from ebenv.envs.checks import INFO_KEYS, binary_actions, reset_offsets
 
 __all__ = ["NetworkVecEnv"]
 
 
-class NetworkVecEnv(VecEnv):
+class NetworkVecEnv(EngineAdapter, VecEnv):
     """``N`` networks x ``M`` loops as ``N * M`` SB3 environments over one batched engine.
 
     Args:
@@ -51,10 +59,12 @@ class NetworkVecEnv(VecEnv):
             :attr:`last_result`.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
 
-    ``np_random`` is the engine's generator; ``spec_obs`` the observation layout; ``period``
-    the engine's frame counter (for ``Periodic`` triggers: ``trigger.decide_array(obs.reshape(N,
-    M, -1), vec.spec_obs, rng=vec.np_random, step=vec.period)``). ``set_options({"offsets":
-    ...})`` before ``reset()`` fixes the asynchronous offsets (``(M,)`` or ``(N, M)``).
+    ``np_random`` is the engine's generator; ``spec_obs`` (also ``obs_spec``) the observation
+    layout; ``period`` the engine's frame counter (for ``Periodic`` triggers:
+    ``trigger.decide_array(obs.reshape(N, M, -1), vec.spec_obs, rng=vec.np_random,
+    step=vec.period)``). ``set_options({"offsets": ...})`` before ``reset()`` fixes the
+    asynchronous offsets (``(M,)`` or ``(N, M)``). See the module docstring for the
+    attribute methods and their ``indices``.
     """
 
     render_mode = None
@@ -71,13 +81,18 @@ class NetworkVecEnv(VecEnv):
         info_keys: Sequence[str] = (),
         divergence_bound: float = DIVERGENCE_BOUND,
     ) -> None:
-        self.config = resolve_options(config, reward, tx_cost, max_cycles)
-        self.engine = NetworkEngine(self.config, n_networks, seed=seed, divergence_bound=divergence_bound)
+        self._setup(
+            config,
+            reward=reward,
+            tx_cost=tx_cost,
+            max_cycles=max_cycles,
+            n_networks=n_networks,
+            seed=seed,
+            divergence_bound=divergence_bound,
+        )
         self.n_networks = self.engine.N
         self.M = self.config.M
-        self.reward_mode = reward
-        self.tx_cost = float(tx_cost)
-        allowed = ("event", "delivered", "attempts", "collisions", "delivery_slot", "cost")
+        allowed = tuple(k for k in INFO_KEYS if k != "closed")
         for key in info_keys:
             if key not in allowed:
                 raise ValueError(f"info_keys entries must be among {allowed}, got {key!r}")
@@ -88,56 +103,48 @@ class NetworkVecEnv(VecEnv):
         self._k = 0  # steps since the last full reset
         self._start = np.zeros(self.n_networks, dtype=np.int64)  # step at which each network's episode began
         self._oldest = 0  # min(self._start): the horizon is checked on it (a python int: cheap)
-        self._started = False
-        self.last_result = None
-
-    @property
-    def np_random(self) -> np.random.Generator:
-        """The engine's generator (the same object)."""
-        return self.engine.rng
-
-    @property
-    def period(self) -> int:
-        """The engine's frame counter ``k`` (``Observation.step``), shared by the networks."""
-        return self.engine.k
+        self._episode = Episode()
+        self.last_result: StepResult | None = None
 
     def _obs(self) -> np.ndarray:
         return self.engine.observation().array.reshape(self.num_envs, -1)
 
     def reset(self) -> np.ndarray:
+        """Reset every network (with the seed of :meth:`seed` and the options of ``set_options``)."""
         seed = self._seeds[0] if self._seeds[0] is not None else None
         offsets = reset_offsets(self._options[0] or None, self.config, self.n_networks)
+        self._reseed(seed)
         self.engine.reset(seed=seed, offsets=offsets)
         self._reset_seeds()
         self._reset_options()
         self._k, self._oldest = 0, 0
         self._start[:] = 0
-        self._started = True
+        self._episode.state = "running"
         return self._obs()
 
     def step_async(self, actions: np.ndarray) -> None:
-        if not self._started:
-            raise RuntimeError("step() called before reset(); call reset() first")
+        self._episode.check_step()
         self._actions = binary_actions(actions, (self.num_envs,))
 
-    def _infos(self, res: Any) -> list[dict[str, Any]]:
+    def _infos(self, res: StepResult) -> list[dict[str, Any]]:
         if not self.info_keys:
             return [{} for _ in range(self.num_envs)]
-        cols = [getattr(res, key).reshape(-1).tolist() for key in self.info_keys]
+        cols = [info_column(res, key).reshape(-1).tolist() for key in self.info_keys]
         return [dict(zip(self.info_keys, vals)) for vals in zip(*cols)]
 
     def step_wait(self) -> VecEnvStepReturn:
         res = self.engine.step(self._actions.reshape(self.n_networks, self.M))
         self.last_result = res
         self._k += 1
-        rewards = rewards_from(res, self.reward_mode, self.tx_cost).reshape(-1).astype(np.float32)
+        rewards = self.rewards(res).reshape(-1).astype(np.float32)
         obs = self._obs()
         n, M = self.num_envs, self.M
         infos = self._infos(res)
         if res.diverged is None and self._k - self._oldest < self.config.horizon:
             return obs, rewards, np.zeros(n, dtype=bool), infos
         truncated = self._k - self._start >= self.config.horizon
-        diverged = np.zeros(self.n_networks, dtype=bool) if res.diverged is None else res.diverged.any(axis=1)
+        flags = divergence_flags(res)
+        diverged = np.zeros(self.n_networks, dtype=bool) if flags is None else flags
         done_net = truncated | diverged
         if not done_net.any():
             return obs, rewards, np.zeros(n, dtype=bool), infos
@@ -163,24 +170,42 @@ class NetworkVecEnv(VecEnv):
         pass
 
     def _indices(self, indices: VecEnvIndices) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, int):
-            return [indices]
-        return list(indices)
+        """SB3's :meth:`VecEnv._get_indices`, as a list, with every index checked."""
+        out = [int(i) for i in self._get_indices(indices)]
+        for i in out:
+            if not -self.num_envs <= i < self.num_envs:
+                raise IndexError(f"environment index {i} is out of range for num_envs = {self.num_envs}")
+        return out
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """The (shared) attribute ``attr_name``, once per index."""
         value = getattr(self, attr_name)
         return [value for _ in self._indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Set the (shared) attribute ``attr_name``; ``indices`` must name every environment.
+
+        Raises:
+            ValueError: ``indices`` is a proper subset of the environments (they share one
+                object, so setting some would set all).
+            IndexError: an index is out of range.
+        """
+        chosen = {i % self.num_envs for i in self._indices(indices)}
+        if len(chosen) != self.num_envs:
+            raise ValueError(
+                f"set_attr({attr_name!r}) must set every environment (indices=None): the {self.num_envs} "
+                f"environments of NetworkVecEnv share one engine and one set of options; got indices "
+                f"for {len(chosen)} of them"
+            )
         setattr(self, attr_name, value)
 
     def env_method(
         self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
     ) -> list[Any]:
+        """Call the (shared) method ``method_name`` once per index and return the results."""
         method = getattr(self, method_name)
         return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        """False for each index: the environments are not Gymnasium envs and carry no wrappers."""
         return [False for _ in self._indices(indices)]

@@ -1,0 +1,373 @@
+"""What every environment face shares: options, spaces, rewards, infos, episode state, rendering.
+
+The four faces (PettingZoo :mod:`~ebenv.envs.parallel`, Gymnasium :mod:`~ebenv.envs.single`
+and :mod:`~ebenv.envs.vector`, SB3 :mod:`~ebenv.envs.vec`) are thin adapters over one
+:class:`~ebenv.core.engine.NetworkEngine`. Each inherits :class:`EngineAdapter` (a mixin with
+no ``__init__``, listed before the framework's base class) and calls
+:meth:`EngineAdapter._setup` in its constructor; everything below is written once:
+
+* :func:`resolve_options`: the constructor options (``config``, ``reward``, ``tx_cost``,
+  ``max_cycles``), :func:`check_render_mode`, :func:`check_loop`, :func:`check_others`;
+* :func:`observation_space` (one agent) and :func:`state_space` (the PettingZoo global state);
+* :func:`rewards_from`: the reward formula;
+* :func:`info_columns`, :func:`loop_infos`, :func:`loop_info`, :func:`divergence_flags`: the
+  per-step info fields (:data:`~ebenv.envs.checks.INFO_KEYS`) and the divergence keys;
+* :class:`Episode`: the "reset before step, no step after the end" rule and its messages;
+* :class:`Renderer`: ``render_mode`` ``"human"`` / ``"ansi"`` / ``"rgb_array"`` of network 0;
+* :class:`OneLearner`: the learning loop among ``others`` of the two Gymnasium faces.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from ebenv.config import NetworkConfig, preset
+from ebenv.core.engine import DIVERGENCE_BOUND, NetworkEngine, StepResult
+from ebenv.core.observation import Observation, ObservationSpec
+from ebenv.envs.checks import INFO_KEYS
+from ebenv.envs.render import SlotLog, ansi_line, timeline_image
+from ebenv.triggers import Threshold
+
+__all__ = [
+    "RENDER_MODES",
+    "REWARD_MODES",
+    "EngineAdapter",
+    "Episode",
+    "OneLearner",
+    "Renderer",
+    "check_loop",
+    "check_others",
+    "check_render_mode",
+    "divergence_flags",
+    "info_column",
+    "info_columns",
+    "loop_info",
+    "loop_infos",
+    "observation_space",
+    "resolve_options",
+    "rewards_from",
+    "state_space",
+]
+
+REWARD_MODES = ("individual", "team")
+RENDER_MODES = ("human", "ansi", "rgb_array")
+
+
+def resolve_options(
+    config: NetworkConfig | str | None, reward: str, tx_cost: float, max_cycles: int | None
+) -> NetworkConfig:
+    """Validate the options shared by all environments and return the network to run.
+
+    ``config`` is a :class:`~ebenv.config.NetworkConfig`, a preset name or ``None``
+    (``"paper_network"``); ``max_cycles`` replaces its horizon.
+
+    Raises:
+        ValueError: naming the option.
+    """
+    if config is None:
+        config = preset("paper_network")
+    elif isinstance(config, str):
+        config = preset(config)
+    elif not isinstance(config, NetworkConfig):
+        raise ValueError(f"config must be a NetworkConfig, a preset name or None, got {type(config).__name__}")
+    if reward not in REWARD_MODES:
+        raise ValueError(f"reward must be one of {REWARD_MODES}, got {reward!r}")
+    if not isinstance(tx_cost, int | float) or not np.isfinite(tx_cost) or tx_cost < 0:
+        raise ValueError(f"tx_cost must be a finite number >= 0, got {tx_cost!r}")
+    if max_cycles is not None:
+        config = config.replace(horizon=max_cycles)
+    return config
+
+
+def check_render_mode(render_mode: str | None, modes: tuple[str, ...] = RENDER_MODES) -> str | None:
+    """``render_mode`` if it is ``None`` or one of ``modes``, else ``ValueError``."""
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(f"render_mode must be one of {modes} or None, got {render_mode!r}")
+    return render_mode
+
+
+def check_loop(loop: Any, M: int) -> int:
+    """The learning loop's index as an ``int`` in ``[0, M)``, else ``ValueError``."""
+    if isinstance(loop, bool) or not isinstance(loop, int | np.integer) or not 0 <= loop < M:
+        raise ValueError(f"loop must be an integer in [0, M = {M}), got {loop!r}")
+    return int(loop)
+
+
+def check_others(others: Any) -> Any:
+    """The other loops' trigger (default ``Threshold(1.0)``); it must be callable on observations."""
+    others = Threshold(1.0) if others is None else others
+    if not callable(others):
+        raise ValueError(f"others must be a trigger (callable on observations), got {type(others).__name__}")
+    return others
+
+
+def observation_space(spec: ObservationSpec) -> spaces.Box:
+    """The float32 Box of one agent's observation (see :mod:`ebenv.core.observation`)."""
+    low = np.full(spec.size, -np.inf, dtype=np.float32)
+    high = np.full(spec.size, np.inf, dtype=np.float32)
+    low[spec.delay], high[spec.delay] = 0.0, 1.0
+    low[spec.outcome], high[spec.outcome] = -1.0, 1.0
+    low[spec.busy], high[spec.busy] = 0.0, 1.0
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+def state_space(config: NetworkConfig) -> spaces.Box:
+    """The float32 Box of :meth:`EngineAdapter.global_state`: ``M * (2 n + 1)`` values.
+
+    Every loop's plant state ``x`` (``M * n``, loop-major, zero-padded to the largest ``n``),
+    then every loop's estimation error ``x - xhat_{k|k-1}`` (``M * n``), then every loop's
+    delay since the last delivery in periods (``M``, ``>= 0``).
+    """
+    M, n = config.M, config.n_max
+    low = np.full(M * (2 * n + 1), -np.inf, dtype=np.float32)
+    low[2 * M * n :] = 0.0
+    return spaces.Box(low, np.full_like(low, np.inf), dtype=np.float32)
+
+
+def rewards_from(result: StepResult, reward: str, tx_cost: float) -> np.ndarray:
+    """``(N, M)`` rewards: minus the stage cost, minus ``tx_cost`` per event; team: the loop mean."""
+    r = -result.cost
+    if tx_cost:
+        r = r - tx_cost * result.event
+    if reward == "team":
+        r = np.broadcast_to(r.mean(axis=1, keepdims=True), r.shape)
+    return r
+
+
+def info_column(result: StepResult, key: str) -> np.ndarray:
+    """The ``(N, M)`` array of one :data:`~ebenv.envs.checks.INFO_KEYS` field (``closed`` filled in).
+
+    ``attempts``, ``collisions`` and ``delivery_slot`` are computed on first access.
+    """
+    if key == "closed":
+        return np.ones(result.event.shape, dtype=bool) if result.closed is None else result.closed
+    return getattr(result, key)
+
+
+def info_columns(result: StepResult) -> dict[str, np.ndarray]:
+    """The ``(N, M)`` arrays of every key of :data:`~ebenv.envs.checks.INFO_KEYS`, in that order."""
+    return {key: info_column(result, key) for key in INFO_KEYS}
+
+
+def loop_infos(result: StepResult, network: int = 0) -> list[dict[str, Any]]:
+    """One info dict (Python scalars) per loop of ``network``: the :data:`INFO_KEYS` fields.
+
+    The divergence keys are not included: see :func:`divergence_flags`.
+    """
+    r = network
+    closed = [True] * result.event.shape[1] if result.closed is None else result.closed[r].tolist()
+    return [
+        {"closed": c, "event": e, "delivered": d, "attempts": n, "delivery_slot": s, "collisions": k, "cost": x}
+        for c, e, d, n, s, k, x in zip(
+            closed,
+            result.event[r].tolist(),
+            result.delivered[r].tolist(),
+            result.attempts[r].tolist(),
+            result.delivery_slot[r].tolist(),
+            result.collisions[r].tolist(),
+            result.cost[r].tolist(),
+        )
+    ]
+
+
+def loop_info(result: StepResult, network: int, loop: int) -> dict[str, Any]:
+    """The info dict (Python scalars) of one loop: the :data:`INFO_KEYS` fields, as :func:`loop_infos`."""
+    n, j = network, loop
+    return {
+        "closed": True if result.closed is None else bool(result.closed[n, j]),
+        "event": bool(result.event[n, j]),
+        "delivered": bool(result.delivered[n, j]),
+        "attempts": int(result.attempts[n, j]),
+        "delivery_slot": int(result.delivery_slot[n, j]),
+        "collisions": int(result.collisions[n, j]),
+        "cost": float(result.cost[n, j]),
+    }
+
+
+def divergence_flags(result: StepResult) -> np.ndarray | None:
+    """``None`` while nothing has diverged, else the ``(N,)`` mask of networks with a diverged loop."""
+    return None if result.diverged is None else result.diverged.any(axis=1)
+
+
+class Episode:
+    """Where an episode stands: ``"new"`` (never reset), ``"running"`` or ``"ended"``.
+
+    :meth:`check_step` raises the one ``RuntimeError`` every face raises for a ``step`` before
+    ``reset`` or after the episode ended.
+    """
+
+    __slots__ = ("state",)
+
+    def __init__(self) -> None:
+        self.state = "new"
+
+    def check_step(self) -> None:
+        """Raise ``RuntimeError`` unless the episode is running."""
+        if self.state == "running":
+            return
+        if self.state == "new":
+            raise RuntimeError("step() called before reset(); call reset() first")
+        raise RuntimeError("step() called after the episode ended (truncated or terminated); call reset() first")
+
+
+class Renderer:
+    """The slot timeline and one text line per period of network 0 of an engine.
+
+    ``render_mode``: ``None`` (nothing recorded; :meth:`render` warns and returns ``None``),
+    ``"human"`` (each step's line is printed), ``"ansi"`` (:meth:`render` returns the last
+    line) or ``"rgb_array"`` (:meth:`render` returns the timeline image, one row per loop).
+    """
+
+    def __init__(self, engine: NetworkEngine, render_mode: str | None) -> None:
+        self.mode = render_mode
+        self.engine = engine
+        engine.record_slots = render_mode is not None
+        self._log = SlotLog()
+        self._line = ""
+
+    def clear(self) -> None:
+        """Forget the recorded frames (at reset)."""
+        self._log.clear()
+        self._line = ""
+
+    def record(self, result: StepResult, step: int) -> None:
+        """Record the frame just stepped (``step``: its index since reset)."""
+        if self.mode is None:
+            return
+        self._log.push(self.engine.slot_codes)
+        self._line = ansi_line(step, result.event[0], result.delivered[0], result.delivery_slot[0], result.cost[0])
+        if self.mode == "human":
+            print(self._line)
+
+    def render(self) -> str | np.ndarray | None:
+        """The rendering of ``render_mode`` (``None`` for ``"human"``, which prints at each step)."""
+        if self.mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode= at construction")
+            return None
+        if self.mode == "ansi":
+            return self._line or f"k={self.engine.k:6d} | (no period yet)"
+        if self.mode == "rgb_array":
+            history = self._log.frames.maxlen or 32
+            return timeline_image(self._log, self.engine.M, self.engine.frame, history)
+        return None
+
+
+class EngineAdapter:
+    """Mixin of every face: the engine, its options and its generator.
+
+    Attributes set by :meth:`_setup`: ``config`` (the network, horizon resolved),
+    ``reward_mode``, ``tx_cost``, ``engine``, ``spec`` (the observation layout),
+    ``render_mode``.
+
+    ``np_random`` *is* the engine's generator (one object, reseeded in place by
+    ``reset(seed=...)``); ``_np_random`` maps to it as well, so that the frameworks' own
+    seeding code (Gymnasium's ``Env.reset``) reads and writes that one generator.
+    """
+
+    config: NetworkConfig
+    engine: NetworkEngine
+    spec: Any
+    reward_mode: str
+    tx_cost: float
+    render_mode: str | None
+    _np_random_seed: int | None = None
+
+    def _setup(
+        self,
+        config: NetworkConfig | str | None,
+        *,
+        reward: str,
+        tx_cost: float,
+        max_cycles: int | None,
+        n_networks: int = 1,
+        seed: int | None = None,
+        divergence_bound: float = DIVERGENCE_BOUND,
+    ) -> None:
+        """Validate the shared options and build the engine (``n_networks`` networks)."""
+        self.config = resolve_options(config, reward, tx_cost, max_cycles)
+        self.reward_mode = reward
+        self.tx_cost = float(tx_cost)
+        self.engine = NetworkEngine(self.config, n_networks, seed=seed, divergence_bound=divergence_bound)
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The engine's generator (the same object); seeded by ``reset(seed=...)``."""
+        return self.engine.rng
+
+    @np_random.setter
+    def np_random(self, value: np.random.Generator) -> None:
+        if not isinstance(value, np.random.Generator):
+            raise ValueError(f"np_random must be a numpy.random.Generator, got {type(value).__name__}")
+        self.engine.rng = value
+        self._np_random_seed = -1
+
+    @property
+    def np_random_seed(self) -> int:
+        """The seed of the last ``reset(seed=...)``; ``-1`` while unknown (never seeded, or set directly)."""
+        return -1 if self._np_random_seed is None else self._np_random_seed
+
+    def _reseed(self, seed: int | None) -> None:
+        """Record the seed that ``reset(seed=...)`` passes on to the engine (``None``: keep)."""
+        if seed is not None:
+            self._np_random_seed = int(seed)
+
+    @property
+    def obs_spec(self) -> ObservationSpec:
+        """The observation layout (:class:`~ebenv.core.observation.ObservationSpec`) for triggers.
+
+        The same as ``spec`` on the faces built directly; Gymnasium's ``make``/``make_vec``
+        overwrite ``spec`` with their ``EnvSpec``, this name stays.
+        """
+        return self.engine.spec
+
+    @property
+    def _np_random(self) -> np.random.Generator:
+        return self.engine.rng
+
+    @_np_random.setter
+    def _np_random(self, value: np.random.Generator | None) -> None:
+        if value is not None:
+            self.engine.rng = value
+
+    @property
+    def period(self) -> int:
+        """Index ``k`` of the sampling period the next action decides (the engine's frame counter)."""
+        return self.engine.k
+
+    def rewards(self, result: StepResult) -> np.ndarray:
+        """The ``(N, M)`` rewards of a step (:func:`rewards_from` with this env's options)."""
+        return rewards_from(result, self.reward_mode, self.tx_cost)
+
+    def global_state(self, network: int = 0) -> np.ndarray:
+        """Every loop's plant state, estimation error and delay, flattened (see :func:`state_space`)."""
+        v = self.engine.state_views()
+        parts = (v["x"][network].ravel(), v["est_error"][network].ravel(), v["delay"][network].ravel())
+        return np.concatenate(parts).astype(np.float32)
+
+
+class OneLearner:
+    """Mixin of the Gymnasium faces: loop ``loop`` of each network learns, the others run ``others``.
+
+    :meth:`_setup_learner` validates both; :meth:`_decide` is the callable handed to
+    :meth:`NetworkEngine.step`: the ``others`` trigger's decisions for every loop, with the
+    learner's column replaced by ``_action`` (a bool, or one per network). Being a callable,
+    the other loops decide with the exact per-offset state in asynchronous mode.
+    """
+
+    loop: int
+    others: Any
+    _action: bool | np.ndarray
+
+    def _setup_learner(self, loop: Any, others: Any, M: int) -> None:
+        self.loop = check_loop(loop, M)
+        self.others = check_others(others)
+        self._action = False
+
+    def _decide(self, obs: Observation) -> np.ndarray:
+        dec = np.array(self.others(obs), dtype=bool, copy=True)
+        dec[:, self.loop] = self._action
+        return dec
