@@ -9,7 +9,6 @@ size; where the analysis applies, its prediction is shown next to the simulation
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -23,6 +22,7 @@ from ebenv.plots import threshold_panels
 from ebenv.simulate import SimulationResult, simulate
 from ebenv.sweep import threshold_sweep
 from ebenv.triggers import Always, EventProbability, Never, Periodic, Random, Threshold
+from ebenv.validation import check_float, check_int, check_sequence
 
 __all__ = [
     "Budget",
@@ -35,30 +35,12 @@ __all__ = [
 ]
 
 
-def _is_int(value: object) -> bool:
-    """An integer (numpy's included), not a bool."""
-    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
-
-
-def _is_real(value: object) -> bool:
-    """A finite real number (numpy's included), not a bool."""
-    ok = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool | np.bool_)
-    return ok and math.isfinite(float(value))
-
-
-def _check_count(name: str, value: object, low: int) -> None:
-    """ValueError unless ``value`` is an integer >= ``low``."""
-    if not _is_int(value) or value < low:  # type: ignore[operator]
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-
-
-def _check_values(name: str, values: Sequence[object], ok: Callable[[object], bool], allowed: str) -> None:
-    """ValueError unless ``values`` is a non-empty sequence whose every entry passes ``ok``."""
-    if isinstance(values, str) or not isinstance(values, Sequence) or not values:
+def _checked_list(name: str, values: object, check: Callable[[str, object], Any]) -> tuple[Any, ...]:
+    """The non-empty list ``values``, each entry checked by ``check(f"{name}[i]", v)`` (ValueError)."""
+    items = check_sequence(name, values)
+    if not items:
         raise ValueError(f"{name} must be a non-empty list, got {values!r}")
-    bad = [v for v in values if not ok(v)]
-    if bad:
-        raise ValueError(f"{name} must hold only {allowed}, got {bad[0]!r}")
+    return tuple(check(f"{name}[{i}]", v) for i, v in enumerate(items))
 
 
 @dataclass(frozen=True)
@@ -78,12 +60,15 @@ class Budget:
 
     def __post_init__(self) -> None:
         for name in ("n_networks", "n_periods", "search_networks", "search_periods", "analytic_sweep"):
-            _check_count(f"Budget.{name}", getattr(self, name), 1)
-        _check_count("Budget.burn_in", self.burn_in, 0)
-        _check_values("Budget.periods", self.periods, lambda v: _is_int(v) and v >= 1, "integers >= 1")
-        in_unit = "values in (0, 1]"
-        _check_values("Budget.probabilities", self.probabilities, lambda v: _is_real(v) and 0 < v <= 1, in_unit)
-        _check_values("Budget.sweep", self.sweep, lambda v: _is_real(v) and v >= 0, "finite values >= 0")
+            check_int(f"Budget.{name}", getattr(self, name), minimum=1)
+        check_int("Budget.burn_in", self.burn_in, minimum=0)
+        lists = {
+            "periods": lambda n, v: check_int(n, v, minimum=1),
+            "probabilities": lambda n, v: check_float(n, v, low=0.0, high=1.0, low_open=True),
+            "sweep": lambda n, v: check_float(n, v, low=0.0),
+        }
+        for name, check in lists.items():
+            object.__setattr__(self, name, _checked_list(f"Budget.{name}", getattr(self, name), check))
         if not isinstance(self.per_memory, bool):
             raise ValueError(f"Budget.per_memory must be true or false, got {self.per_memory!r}")
 

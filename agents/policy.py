@@ -15,6 +15,7 @@ import numpy as np
 
 from ebenv.config import NetworkConfig
 from ebenv.core.observation import Observation, ObservationSpec
+from ebenv.errors import InvalidInputError
 from ebenv.outputs import loads_json
 from ebenv.triggers import Trigger
 
@@ -35,11 +36,11 @@ _SPEC_KEYS = ("n", "memory", "R")
 _META = "model metadata"
 
 
-class ModelMismatchError(ValueError):
+class ModelMismatchError(InvalidInputError):
     """A model is used with an environment whose observations it was not trained on."""
 
 
-class DamagedModelError(ValueError):
+class DamagedModelError(InvalidInputError):
     """A model file or the metadata saved next to it is missing, truncated or damaged.
 
     Attributes:
@@ -87,11 +88,11 @@ def read_metadata(model_path: str | Path) -> dict[str, Any]:
     """The environment description saved with a model (network, observation layout, reward).
 
     Raises:
-        ValueError: the model file does not exist.
+        InvalidInputError: the model file does not exist.
         DamagedModelError: the metadata file is missing, is not JSON or lacks a field.
     """
     if not Path(model_path).is_file():
-        raise ValueError(f"model file {str(model_path)!r} does not exist")
+        raise InvalidInputError(f"model file {str(model_path)!r} does not exist")
     meta = metadata_path(model_path)
     try:
         data = loads_json(meta.read_text(encoding="utf-8"))

@@ -12,7 +12,8 @@ or mixes finished work:
   CLI); a second Ctrl-C during that save is held back until the save is complete;
 * a folder that already holds a run is refused unless ``resume=`` continues it or
   ``overwrite=True`` removes the old run first;
-* every setting is checked before any work, each bad one reported as one ``ValueError``.
+* every setting is checked before any work, each bad one reported as one
+  :class:`~ebenv.errors.InvalidInputError` (a ``ValueError``).
 
 ``load_trigger`` turns a saved model into a batched trigger, by default for the network
 recorded with it; a damaged file is reported as :class:`~agents.policy.DamagedModelError`.
@@ -47,6 +48,7 @@ from agents.policy import (
 )
 from ebenv.config import NetworkConfig, preset
 from ebenv.core.observation import ObservationSpec
+from ebenv.errors import InvalidInputError, UserFileError
 from ebenv.outputs import atomic_path, hold_interrupts, writable_dir, write_json
 
 __all__ = [
@@ -133,9 +135,9 @@ _POLICY_KWARGS = ("net_arch",)
 
 
 def _check_number(label: str, value: Any, allowed: _Range) -> float | int:
-    """``value`` if ``allowed`` accepts it (ints as floats for real settings), else ValueError."""
+    """``value`` if ``allowed`` accepts it (ints as floats for real settings), else InvalidInputError."""
     if not allowed.accepts(value):
-        raise ValueError(f"{label} must be {allowed.describe()}, got {value!r}")
+        raise InvalidInputError(f"{label} must be {allowed.describe()}, got {value!r}")
     return value if allowed.integer else float(value)
 
 
@@ -145,7 +147,9 @@ def _check_layers(label: str, value: Any) -> list[int]:
         isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value
     )
     if not ok:
-        raise ValueError(f"{label} must be a list of positive integers (layer widths, e.g. [16, 16]), got {value!r}")
+        raise InvalidInputError(
+            f"{label} must be a list of positive integers (layer widths, e.g. [16, 16]), got {value!r}"
+        )
     return [int(v) for v in value]
 
 
@@ -153,7 +157,7 @@ def _check_net_arch(label: str, value: Any) -> list[int] | dict[str, list[int]]:
     """``[16, 16]`` (shared by policy and value) or ``{pi = [..], vf = [..]}``."""
     if isinstance(value, Mapping):
         if set(value) != {"pi", "vf"}:
-            raise ValueError(f"{label} as a table must have exactly the keys pi and vf, got {sorted(value)}")
+            raise InvalidInputError(f"{label} as a table must have exactly the keys pi and vf, got {sorted(value)}")
         return {k: _check_layers(f"{label}.{k}", value[k]) for k in ("pi", "vf")}
     return _check_layers(label, value)
 
@@ -161,10 +165,12 @@ def _check_net_arch(label: str, value: Any) -> list[int] | dict[str, list[int]]:
 def _check_policy_kwargs(value: Any) -> dict[str, Any]:
     """The ``policy_kwargs`` table: only ``net_arch`` can be set from a settings file."""
     if not isinstance(value, Mapping):
-        raise ValueError(f"PPO setting policy_kwargs must be a table, got {value!r}")
+        raise InvalidInputError(f"PPO setting policy_kwargs must be a table, got {value!r}")
     unknown = set(value) - set(_POLICY_KWARGS)
     if unknown:
-        raise ValueError(f"unknown PPO setting(s) policy_kwargs.{sorted(unknown)}; allowed: {list(_POLICY_KWARGS)}")
+        raise InvalidInputError(
+            f"unknown PPO setting(s) policy_kwargs.{sorted(unknown)}; allowed: {list(_POLICY_KWARGS)}"
+        )
     return {k: _check_net_arch(f"PPO setting policy_kwargs.{k}", v) for k, v in value.items()}
 
 
@@ -175,13 +181,13 @@ def check_ppo_settings(ppo: Mapping[str, Any]) -> dict[str, Any]:
     ``policy_kwargs``.
 
     Raises:
-        ValueError: one line naming the first bad setting and its allowed values.
+        InvalidInputError: one line naming the first bad setting and its allowed values.
     """
     if not isinstance(ppo, Mapping):
-        raise ValueError(f"training setting ppo must be a table of PPO settings, got {ppo!r}")
+        raise InvalidInputError(f"training setting ppo must be a table of PPO settings, got {ppo!r}")
     unknown = set(ppo) - set(PPO_KEYS)
     if unknown:
-        raise ValueError(f"unknown PPO setting(s) {sorted(unknown)}; allowed: {sorted(PPO_KEYS)}")
+        raise InvalidInputError(f"unknown PPO setting(s) {sorted(unknown)}; allowed: {sorted(PPO_KEYS)}")
     hyper: dict[str, Any] = {k: v for k, v in DEFAULT_PPO.items() if k != "policy_kwargs"}
     policy_kwargs = dict(DEFAULT_PPO["policy_kwargs"])
     for key, value in ppo.items():
@@ -191,14 +197,14 @@ def check_ppo_settings(ppo: Mapping[str, Any]) -> dict[str, Any]:
             hyper[key] = _check_number(f"PPO setting {key}", value, PPO_RANGES[key])
         elif key == "normalize_advantage":
             if not isinstance(value, bool):
-                raise ValueError(f"PPO setting normalize_advantage must be true or false, got {value!r}")
+                raise InvalidInputError(f"PPO setting normalize_advantage must be true or false, got {value!r}")
             hyper[key] = value
         elif key == "net_arch":
             policy_kwargs["net_arch"] = _check_net_arch("PPO setting net_arch", value)
         else:
             policy_kwargs |= _check_policy_kwargs(value)
     if hyper.get("normalize_advantage", True) and hyper["batch_size"] < 2:
-        raise ValueError(
+        raise InvalidInputError(
             f"PPO setting batch_size must be an integer >= 2 while normalize_advantage is on "
             f"(advantages are normalised per minibatch), got {hyper['batch_size']!r}"
         )
@@ -206,16 +212,16 @@ def check_ppo_settings(ppo: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _check_integer(name: str, value: Any, low: int) -> None:
-    """ValueError unless ``value`` is an integer >= ``low``."""
+    """InvalidInputError unless ``value`` is an integer >= ``low``."""
     if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        raise InvalidInputError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
 @dataclass
 class TrainSettings:
     """Everything ``train`` needs besides the network; loadable from a TOML table.
 
-    Every field is checked on construction (one ``ValueError`` naming the bad setting and its
+    Every field is checked on construction (one ``InvalidInputError`` naming the bad setting and its
     allowed values); ``ppo`` is checked by :func:`check_ppo_settings`.
     """
 
@@ -235,7 +241,7 @@ class TrainSettings:
         if self.max_cycles is not None:
             _check_integer("max_cycles", self.max_cycles, 1)
         if self.reward not in ("team", "individual"):
-            raise ValueError(f"reward must be 'team' or 'individual', got {self.reward!r}")
+            raise InvalidInputError(f"reward must be 'team' or 'individual', got {self.reward!r}")
         _check_number("tx_cost", self.tx_cost, _Range(0))
         check_ppo_settings(self.ppo)
 
@@ -243,11 +249,11 @@ class TrainSettings:
     def from_mapping(cls, data: Mapping[str, Any]) -> TrainSettings:
         """Settings from a TOML table (unknown keys are refused)."""
         if not isinstance(data, Mapping):
-            raise ValueError(f"training settings must be a table, got {data!r}")
+            raise InvalidInputError(f"training settings must be a table, got {data!r}")
         allowed = set(cls.__dataclass_fields__)
         bad = set(data) - allowed
         if bad:
-            raise ValueError(f"unknown training setting(s) {sorted(bad)}; allowed: {sorted(allowed)}")
+            raise InvalidInputError(f"unknown training setting(s) {sorted(bad)}; allowed: {sorted(allowed)}")
         return cls(**dict(data))
 
     def hyperparameters(self) -> dict[str, Any]:
@@ -289,17 +295,17 @@ def _describe(files: list[Path], out: Path) -> str:
 
 
 def _check_run_folder(out: Path, resume: Path | None, overwrite: bool) -> list[Path]:
-    """The old run's files that ``overwrite`` will remove; ValueError where ``out`` may not be used."""
+    """The old run's files that ``overwrite`` will remove; InvalidInputError where ``out`` may not be used."""
     existing = run_files(out)
     if not existing or (resume is not None and not overwrite):
         return []
     if not overwrite:
-        raise ValueError(
+        raise InvalidInputError(
             f"output folder {str(out)!r} already holds a training run ({_describe(existing, out)}); "
             "use --resume or --overwrite (resume=... or overwrite=True), or another folder"
         )
     if resume is not None and resume.resolve() in {p.resolve() for p in existing}:
-        raise ValueError(
+        raise InvalidInputError(
             f"overwrite would delete the checkpoint to resume from, {str(resume)!r}; "
             "resume into another folder, or drop overwrite to continue in this one"
         )
@@ -396,7 +402,7 @@ def _check_archive(path: Path) -> None:
             corrupt = archive.testzip()
             names = set(archive.namelist())
     except OSError as exc:
-        raise ValueError(f"cannot read model file {str(path)!r}: {exc.strerror or exc}") from None
+        raise UserFileError(path, "read model file", exc) from None
     except (zipfile.BadZipFile, EOFError, zlib.error, ValueError):
         raise DamagedModelError(path, "it is not a complete zip archive (truncated or overwritten?)") from None
     if corrupt is not None:
@@ -435,10 +441,8 @@ def _load_ppo(path: Path, spec: ObservationSpec, **kwargs: Any) -> Any:
 
 
 def _network_spec(config: NetworkConfig) -> ObservationSpec:
-    """The observation layout ``config`` produces."""
-    from ebenv.core.engine import NetworkEngine
-
-    return NetworkEngine(config, 1).spec
+    """The observation layout ``config`` produces (no engine is built for it)."""
+    return ObservationSpec.from_config(config)
 
 
 # --------------------------------------------------------------------------- training
@@ -521,14 +525,14 @@ def _make_env(config: NetworkConfig, settings: TrainSettings, env: str) -> tuple
         vec = NetworkVecEnv(
             config, s.n_networks, seed=s.seed, reward=s.reward, tx_cost=s.tx_cost, max_cycles=s.max_cycles
         )
-        return vec, vec.engine.spec
+        return vec, _network_spec(config)
     from stable_baselines3.common.env_util import make_vec_env
 
     from ebenv.envs.single import SingleLoopEnv
 
     kwargs = {"config": config, "reward": s.reward, "tx_cost": s.tx_cost, "max_cycles": s.max_cycles}
     vec = make_vec_env(SingleLoopEnv, n_envs=s.n_networks, seed=s.seed, env_kwargs=kwargs)
-    return vec, SingleLoopEnv(config).engine.spec
+    return vec, _network_spec(config)
 
 
 def _one_source(given: TrainSettings, settings: TrainSettings | None) -> TrainSettings:
@@ -536,18 +540,18 @@ def _one_source(given: TrainSettings, settings: TrainSettings | None) -> TrainSe
     if settings is None:
         return given
     if not isinstance(settings, TrainSettings):
-        raise ValueError(f"settings must be a TrainSettings, got {settings!r}")
+        raise InvalidInputError(f"settings must be a TrainSettings, got {settings!r}")
     defaults = asdict(TrainSettings())
     clash = [k for k, v in asdict(given).items() if v != defaults[k]]
     if clash:
-        raise ValueError(f"give the training settings either as settings= or as arguments, not both: {clash}")
+        raise InvalidInputError(f"give the training settings either as settings= or as arguments, not both: {clash}")
     return settings
 
 
 def _resume_metadata(resume: Path, spec: ObservationSpec) -> None:
     """Check that checkpoint ``resume`` exists and was trained on observations ``spec``."""
     if not resume.is_file():
-        raise ValueError(f"checkpoint {str(resume)!r} does not exist")
+        raise InvalidInputError(f"checkpoint {str(resume)!r} does not exist")
     old = recorded_spec(resume)
     if not same_layout(old, spec):
         raise ModelMismatchError(
@@ -611,7 +615,7 @@ def train(
             and extra threads only contend (measured in ``BENCHMARKS.md``).
 
     Raises:
-        ValueError: a bad setting, a folder holding another run, a damaged checkpoint
+        InvalidInputError: a bad setting, a folder holding another run, a damaged checkpoint
             (:class:`DamagedModelError`) or one trained on other observations
             (:class:`ModelMismatchError`); raised before any file is written or removed.
         TrainingInterrupted: Ctrl-C; the model was saved as ``out_dir/interrupted.zip`` first.
@@ -621,7 +625,7 @@ def train(
     if config is None or isinstance(config, str):
         config = preset(config or "paper_network")
     if not isinstance(config, NetworkConfig):
-        raise ValueError(f"config must be a NetworkConfig or a preset name, got {config!r}")
+        raise InvalidInputError(f"config must be a NetworkConfig or a preset name, got {config!r}")
     given = TrainSettings(
         total_steps=total_steps,
         reward=reward,
@@ -635,7 +639,7 @@ def train(
     settings = _one_source(given, settings)
     hyper = settings.hyperparameters()
     if env not in ("vec", "single"):
-        raise ValueError(f"env must be 'vec' or 'single', got {env!r}")
+        raise InvalidInputError(f"env must be 'vec' or 'single', got {env!r}")
     if torch_threads is not None:
         _check_integer("torch_threads", torch_threads, 1)
     resume = None if resume is None else Path(resume)
@@ -645,7 +649,7 @@ def train(
         torch.set_num_threads(torch_threads)
     vec, spec = _make_env(config, settings, env)
     if hyper.get("normalize_advantage", True) and hyper["n_steps"] * vec.num_envs < 2:
-        raise ValueError(
+        raise InvalidInputError(
             f"PPO setting n_steps x {vec.num_envs} environments must be >= 2 while normalize_advantage is on"
         )
     meta = {
@@ -701,13 +705,13 @@ def load_trigger(
     recorded metadata and ``path`` the model file.
 
     Raises:
-        ValueError: the file does not exist.
+        InvalidInputError: the file does not exist.
         DamagedModelError: the model, its policy or the metadata next to it is damaged or missing.
         ModelMismatchError: ``config`` produces observations the model was not trained on.
     """
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"model file {str(path)!r} does not exist")
+        raise InvalidInputError(f"model file {str(path)!r} does not exist")
     meta = read_metadata(path)
     spec = recorded_spec(path)
     network = recorded_config(path) if config is None else config

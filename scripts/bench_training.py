@@ -22,9 +22,17 @@ import statistics
 import time
 from typing import Any
 
-import torch
-
 from ebenv.outputs import write_json
+
+try:
+    import supersuit  # noqa: F401 - the PettingZoo -> SB3 route measured against ours
+    import torch
+    from stable_baselines3 import PPO  # noqa: F401
+except ImportError as _exc:
+    raise SystemExit(
+        f"bench_training: {_exc.name or _exc} is not installed; this benchmark needs the rl and bench extras: "
+        'pip install -e ".[rl,bench]"'
+    ) from None
 
 
 def _ours(networks: int) -> Any:

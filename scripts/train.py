@@ -1,9 +1,10 @@
 """Train a PPO trigger shared by every loop of a network.
 
-The same as ``ebenv train`` (this script forwards its arguments to it): settings come from
-flags or from a TOML file (``--settings FILE`` with the keys of ``agents.ppo.TrainSettings``:
-total_steps, reward, tx_cost, n_networks, seed, max_cycles, checkpoint_every and a ``[ppo]``
-table of hyper-parameters); flags given explicitly win.
+The same as ``ebenv train``: this script forwards its arguments to it, with the commands of
+``agents.commands`` given explicitly (so it works where the entry points are not registered).
+Settings come from flags or from a TOML file (``--settings FILE`` with the keys of
+``agents.ppo.TrainSettings``: total_steps, reward, tx_cost, n_networks, seed, max_cycles,
+checkpoint_every and a ``[ppo]`` table of hyper-parameters); flags given explicitly win.
 
 Examples::
 
@@ -13,7 +14,8 @@ Examples::
 
 import sys
 
+from agents.commands import register
 from ebenv.cli import main
 
 if __name__ == "__main__":
-    sys.exit(main(["train", *sys.argv[1:]]))
+    sys.exit(main(["train", *sys.argv[1:]], plugins=[register]))

@@ -12,6 +12,11 @@ import sys
 
 import pytest
 
+# The benchmark runs without the bench extra (it reports mpe2 as missing, which the checks
+# below allow), but its VecEnv measurement needs stable-baselines3 (the rl extra).
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("pettingzoo.test")
+
 
 def _positive(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) and value > 0

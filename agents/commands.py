@@ -1,0 +1,264 @@
+"""The ``ebenv`` subcommands that ``agents`` contributes: ``train``, ``evaluate``, ``compare``, ``demo``.
+
+Registered through the ``ebenv.commands`` entry point (``pyproject.toml``), so that ``ebenv``
+never imports this package: :func:`register` adds the subparsers and their handlers. Each
+handler first checks for the ``rl`` extra (PyTorch, stable-baselines3) and, without it, says
+in one line how to install it (exit code 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from ebenv.cli_common import (
+    UsageError,
+    check_memory,
+    load_config,
+    mc_options,
+    network_given,
+    network_name,
+    network_options,
+    nonnegative_float,
+    out_dir,
+    positive_int,
+    print_json,
+    require_extra,
+    run_simulation,
+    seed_int,
+    show_progress,
+    user_file,
+)
+from ebenv.config import NetworkConfig
+
+__all__ = ["register"]
+
+_RL_MODULES = ("torch", "stable_baselines3")
+
+
+def _require_rl(*more: str, plots: bool = False) -> None:
+    """:class:`~ebenv.errors.MissingExtraError` unless the ``rl`` extra (and, with ``plots``, the
+    ``plot`` extra) is installed: checked before any work."""
+    require_extra("rl", *_RL_MODULES, *more)
+    if plots:
+        require_extra("plot", "matplotlib")
+
+
+# --------------------------------------------------------------------------- handlers
+
+
+def _model_network(args: argparse.Namespace, model: Path) -> tuple[NetworkConfig, str]:
+    """The network to run ``model`` on: ``--preset/--config`` if given, else the recorded one."""
+    from agents.ppo import recorded_config
+
+    if network_given(args):
+        return load_config(args), network_name(args)
+    return recorded_config(model), f"the network recorded with {model}"
+
+
+def _read_settings(path: Path | None) -> dict[str, Any]:
+    """The table of a training settings file (``--settings``), or ``{}``."""
+    if path is None:
+        return {}
+    import tomllib
+
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise UsageError(f"cannot read settings file {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise UsageError(f"settings file {str(path)!r} is not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"settings file {str(path)!r} is not valid TOML: {exc}") from None
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    _require_rl("tensorboard")
+    from agents.ppo import TrainSettings, train
+
+    config = load_config(args)
+    data = _read_settings(args.settings)
+    flags = {
+        "reward": args.reward,
+        "tx_cost": args.tx_cost,
+        "total_steps": args.steps,
+        "n_networks": args.networks,
+        "seed": args.seed,
+        "max_cycles": args.max_cycles,
+        "checkpoint_every": args.checkpoint_every,
+    }
+    data |= {k: v for k, v in flags.items() if v is not None}
+    settings = TrainSettings.from_mapping(data)
+    if args.resume is not None and not args.resume.is_file():
+        raise UsageError(f"--resume: checkpoint {str(args.resume)!r} does not exist")
+    if args.resume is not None and args.overwrite:
+        raise UsageError("--resume and --overwrite exclude each other")
+    out = out_dir(args.out)
+    check_memory(config, settings.n_networks)
+    with user_file(out, "write the training run to"):
+        path = train(
+            config,
+            settings=settings,
+            out_dir=out,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            progress=show_progress(args),
+            env=args.env,
+        )
+    if args.json:
+        print_json({"model": str(path)})
+    else:
+        print(f"saved {path}; evaluate with: ebenv evaluate --model {path}")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    _require_rl()
+    from agents.ppo import load_trigger
+
+    config, network = _model_network(args, args.model)
+    with user_file(args.model, "read model"):
+        trigger = load_trigger(args.model, config, deterministic=not args.stochastic)
+    return run_simulation(args, config, trigger, f"{trigger!r} from {args.model}", network)
+
+
+def _parse_models(items: list[str]) -> list[tuple[str, Path]]:
+    """``NAME=PATH`` (or just ``PATH``, named after its stem) for every ``--model``."""
+    models = []
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep:
+            name, path = Path(item).stem, item
+        models.append((name, Path(path)))
+    return models
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    _require_rl(plots=True)
+    from agents.compare import Budget, compare, markdown_table, write_outputs
+    from agents.ppo import load_trigger
+
+    models = _parse_models(args.model)
+    config = _model_network(args, models[0][1])[0] if models else load_config(args)
+    learned = {}
+    for name, path in models:
+        with user_file(path, "read model"):
+            learned[name] = load_trigger(path, config)
+    budget = Budget.quick() if args.quick else Budget()
+    budget = budget.resized(args.networks, args.periods)
+    out = out_dir(args.out)
+    check_memory(config, budget.n_networks)
+    comp = compare(config, learned, budget=budget, seed=args.seed, progress=show_progress(args))
+    with user_file(out, "write results to"):
+        files = write_outputs(comp, out)
+    if args.json:
+        print_json({"rows": [r.record() for r in comp.rows], "files": sorted(str(p) for p in files.values())})
+        return 0
+    print(markdown_table(comp))
+    print(f"\nresults in {out}/: {', '.join(sorted(p.name for p in files.values()))}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    """The tour: the paper reproduced (quick), a small PPO trigger, and every policy compared."""
+    _require_rl("tensorboard", plots=True)
+    from agents.compare import Budget, compare, markdown_table, write_outputs
+    from agents.ppo import TrainSettings, load_trigger, train
+    from ebenv.config import preset
+    from ebenv.reproduce import reproduce
+
+    out = out_dir(args.out)
+    progress = show_progress(args)
+    print("1/3 reproducing the paper (quick budget) ...", flush=True)
+    with user_file(out / "reproduce", "write results to"):
+        reproduce(out / "reproduce", quick=True, seed=args.seed, progress=progress)
+    print((out / "reproduce" / "table1.md").read_text())
+    print(f"2/3 training a small PPO trigger ({args.steps:,} agent-steps, team reward) ...", flush=True)
+    settings = TrainSettings(
+        total_steps=args.steps, reward="team", seed=args.seed, checkpoint_every=max(args.steps // 2, 1)
+    )
+    with user_file(out / "ppo", "write the training run to"):
+        model = train("paper_network", settings=settings, out_dir=out / "ppo", progress=progress, overwrite=True)
+    budget = Budget.quick()
+    print(
+        f"3/3 comparing every policy on paper_network ({budget.n_networks} networks x {budget.n_periods} periods "
+        "each; `ebenv compare` without --quick uses the full budget) ...",
+        flush=True,
+    )
+    comp = compare(
+        preset("paper_network"),
+        {"PPO (demo)": load_trigger(model)},
+        budget=budget,
+        seed=args.seed,
+        progress=progress,
+    )
+    with user_file(out / "compare", "write results to"):
+        write_outputs(comp, out / "compare")
+    print(markdown_table(comp))
+    print(f"\nresults in {out}/: reproduce/report.md, compare/table.md and plots, ppo/model.zip")
+    return 0
+
+
+# --------------------------------------------------------------------------- registration
+
+
+def register(sub: Any) -> None:
+    """Add ``train``, ``evaluate``, ``compare`` and ``demo`` to ``ebenv``'s subparsers ``sub``.
+
+    The ``ebenv.commands`` entry point: ``sub`` is what ``ArgumentParser.add_subparsers`` returned.
+    """
+    p = sub.add_parser(
+        "train",
+        help="train a PPO trigger shared by all loops (checkpoints, resume, TensorBoard)",
+        epilog="Example: ebenv train --preset paper_network --reward team --steps 2000000 --out runs/team",
+    )
+    network_options(p, out_default="runs/ppo")
+    p.add_argument("--settings", type=Path, help="training settings (TOML); flags override it")
+    p.add_argument("--reward", choices=["team", "individual"])
+    p.add_argument("--tx-cost", type=nonnegative_float, help="reward penalty per event (>= 0)")
+    p.add_argument("--steps", type=positive_int, help="total agent-steps (default 2000000)")
+    p.add_argument("--networks", type=positive_int, help="networks in parallel (default 64)")
+    p.add_argument("--max-cycles", type=positive_int, help="training episode length (default 500)")
+    p.add_argument("--checkpoint-every", type=positive_int, help="agent-steps between checkpoints")
+    p.add_argument("--env", choices=["vec", "single"], default="vec", help="all loops learn (vec) or one (single)")
+    p.add_argument("--resume", type=Path, help="checkpoint (.zip) to continue from")
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace the run already in --out (its model and checkpoints)"
+    )
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser(
+        "evaluate",
+        help="Monte-Carlo evaluation of a trained model",
+        epilog="Example: ebenv evaluate --model runs/team/model.zip --networks 128",
+    )
+    network_options(p)
+    mc_options(p, networks=128)
+    p.add_argument("--model", type=Path, required=True, help="model saved by `ebenv train`")
+    p.add_argument("--stochastic", action="store_true", help="sample actions instead of taking the most likely")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser(
+        "compare",
+        help="every baseline and learned trigger side by side (table, CSV, JSON, plots)",
+        epilog='Example: ebenv compare --model "PPO team=runs/team/model.zip" --out results/compare',
+    )
+    network_options(p, out_default="results/compare")
+    p.add_argument("--model", action="append", default=[], metavar="NAME=PATH", help="learned trigger (repeatable)")
+    p.add_argument("--quick", action="store_true", help="tiny budget")
+    p.add_argument("--networks", type=positive_int, help="networks per evaluation (default 128)")
+    p.add_argument("--periods", type=positive_int, help="periods per evaluation (default 2000)")
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser(
+        "demo",
+        help="the tour: reproduce (quick), train a small PPO trigger, compare everything",
+        epilog="Example: ebenv demo --out results/demo",
+    )
+    p.add_argument("--out", type=Path, default=Path("results/demo"), help="output folder (default results/demo)")
+    p.add_argument(
+        "--steps", type=positive_int, default=6_000_000, help="PPO agent-steps (default 6000000, about 30 s)"
+    )
+    p.add_argument("--seed", type=seed_int, default=0, help="seed (integer >= 0, default 0)")
+    p.set_defaults(func=_cmd_demo, json=False)
