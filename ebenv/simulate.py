@@ -14,6 +14,7 @@ from ebenv.core.engine import DIVERGENCE_BOUND, DivergenceWarning, NetworkEngine
 from ebenv.core.observation import Observation
 from ebenv.core.stats import RunningStats
 from ebenv.outputs import dumps_json, plain
+from ebenv.validation import check_int
 
 __all__ = ["SimulationResult", "simulate"]
 
@@ -76,12 +77,6 @@ class SimulationResult:
         return dumps_json(self.to_dict(), indent=None)
 
 
-def _check_int(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def simulate(
     config: NetworkConfig,
     trigger: Trigger,
@@ -115,13 +110,13 @@ def simulate(
     Warns:
         DivergenceWarning: once, naming the loops that diverged and when.
     """
-    n_networks = _check_int("n_networks", n_networks, 1)
-    n_periods = _check_int("n_periods", n_periods, 1)
-    burn_in = _check_int("burn_in", burn_in, 0)
-    max_delay = _check_int("max_delay", max_delay, 1)
+    n_networks = check_int("n_networks", n_networks, minimum=1)
+    n_periods = check_int("n_periods", n_periods, minimum=1)
+    burn_in = check_int("burn_in", burn_in, minimum=0)
+    max_delay = check_int("max_delay", max_delay, minimum=1)
     if memory_bins is None:
         memory_bins = config.memory if config.memory is not None else 8
-    memory_bins = _check_int("memory_bins", memory_bins, 0)
+    memory_bins = check_int("memory_bins", memory_bins, minimum=0)
     if not callable(trigger):
         raise ValueError(f"trigger must be callable (Observation -> decisions), got {type(trigger).__name__}")
     if not config.channel.synchronous and burn_in == 0 and n_periods < 2:
