@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ebenv.config import NetworkConfig
+from ebenv.errors import InvalidInputError
 from ebenv.outputs import ResultSet, result_set
 from ebenv.plots import threshold_panels
 from ebenv.simulate import SimulationResult, simulate
@@ -39,7 +40,7 @@ def _checked_list(name: str, values: object, check: Callable[[str, object], Any]
     """The non-empty list ``values``, each entry checked by ``check(f"{name}[i]", v)`` (ValueError)."""
     items = check_sequence(name, values)
     if not items:
-        raise ValueError(f"{name} must be a non-empty list, got {values!r}")
+        raise InvalidInputError(f"{name} must be a non-empty list, got {values!r}")
     return tuple(check(f"{name}[{i}]", v) for i, v in enumerate(items))
 
 
@@ -70,7 +71,7 @@ class Budget:
         for name, check in lists.items():
             object.__setattr__(self, name, _checked_list(f"Budget.{name}", getattr(self, name), check))
         if not isinstance(self.per_memory, bool):
-            raise ValueError(f"Budget.per_memory must be true or false, got {self.per_memory!r}")
+            raise InvalidInputError(f"Budget.per_memory must be true or false, got {self.per_memory!r}")
 
     def resized(self, n_networks: int | None = None, n_periods: int | None = None) -> Budget:
         """This budget with another evaluation size (``None`` keeps a value; 0 is refused)."""

@@ -61,11 +61,10 @@ __all__ = ["PLUGIN_GROUP", "USER_ERRORS", "build_parser", "load_plugins", "main"
 MAX_SWEEP_POINTS = 10_000
 #: The entry-point group of the plug-ins that add subcommands.
 PLUGIN_GROUP = "ebenv.commands"
-#: What the command line reports as bad input (one line on stderr, exit code 2); anything else
-#: is a bug and shows its traceback. ``ValueError`` is here only while the rest of the package
-#: still raises plain ``ValueError`` for bad input; once those raises are
-#: :class:`~ebenv.errors.InvalidInputError` (itself a ``ValueError``), this becomes ``(EbenvError,)``.
-USER_ERRORS: tuple[type[Exception], ...] = (EbenvError, ValueError)
+#: What the command line reports as bad input (one line on stderr, exit code 2): the project's
+#: own errors. Anything else (a plain ``ValueError`` from numpy included) is a bug and shows
+#: its traceback.
+USER_ERRORS: tuple[type[Exception], ...] = (EbenvError,)
 
 # The names the sweep command (``_cmd_sweep``) uses for the shared helpers of ebenv.cli_common.
 _config = load_config
@@ -140,9 +139,9 @@ def parse_deltas(text: str) -> list[float]:
         if ":" in text:
             start, stop, step = (float(v) for v in text.split(":"))
             if not (math.isfinite(start) and math.isfinite(stop) and math.isfinite(step)) or step <= 0:
-                raise ValueError
+                raise UsageError(usage)
             if stop < start:
-                raise ValueError
+                raise UsageError(usage)
             count = math.floor((stop - start) / step + 0.5) + 1
             if count > MAX_SWEEP_POINTS:
                 raise UsageError(f"--deltas {text!r}: {count} thresholds; at most {MAX_SWEEP_POINTS}")
@@ -150,7 +149,7 @@ def parse_deltas(text: str) -> list[float]:
         else:
             items = [v.strip() for v in text.split(",")]
             if any(not v for v in items) and len(items) > 1:
-                raise ValueError
+                raise UsageError(usage)
             deltas = [float(v) for v in items if v]
     except UsageError:
         raise

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from ebenv.errors import InvalidInputError
 from ebenv.validation import (
     check_choice,
     check_int,
@@ -98,17 +99,17 @@ class _Names:
 def _check_psd(name: str, arr: np.ndarray, size: int) -> None:
     """Check that ``arr`` is a symmetric positive semidefinite ``size x size`` matrix."""
     if arr.shape != (size, size):
-        raise ValueError(f"{name} must have shape ({size}, {size}), got {arr.shape}")
+        raise InvalidInputError(f"{name} must have shape ({size}, {size}), got {arr.shape}")
     scale = max(1.0, float(np.max(np.abs(arr))))
     unit = arr / scale  # no overflow below, whatever the magnitude of the entries
     if not np.allclose(unit, unit.T, rtol=0.0, atol=1e-9):
-        raise ValueError(f"{name} must be symmetric, got {describe(arr)}")
+        raise InvalidInputError(f"{name} must be symmetric, got {describe(arr)}")
     try:
         min_eig = float(np.min(np.linalg.eigvalsh(unit))) * scale
     except np.linalg.LinAlgError:
-        raise ValueError(f"{name}: its eigenvalues could not be computed, got {describe(arr)}") from None
+        raise InvalidInputError(f"{name}: its eigenvalues could not be computed, got {describe(arr)}") from None
     if min_eig < -1e-9 * scale:
-        raise ValueError(
+        raise InvalidInputError(
             f"{name} must be positive semidefinite (eigenvalues >= 0), its smallest eigenvalue is {min_eig:.3g}"
         )
 
@@ -189,11 +190,11 @@ def _loop_arrays(values: Mapping[str, Any], names: _Names) -> dict[str, np.ndarr
     """
     A = check_matrix(names("A"), values["A"], max_dim=MAX_DIM)
     if A.shape[0] != A.shape[1]:
-        raise ValueError(f"{names('A')} must be a square matrix (n x n), got shape {A.shape}")
+        raise InvalidInputError(f"{names('A')} must be a square matrix (n x n), got shape {A.shape}")
     n = A.shape[0]
     B = check_matrix(names("B"), values["B"], max_dim=MAX_DIM)
     if B.shape[0] != n:
-        raise ValueError(f"{names('B')} must have n = {n} rows to match A, got shape {B.shape}")
+        raise InvalidInputError(f"{names('B')} must have n = {n} rows to match A, got shape {B.shape}")
     out = {"A": A, "B": B}
     for name, size in (("W", n), ("X0", n), ("Q1", n), ("Q2", B.shape[1])):
         arr = check_matrix(names(name), values.get(name, _LOOP_DEFAULTS[name]), max_dim=MAX_DIM)
@@ -270,7 +271,7 @@ def _p_alpha(value: Any, R: int, names: _Names) -> tuple[float, ...]:
         return (check_probability(names("p_alpha"), value),) * R  # raises, naming the type
     items = check_sequence(names("p_alpha"), value, what="probabilities")
     if len(items) != R:
-        raise ValueError(
+        raise InvalidInputError(
             f"{names('p_alpha')} must be a scalar or have one value per slot (R = {R}), got {len(items)} values"
         )
     return check_probabilities(names("p_alpha"), items, item_name=lambda i: names("p_alpha", i))
@@ -281,12 +282,14 @@ def _offsets(value: Any, T: int | None, names: _Names) -> tuple[int, ...] | None
     if value is None:
         return None
     if T is None:
-        raise ValueError(
+        raise InvalidInputError(
             f"{names('offsets')} needs asynchronous mode: set {names('T')} (>= R) or leave offsets as None"
         )
     items = check_sequence(names("offsets"), value, what="integer offsets (one per loop)")
     if len(items) > MAX_LOOPS:
-        raise ValueError(f"{names('offsets')} must have at most {MAX_LOOPS} offsets (one per loop), got {len(items)}")
+        raise InvalidInputError(
+            f"{names('offsets')} must have at most {MAX_LOOPS} offsets (one per loop), got {len(items)}"
+        )
     return tuple(
         check_int(names("offsets", i), o, minimum=0, maximum=T - 1, hint=f" (in [0, T = {T}))")
         for i, o in enumerate(items)
@@ -349,7 +352,7 @@ class NetworkConfig:
         names = _Names("NetworkConfig")
         loops = _loop_tuple(self.loops, names)
         if not isinstance(self.channel, ChannelConfig):
-            raise ValueError(f"NetworkConfig.channel must be a ChannelConfig, got {type(self.channel).__name__}")
+            raise InvalidInputError(f"NetworkConfig.channel must be a ChannelConfig, got {type(self.channel).__name__}")
         _check_offsets_per_loop(self.channel, len(loops), _Names("ChannelConfig"))
         object.__setattr__(self, "loops", loops)
         object.__setattr__(self, "memory", _memory(self.memory, names, " or None for unlimited memory"))
@@ -381,15 +384,15 @@ class NetworkConfig:
         if "M" in changes:
             M = check_int("NetworkConfig.M", changes.pop("M"), minimum=1, maximum=MAX_LOOPS)
             if "loops" in changes:
-                raise ValueError("NetworkConfig.replace: give M or loops, not both")
+                raise InvalidInputError("NetworkConfig.replace: give M or loops, not both")
             changes["loops"] = (self.loops[0],) * M
         unknown = set(changes) - {f.name for f in fields(NetworkConfig)}
         if unknown:
-            raise ValueError(f"NetworkConfig.replace got unknown field(s) {sorted(unknown)}")
+            raise InvalidInputError(f"NetworkConfig.replace got unknown field(s) {sorted(unknown)}")
         if channel_changes:
             base = changes.get("channel", self.channel)
             if not isinstance(base, ChannelConfig):
-                raise ValueError(f"NetworkConfig.channel must be a ChannelConfig, got {type(base).__name__}")
+                raise InvalidInputError(f"NetworkConfig.channel must be a ChannelConfig, got {type(base).__name__}")
             changes["channel"] = ChannelConfig(**_merge_channel(base, channel_changes))
         current = {f.name: getattr(self, f.name) for f in fields(self)}
         return NetworkConfig(**(current | changes))
@@ -418,13 +421,13 @@ class NetworkConfig:
         data = check_mapping("a network configuration", data, what="a table")
         unknown = sorted(k for k in data if k not in _TOP_KEYS)
         if unknown:
-            raise ValueError(f"unknown configuration key(s) {unknown}; allowed: {sorted(_TOP_KEYS)}")
+            raise InvalidInputError(f"unknown configuration key(s) {unknown}; allowed: {sorted(_TOP_KEYS)}")
         base = preset(data["preset"]) if "preset" in data else None
         loops = _loops_from_dict(data["loops"]) if "loops" in data else getattr(base, "loops", None)
         base_channel = getattr(base, "channel", None)
         channel = _channel_from_dict(data["channel"], base_channel) if "channel" in data else base_channel
         if loops is None or channel is None:
-            raise ValueError("a configuration without a preset must give [channel] and [[loops]]")
+            raise InvalidInputError("a configuration without a preset must give [channel] and [[loops]]")
         names = _Names("NetworkConfig", "")
         _check_offsets_per_loop(channel, len(loops), _Names("ChannelConfig", "channel"))
         if "memory" in data:
@@ -442,21 +445,25 @@ _TOP_KEYS = frozenset({"preset", "loops", "channel", "memory", "horizon"})
 def _loop_tuple(loops: Any, names: _Names) -> tuple[LoopConfig, ...]:
     """``NetworkConfig.loops`` as a tuple of 1 to :data:`MAX_LOOPS` :class:`LoopConfig`."""
     if isinstance(loops, str | bytes) or not isinstance(loops, Sequence):
-        raise ValueError(f"{names('loops')} must be a sequence of LoopConfig (M >= 1), got {type(loops).__name__}")
+        raise InvalidInputError(
+            f"{names('loops')} must be a sequence of LoopConfig (M >= 1), got {type(loops).__name__}"
+        )
     if not loops:
-        raise ValueError(f"{names('loops')} must hold at least one LoopConfig (M >= 1)")
+        raise InvalidInputError(f"{names('loops')} must hold at least one LoopConfig (M >= 1)")
     if len(loops) > MAX_LOOPS:
-        raise ValueError(f"{names('loops')} must hold at most {MAX_LOOPS} loops, got {len(loops)}")
+        raise InvalidInputError(f"{names('loops')} must hold at most {MAX_LOOPS} loops, got {len(loops)}")
     for i, loop in enumerate(loops):
         if not isinstance(loop, LoopConfig):
-            raise ValueError(f"{names('loops', i)} must be a LoopConfig, got {type(loop).__name__}")
+            raise InvalidInputError(f"{names('loops', i)} must be a LoopConfig, got {type(loop).__name__}")
     return tuple(loops)
 
 
 def _check_offsets_per_loop(channel: ChannelConfig, M: int, names: _Names) -> None:
     """Given offsets must number one per loop."""
     if channel.offsets is not None and len(channel.offsets) != M:
-        raise ValueError(f"{names('offsets')} must have one offset per loop (M = {M}), got {len(channel.offsets)}")
+        raise InvalidInputError(
+            f"{names('offsets')} must have one offset per loop (M = {M}), got {len(channel.offsets)}"
+        )
 
 
 def _memory(value: Any, names: _Names, hint: str) -> int | None:
@@ -470,7 +477,7 @@ def _loops_from_dict(value: Any) -> tuple[LoopConfig, ...]:
     """The ``loops`` entry of a dictionary: a list of loop tables, each with an optional ``count``."""
     entries = check_sequence("loops", value, what="loop tables ([[loops]] in TOML)")
     if not entries:
-        raise ValueError("loops must hold at least one loop table ([[loops]] in TOML, M >= 1), got none")
+        raise InvalidInputError("loops must hold at least one loop table ([[loops]] in TOML, M >= 1), got none")
     allowed = {f.name for f in fields(LoopConfig)} | {"count"}
     loops: list[LoopConfig] = []
     for i, entry in enumerate(entries):
@@ -479,7 +486,7 @@ def _loops_from_dict(value: Any) -> tuple[LoopConfig, ...]:
         check_keys(where, entry, allowed, required=("A", "B"))
         count = check_int(f"{where}.count", entry.get("count", 1), minimum=1, maximum=MAX_LOOPS)
         if len(loops) + count > MAX_LOOPS:
-            raise ValueError(f"loops must describe at most {MAX_LOOPS} loops in all, {where} goes beyond")
+            raise InvalidInputError(f"loops must describe at most {MAX_LOOPS} loops in all, {where} goes beyond")
         arrays = _loop_arrays({k: v for k, v in entry.items() if k != "count"}, _Names("LoopConfig", where))
         loops.extend([LoopConfig(**arrays)] * count)
     return tuple(loops)
@@ -492,7 +499,7 @@ def _channel_from_dict(value: Any, base: ChannelConfig | None) -> ChannelConfig:
     merged = _merge_channel(base, table)
     missing = [k for k in ("R", "p_alpha") if k not in merged]
     if missing:
-        raise ValueError(f"channel must give {' and '.join(missing)}")
+        raise InvalidInputError(f"channel must give {' and '.join(missing)}")
     return ChannelConfig(**_channel_values(merged, _Names("ChannelConfig", "channel")))
 
 
@@ -502,35 +509,37 @@ def _channel_from_dict(value: Any, base: ChannelConfig | None) -> ChannelConfig:
 def _config_path(path: Any) -> Path:
     """``path`` (a ``str`` or ``os.PathLike``) as a :class:`~pathlib.Path`."""
     if not isinstance(path, str | os.PathLike):
-        raise ValueError(f"a configuration file path must be a str or a Path, got {type(path).__name__}")
+        raise InvalidInputError(f"a configuration file path must be a str or a Path, got {type(path).__name__}")
     try:
         return Path(path)
     except TypeError:  # an os.PathLike whose __fspath__ returns bytes
-        raise ValueError(f"a configuration file path must be a str or a Path, got {describe(path)}") from None
+        raise InvalidInputError(f"a configuration file path must be a str or a Path, got {describe(path)}") from None
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
     """The table in the TOML file ``path``; every failure is a ``ValueError`` naming the file."""
     shown = repr(str(path))
     if path.is_dir():
-        raise ValueError(f"cannot read configuration file {shown}: it is a folder, not a file")
+        raise InvalidInputError(f"cannot read configuration file {shown}: it is a folder, not a file")
     try:
         raw = path.read_bytes()
     except (OSError, ValueError) as exc:  # ValueError: e.g. a NUL byte in the path
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-        raise ValueError(f"cannot read configuration file {shown}: {reason}") from None
+        raise InvalidInputError(f"cannot read configuration file {shown}: {reason}") from None
     try:
         text = raw.decode("utf-8-sig")  # a leading byte-order mark is allowed
     except UnicodeDecodeError as exc:
-        raise ValueError(
+        raise InvalidInputError(
             f"configuration file {shown} is not UTF-8 text (byte {raw[exc.start]:#04x} at offset {exc.start})"
         ) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"configuration file {shown} is not valid TOML: {' '.join(str(exc).split())}") from None
+        raise InvalidInputError(f"configuration file {shown} is not valid TOML: {' '.join(str(exc).split())}") from None
     except RecursionError:
-        raise ValueError(f"configuration file {shown} is not valid TOML: arrays or tables nested too deeply") from None
+        raise InvalidInputError(
+            f"configuration file {shown} is not valid TOML: arrays or tables nested too deeply"
+        ) from None
 
 
 def load_toml(path: str | Path) -> NetworkConfig:
@@ -546,7 +555,7 @@ def load_toml(path: str | Path) -> NetworkConfig:
     try:
         return NetworkConfig.from_dict(data)
     except ValueError as exc:
-        raise ValueError(f"configuration file {str(path)!r}: {exc}") from None
+        raise InvalidInputError(f"configuration file {str(path)!r}: {exc}") from None
 
 
 def save_toml(config: NetworkConfig, path: str | Path) -> Path:
@@ -560,14 +569,14 @@ def save_toml(config: NetworkConfig, path: str | Path) -> Path:
     from ebenv.outputs import atomic_write
 
     if not isinstance(config, NetworkConfig):
-        raise ValueError(f"save_toml needs a NetworkConfig, got {type(config).__name__}")
+        raise InvalidInputError(f"save_toml needs a NetworkConfig, got {type(config).__name__}")
     path = _config_path(path)
     text = tomli_w.dumps(config.to_dict())
     try:
         return atomic_write(path, text)
     except (OSError, ValueError) as exc:
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-        raise ValueError(f"cannot write configuration file {str(path)!r}: {reason}") from None
+        raise InvalidInputError(f"cannot write configuration file {str(path)!r}: {reason}") from None
 
 
 # --------------------------------------------------------------------------- presets

@@ -14,6 +14,7 @@ import numpy as np
 import scipy.linalg
 
 from ebenv.config import LoopConfig
+from ebenv.errors import InvalidInputError
 
 __all__ = ["lqr", "noise_factor"]
 
@@ -47,7 +48,7 @@ def _lqr_cached(loop: LoopConfig) -> tuple[np.ndarray, np.ndarray]:
         try:
             P = _riccati_iteration(A, B, Q1, Q2)
         except np.linalg.LinAlgError:
-            raise ValueError(
+            raise InvalidInputError(
                 "LoopConfig: the Riccati equation has no stabilizing solution for these A, B, Q1, Q2 "
                 "((A, B) must be stabilizable and B'PB + Q2 invertible)"
             ) from None
@@ -55,9 +56,9 @@ def _lqr_cached(loop: LoopConfig) -> tuple[np.ndarray, np.ndarray]:
     try:
         L = np.linalg.solve(S, B.T @ P @ A)
     except np.linalg.LinAlgError:
-        raise ValueError("LoopConfig: B'PB + Q2 is singular; make Q2 positive definite") from None
+        raise InvalidInputError("LoopConfig: B'PB + Q2 is singular; make Q2 positive definite") from None
     if not (np.all(np.isfinite(L)) and np.all(np.isfinite(P))):
-        raise ValueError("LoopConfig: the LQR gain is not finite for these A, B, Q1, Q2")
+        raise InvalidInputError("LoopConfig: the LQR gain is not finite for these A, B, Q1, Q2")
     P.setflags(write=False)
     L.setflags(write=False)
     return P, L

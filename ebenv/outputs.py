@@ -39,6 +39,8 @@ from typing import Any
 
 import numpy as np
 
+from ebenv.errors import InvalidInputError
+
 __all__ = [
     "MANIFEST",
     "ResultSet",
@@ -77,7 +79,7 @@ def writable_dir(path: str | Path) -> Path:
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
-        raise ValueError(f"cannot write to output folder {str(out)!r}: {exc.strerror or exc}") from None
+        raise InvalidInputError(f"cannot write to output folder {str(out)!r}: {exc.strerror or exc}") from None
     return out
 
 
@@ -85,7 +87,7 @@ def writable_file(path: str | Path) -> Path:
     """Check, before any work, that ``path`` can be written (its folder is created if needed)."""
     path = Path(path)
     if path.is_dir():
-        raise ValueError(f"output file {str(path)!r} is a folder")
+        raise InvalidInputError(f"output file {str(path)!r} is a folder")
     writable_dir(path.parent if str(path.parent) else Path("."))
     return path
 
@@ -300,7 +302,7 @@ class ResultSet:
         """The staging path of file ``name`` (relative to the result folder; may hold ``/``)."""
         rel = Path(name)
         if rel.is_absolute() or ".." in rel.parts:
-            raise ValueError(f"result file names must stay inside the result folder, got {name!r}")
+            raise InvalidInputError(f"result file names must stay inside the result folder, got {name!r}")
         if name not in self.names:
             self.names.append(name)
         target = self.staging / rel

@@ -13,6 +13,7 @@ from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND, DivergenceWarning, NetworkEngine
 from ebenv.core.observation import Observation
 from ebenv.core.stats import RunningStats
+from ebenv.errors import InvalidInputError
 from ebenv.outputs import dumps_json, plain
 from ebenv.validation import check_int
 
@@ -118,9 +119,9 @@ def simulate(
         memory_bins = config.memory if config.memory is not None else 8
     memory_bins = check_int("memory_bins", memory_bins, minimum=0)
     if not callable(trigger):
-        raise ValueError(f"trigger must be callable (Observation -> decisions), got {type(trigger).__name__}")
+        raise InvalidInputError(f"trigger must be callable (Observation -> decisions), got {type(trigger).__name__}")
     if not config.channel.synchronous and burn_in == 0 and n_periods < 2:
-        raise ValueError(
+        raise InvalidInputError(
             "n_periods must be >= 2 (or burn_in >= 1) on an asynchronous network: "
             "a loop whose attempts spill over closes its first period in frame 1"
         )

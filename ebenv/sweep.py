@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ebenv.config import NetworkConfig
+from ebenv.errors import InvalidInputError
 from ebenv.outputs import result_set
 from ebenv.plots import threshold_panels, threshold_point
 from ebenv.simulate import SimulationResult, simulate
@@ -84,7 +85,9 @@ class ThresholdSweep:
     def _compared(self) -> list[dict[str, Any]]:
         rows = [r for r in self.rows() if r["analysis_reliability"] is not None]
         if not rows:
-            raise ValueError("this sweep has no analysis at the simulated thresholds (analysis_at_simulated=False)")
+            raise InvalidInputError(
+                "this sweep has no analysis at the simulated thresholds (analysis_at_simulated=False)"
+            )
         return rows
 
     def markdown(self) -> str:
@@ -159,7 +162,7 @@ def threshold_sweep(
 
     deltas = [float(d) for d in deltas]
     if not deltas:
-        raise ValueError("threshold_sweep needs at least one threshold")
+        raise InvalidInputError("threshold_sweep needs at least one threshold")
     if isinstance(analysis_deltas, int | np.integer) and not isinstance(analysis_deltas, bool):
         grid = [float(d) for d in np.linspace(min(deltas), max(deltas), int(analysis_deltas))]
     else:

@@ -35,6 +35,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ebenv.core.observation import Observation, ObservationSpec
+from ebenv.errors import InvalidInputError
 
 __all__ = [
     "AnalysisModel",
@@ -70,17 +71,17 @@ class AnalysisModel:
 def _per_memory(name: str, value: float | Sequence[float], low: float, high: float | None) -> tuple[float, ...]:
     values = [value] if np.ndim(value) == 0 else list(np.asarray(value, dtype=object).ravel())
     if not values:
-        raise ValueError(f"{name} must not be empty")
+        raise InvalidInputError(f"{name} must not be empty")
     out = []
     for i, v in enumerate(values):
         label = name if len(values) == 1 else f"{name}[{i}]"
         try:
             f = float(v)
         except (TypeError, ValueError):
-            raise ValueError(f"{label} must be a number, got {v!r}") from None
+            raise InvalidInputError(f"{label} must be a number, got {v!r}") from None
         rng = f"[{low:g}, {high:g}]" if high is not None else f">= {low:g}"
         if not math.isfinite(f) or f < low or (high is not None and f > high):
-            raise ValueError(f"{label} must be {'in ' if high is not None else ''}{rng}, got {v!r}")
+            raise InvalidInputError(f"{label} must be {'in ' if high is not None else ''}{rng}, got {v!r}")
         out.append(f)
     return tuple(out)
 
@@ -138,12 +139,12 @@ class Trigger:
             ValueError: ``rng`` or ``step`` is missing for a trigger that needs it.
         """
         if rng is None and self.needs_rng:
-            raise ValueError(
+            raise InvalidInputError(
                 f"{self!r} draws random numbers: pass the run's seeded generator, "
                 "e.g. decide_array(batch, env.spec, rng=env.np_random)"
             )
         if step is None and self.needs_step:
-            raise ValueError(f"{self!r} depends on the period index: pass step=, e.g. step=env.period")
+            raise InvalidInputError(f"{self!r} depends on the period index: pass step=, e.g. step=env.period")
         arr = np.asarray(array)
         out = self(Observation.from_array(arr, spec, rng=rng, step=0 if step is None else int(step)))
         return out.reshape(arr.shape[:-1])
@@ -159,7 +160,7 @@ class Trigger:
             ValueError: the analysis cannot model this trigger: it takes a Threshold,
                 EventProbability, Always or Never (not Periodic, Random or a learned policy).
         """
-        raise ValueError(f"the analysis models a {_ANALYSABLE} trigger, not {self!r}")
+        raise InvalidInputError(f"the analysis models a {_ANALYSABLE} trigger, not {self!r}")
 
     def __repr__(self) -> str:
         params = {k: v for k, v in self.to_dict().items() if k != "trigger"}
@@ -241,9 +242,9 @@ class Periodic(Trigger):
 
     def __init__(self, period: int, phase: int = 0, stagger: bool = False) -> None:
         if isinstance(period, bool) or not isinstance(period, int | np.integer) or period < 1:
-            raise ValueError(f"Periodic.period must be an integer >= 1, got {period!r}")
+            raise InvalidInputError(f"Periodic.period must be an integer >= 1, got {period!r}")
         if isinstance(phase, bool) or not isinstance(phase, int | np.integer) or not 0 <= phase < period:
-            raise ValueError(f"Periodic.phase must be an integer in [0, period = {period}), got {phase!r}")
+            raise InvalidInputError(f"Periodic.phase must be an integer in [0, period = {period}), got {phase!r}")
         self.period = int(period)
         self.phase = int(phase)
         self.stagger = bool(stagger)

@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from ebenv.errors import InvalidInputError
+
 __all__ = [
     "check_choice",
     "check_float",
@@ -98,14 +100,14 @@ def check_int(
         bounds.append(f"<= {maximum}")
     wanted = f"{name} must be an integer{' ' + ' and '.join(bounds) if bounds else ''}{hint}"
     if isinstance(value, bool | np.bool_) or not is_real_number(value):
-        raise ValueError(f"{wanted}, got {describe(value)}")
+        raise InvalidInputError(f"{wanted}, got {describe(value)}")
     if isinstance(value, float | np.floating):
         if not (math.isfinite(value) and float(value).is_integer()):
-            raise ValueError(f"{wanted}, got {describe(value)}")
+            raise InvalidInputError(f"{wanted}, got {describe(value)}")
         value = int(value)
     number = int(value)
     if (minimum is not None and number < minimum) or (maximum is not None and number > maximum):
-        raise ValueError(f"{wanted}, got {number}")
+        raise InvalidInputError(f"{wanted}, got {number}")
     return number
 
 
@@ -137,17 +139,17 @@ def check_float(
     else:
         wanted = f"{name} must be a {kind} {allowed}"
     if not is_real_number(value):
-        raise ValueError(f"{wanted}, got {describe(value)}")
+        raise InvalidInputError(f"{wanted}, got {describe(value)}")
     try:
         number = float(value)
     except OverflowError:  # an int beyond the float range
-        raise ValueError(f"{wanted}, got an integer too large for a float") from None
+        raise InvalidInputError(f"{wanted}, got an integer too large for a float") from None
     if math.isnan(number) or (math.isinf(number) and not allow_inf):
-        raise ValueError(f"{wanted}, got {number}")
+        raise InvalidInputError(f"{wanted}, got {number}")
     too_low = low is not None and (number <= low if low_open else number < low)
     too_high = high is not None and (number >= high if high_open else number > high)
     if too_low or too_high:
-        raise ValueError(f"{wanted}, got {describe(value)}")
+        raise InvalidInputError(f"{wanted}, got {describe(value)}")
     return number
 
 
@@ -158,13 +160,13 @@ def check_probability(name: str, value: Any) -> float:
         ValueError: ``"{name} must be a probability in [0, 1], got {value}"``.
     """
     if not is_real_number(value):
-        raise ValueError(f"{name} must be a probability in [0, 1], got {describe(value)}")
+        raise InvalidInputError(f"{name} must be a probability in [0, 1], got {describe(value)}")
     try:
         number = float(value)
     except OverflowError:
         number = math.inf
     if not 0.0 <= number <= 1.0:  # also False for NaN
-        raise ValueError(f"{name} must be a probability in [0, 1], got {describe(value)}")
+        raise InvalidInputError(f"{name} must be a probability in [0, 1], got {describe(value)}")
     return number
 
 
@@ -179,14 +181,14 @@ def check_sequence(name: str, value: Any, *, length: int | None = None, what: st
     """
     if isinstance(value, np.ndarray):
         if value.ndim != 1:
-            raise ValueError(f"{name} must be a flat list of {what}, got an array of shape {value.shape}")
+            raise InvalidInputError(f"{name} must be a flat list of {what}, got an array of shape {value.shape}")
         items = list(value)
     elif isinstance(value, list | tuple):
         items = list(value)
     else:
-        raise ValueError(f"{name} must be a list of {what}, got {type(value).__name__} {describe(value)}")
+        raise InvalidInputError(f"{name} must be a list of {what}, got {type(value).__name__} {describe(value)}")
     if length is not None and len(items) != length:
-        raise ValueError(f"{name} must have {length} {what}, got {len(items)}")
+        raise InvalidInputError(f"{name} must have {length} {what}, got {len(items)}")
     return items
 
 
@@ -216,9 +218,11 @@ def check_choice(name: str, value: Any, choices: Iterable[str]) -> str:
     options = list(choices)
     listed = ", ".join(options)
     if not isinstance(value, str):
-        raise ValueError(f"{name} must be a string, one of {listed}; got {type(value).__name__} {describe(value)}")
+        raise InvalidInputError(
+            f"{name} must be a string, one of {listed}; got {type(value).__name__} {describe(value)}"
+        )
     if value not in options:
-        raise ValueError(f"unknown {name} {describe(value)}; choose one of {listed}")
+        raise InvalidInputError(f"unknown {name} {describe(value)}; choose one of {listed}")
     return value
 
 
@@ -229,10 +233,10 @@ def check_mapping(name: str, value: Any, *, what: str = "a table") -> Mapping[st
         ValueError: ``"{name} must be {what}, got ..."`` or a message naming a non-string key.
     """
     if not isinstance(value, Mapping):
-        raise ValueError(f"{name} must be {what}, got {type(value).__name__} {describe(value)}")
+        raise InvalidInputError(f"{name} must be {what}, got {type(value).__name__} {describe(value)}")
     for key in value:
         if not isinstance(key, str):
-            raise ValueError(f"{name} has a key that is not a string: {describe(key)}")
+            raise InvalidInputError(f"{name} has a key that is not a string: {describe(key)}")
     return value
 
 
@@ -245,19 +249,19 @@ def check_keys(name: str, mapping: Mapping[str, Any], allowed: Collection[str], 
     """
     unknown = sorted(str(k) for k in mapping if k not in allowed)
     if unknown:
-        raise ValueError(f"{name} has unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+        raise InvalidInputError(f"{name} has unknown key(s) {unknown}; allowed: {sorted(allowed)}")
     missing = [k for k in required if k not in mapping]
     if missing:
-        raise ValueError(f"{name} must give {' and '.join(missing)}")
+        raise InvalidInputError(f"{name} must give {' and '.join(missing)}")
 
 
 def _matrix_rows(name: str, value: Any) -> list[list[Any]] | list[Any] | Any:
     """Split ``value`` into a scalar, a flat list or a list of flat lists (at most 2-D)."""
     if isinstance(value, np.ndarray):
         if value.ndim > 2:
-            raise ValueError(f"{name} must be a scalar or a 2-D matrix, got an array of shape {value.shape}")
+            raise InvalidInputError(f"{name} must be a scalar or a 2-D matrix, got an array of shape {value.shape}")
         if value.dtype.kind not in "iufO":  # object arrays are checked entry by entry
-            raise ValueError(f"{name} must hold real numbers, got an array of dtype {value.dtype}")
+            raise InvalidInputError(f"{name} must hold real numbers, got an array of dtype {value.dtype}")
         return value.tolist()
     return value
 
@@ -265,22 +269,26 @@ def _matrix_rows(name: str, value: Any) -> list[list[Any]] | list[Any] | Any:
 def _element(name: str, value: Any) -> float:
     """One matrix entry as a finite float."""
     if isinstance(value, list | tuple | np.ndarray):
-        raise ValueError(f"{name} must be a scalar or a 2-D matrix (a list of rows of numbers), got deeper nesting")
+        raise InvalidInputError(
+            f"{name} must be a scalar or a 2-D matrix (a list of rows of numbers), got deeper nesting"
+        )
     if not is_real_number(value):
-        raise ValueError(f"{name} must be a real number or a matrix of real numbers, got an entry {describe(value)}")
+        raise InvalidInputError(
+            f"{name} must be a real number or a matrix of real numbers, got an entry {describe(value)}"
+        )
     try:
         number = float(value)
     except OverflowError:
-        raise ValueError(f"{name} must be finite, got an integer too large for a float") from None
+        raise InvalidInputError(f"{name} must be finite, got an integer too large for a float") from None
     if not math.isfinite(number):
-        raise ValueError(f"{name} must be finite (no NaN or inf), got an entry {number}")
+        raise InvalidInputError(f"{name} must be finite (no NaN or inf), got an entry {number}")
     return number
 
 
 def _check_size(name: str, size: int, max_dim: int | None) -> None:
     """Reject a matrix dimension above ``max_dim`` before its entries are converted."""
     if max_dim is not None and size > max_dim:
-        raise ValueError(f"{name} must be at most {max_dim} x {max_dim}, got a dimension of {size}")
+        raise InvalidInputError(f"{name} must be at most {max_dim} x {max_dim}, got a dimension of {size}")
 
 
 def check_matrix(name: str, value: Any, *, max_dim: int | None = None) -> np.ndarray:
@@ -297,7 +305,7 @@ def check_matrix(name: str, value: Any, *, max_dim: int | None = None) -> np.nda
     raw = _matrix_rows(name, value)
     if isinstance(raw, list | tuple):
         if not raw:
-            raise ValueError(f"{name} must not be empty")
+            raise InvalidInputError(f"{name} must not be empty")
         _check_size(name, len(raw), max_dim)
         if all(isinstance(r, list | tuple | np.ndarray) for r in raw):
             rows = [list(r) for r in raw]
@@ -305,14 +313,14 @@ def check_matrix(name: str, value: Any, *, max_dim: int | None = None) -> np.nda
             _check_size(name, width, max_dim)
             for i, row in enumerate(rows):
                 if len(row) != width:
-                    raise ValueError(
+                    raise InvalidInputError(
                         f"{name} must have rows of equal length, row 0 has {width} entries and row {i} has {len(row)}"
                     )
             if width == 0:
-                raise ValueError(f"{name} must not be empty")
+                raise InvalidInputError(f"{name} must not be empty")
             data = [[_element(name, v) for v in row] for row in rows]
         elif any(isinstance(r, list | tuple | np.ndarray) for r in raw):
-            raise ValueError(f"{name} must be a list of numbers or a list of rows, not a mix of both")
+            raise InvalidInputError(f"{name} must be a list of numbers or a list of rows, not a mix of both")
         else:
             data = [[_element(name, v)] for v in raw]
     else:

@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 import ebenv
 from ebenv import ChannelConfig, LoopConfig, NetworkConfig
 from ebenv.config import preset_description
+from ebenv.errors import InvalidInputError
 
 SETTINGS = settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -32,6 +33,9 @@ def assert_clean_error(exc: ValueError) -> None:
     """A configuration error is one short line that is not empty."""
     message = str(exc)
     assert message and "\n" not in message and len(message) < 600, message
+    assert isinstance(exc, InvalidInputError), (
+        f"a plain {type(exc).__name__} would be a traceback in the CLI: {message}"
+    )
 
 
 def outcome(make):

@@ -199,3 +199,17 @@ def test_bench_without_a_source_checkout_says_what_to_do(monkeypatch, capsys):
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert "scripts/bench.py" in err and "source checkout" in err
+
+
+def test_no_module_raises_a_plain_value_error():
+    """Bad input is the project's own error type: the CLI reports only those as bad input."""
+    import ast
+
+    offenders = []
+    for path in sorted([*(ROOT / "ebenv").rglob("*.py"), *(ROOT / "agents").rglob("*.py")]):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Raise) and node.exc is not None:
+                target = node.exc.func if isinstance(node.exc, ast.Call) else node.exc
+                if isinstance(target, ast.Name) and target.id == "ValueError":
+                    offenders.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert offenders == []

@@ -29,6 +29,7 @@ from ebenv.analysis.network import NetworkSolution, solve_network
 from ebenv.analysis.perclass import ClassQuantities, class_quantities
 from ebenv.analysis.pooling import loop_stability, loop_weights, ratio, weighted_sum
 from ebenv.config import NetworkConfig
+from ebenv.errors import InvalidInputError
 from ebenv.outputs import plain
 
 __all__ = ["AnalysisResult", "analyze"]
@@ -214,7 +215,7 @@ def analyze(
 def _check_count(name: str, value: Any) -> int:
     """An integer ``>= 1`` (not a boolean), else a ``ValueError`` naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or int(value) < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        raise InvalidInputError(f"{name} must be an integer >= 1, got {value!r}")
     return int(value)
 
 
@@ -238,11 +239,11 @@ def _check_inputs(
         ValueError: anything invalid (the trigger itself is checked in step 2).
     """
     if not isinstance(config, NetworkConfig):
-        raise ValueError(f"config must be a NetworkConfig, got {type(config).__name__}")
+        raise InvalidInputError(f"config must be a NetworkConfig, got {type(config).__name__}")
     if (event_probs is None) == (trigger is None):
-        raise ValueError("give exactly one of event_probs=[...] or trigger=...")
+        raise InvalidInputError("give exactly one of event_probs=[...] or trigger=...")
     if async_method not in ASYNC_METHODS:
-        raise ValueError(f"async_method must be 'offsets' or 'mean_field', got {async_method!r}")
+        raise InvalidInputError(f"async_method must be 'offsets' or 'mean_field', got {async_method!r}")
     tol, max_iter = check_solver_settings(tol, max_iter)
     for name, value in counts.items():
         _check_count(name, value)
@@ -253,9 +254,9 @@ def _check_inputs(
     if g.ndim == 1:
         g = np.broadcast_to(g, (M, g.size))
     if g.ndim != 2 or g.shape[0] != M or g.shape[1] < 1:
-        raise ValueError(f"event_probs must have length F+1 or shape (M = {M}, F+1), got shape {g.shape}")
+        raise InvalidInputError(f"event_probs must have length F+1 or shape (M = {M}, F+1), got shape {g.shape}")
     if not np.all(np.isfinite(g)) or np.any((g < 0) | (g > 1)):
-        raise ValueError(f"event_probs must be probabilities in [0, 1], got {g.tolist()}")
+        raise InvalidInputError(f"event_probs must be probabilities in [0, 1], got {g.tolist()}")
     return tol, max_iter, g
 
 

@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ebenv.errors import InvalidInputError
+
 __all__ = [
     "attempt_probs",
     "delay_pmf",
@@ -40,7 +42,7 @@ __all__ = [
 def _as_probs(name: str, value: np.ndarray | float) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.size and (not np.all(np.isfinite(arr)) or arr.min() < 0.0 or arr.max() > 1.0):
-        raise ValueError(f"{name} must hold probabilities in [0, 1], got {arr.tolist()}")
+        raise InvalidInputError(f"{name} must hold probabilities in [0, 1], got {arr.tolist()}")
     return arr
 
 

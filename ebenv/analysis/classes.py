@@ -18,6 +18,7 @@ import numpy as np
 
 from ebenv.analysis.events import EventModel
 from ebenv.config import NetworkConfig
+from ebenv.errors import InvalidInputError
 
 __all__ = ["ASYNC_METHODS", "CONTENTIONS", "Classes", "Groups", "group_models", "layout", "offset_problems"]
 
@@ -73,7 +74,7 @@ def group_models(models: list[EventModel]) -> Groups:
     """
     Fs = {m.F for m in models}
     if len(Fs) != 1:
-        raise ValueError(f"all loops need the same memory F, got {sorted(Fs)}")
+        raise InvalidInputError(f"all loops need the same memory F, got {sorted(Fs)}")
     unique: list[EventModel] = []
     model_index = np.empty(len(models), dtype=np.int64)
     for j, m in enumerate(models):
@@ -177,9 +178,9 @@ def layout(
         offsets = np.tile(np.arange(ch.T), U)[None, :]
         loop_class = None
     if contention not in CONTENTIONS:
-        raise ValueError(f"contention must be 'auto', 'bianchi' or 'exact', got {contention!r}")
+        raise InvalidInputError(f"contention must be 'auto', 'bianchi' or 'exact', got {contention!r}")
     if contention == "auto":
         contention = "exact" if mode == "sync" and counts.shape[1] <= 64 else "bianchi"
     if contention == "exact" and mode != "sync":
-        raise ValueError("contention='exact' needs a synchronous network (ChannelConfig.T = None)")
+        raise InvalidInputError("contention='exact' needs a synchronous network (ChannelConfig.T = None)")
     return Classes(mode, class_model, counts, weights, offsets, loop_class, contention)

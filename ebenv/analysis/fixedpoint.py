@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 import scipy.optimize
 
+from ebenv.errors import InvalidInputError
+
 __all__ = ["FixedPointResult", "check_solver_settings", "solve_fixed_point"]
 
 #: ``G(x, rows)``: the map evaluated on the rows ``rows`` of the batch; ``x`` is ``(len(rows), n)``.
@@ -51,13 +53,13 @@ def check_solver_settings(tol: Any, max_iter: Any) -> tuple[float, int]:
         ValueError: naming the parameter, the allowed range and the value given.
     """
     if isinstance(tol, bool) or not isinstance(tol, int | float | np.integer | np.floating):
-        raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
+        raise InvalidInputError(f"tol must be a finite number > 0, got {tol!r}")
     if not math.isfinite(float(tol)) or float(tol) <= 0.0:
-        raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
+        raise InvalidInputError(f"tol must be a finite number > 0, got {tol!r}")
     if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer):
-        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+        raise InvalidInputError(f"max_iter must be an integer >= 1, got {max_iter!r}")
     if int(max_iter) < 1:
-        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+        raise InvalidInputError(f"max_iter must be an integer >= 1, got {max_iter!r}")
     return float(tol), int(max_iter)
 
 
@@ -90,12 +92,12 @@ def solve_fixed_point(
     :class:`RuntimeError` if ``raise_on_failure``, else is reported with ``converged = False``.
     """
     if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 0:
-        raise ValueError(f"max_iter must be an integer >= 0, got {max_iter!r}")
+        raise InvalidInputError(f"max_iter must be an integer >= 0, got {max_iter!r}")
     if isinstance(tol, bool) or not isinstance(tol, int | float | np.integer | np.floating) or math.isnan(tol):
-        raise ValueError(f"tol must be a number, got {tol!r}")
+        raise InvalidInputError(f"tol must be a number, got {tol!r}")
     x = np.clip(np.array(x0, dtype=np.float64), lo, hi)
     if x.ndim != 2:
-        raise ValueError(f"x0 must be (batch, n), got shape {x.shape}")
+        raise InvalidInputError(f"x0 must be (batch, n), got shape {x.shape}")
     B, n = x.shape
     iterations = np.zeros(B, dtype=np.int64)
     residual = np.full(B, np.inf)

@@ -22,6 +22,7 @@ import numpy as np
 from ebenv.analysis import chain, coupling
 from ebenv.analysis.contention import exact_contention
 from ebenv.analysis.fixedpoint import FixedPointResult, check_solver_settings, solve_fixed_point
+from ebenv.errors import InvalidInputError
 
 __all__ = ["NetworkSolution", "solve_network"]
 
@@ -103,35 +104,35 @@ def solve_network(
     """
     tol, max_iter = check_solver_settings(tol, max_iter)
     if contention not in ("bianchi", "exact"):
-        raise ValueError(f"contention must be 'bianchi' or 'exact', got {contention!r}")
+        raise InvalidInputError(f"contention must be 'bianchi' or 'exact', got {contention!r}")
     if contention == "exact" and mode != "sync":
-        raise ValueError("contention='exact' is implemented for synchronous networks only")
+        raise InvalidInputError("contention='exact' is implemented for synchronous networks only")
     if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        raise InvalidInputError(f"mode must be one of {MODES}, got {mode!r}")
     counts = np.asarray(counts, dtype=np.float64)
     if counts.ndim == 0 or np.any(counts < 0):
-        raise ValueError("counts must be a (K,) or (B, K) array of non-negative loop counts")
+        raise InvalidInputError("counts must be a (K,) or (B, K) array of non-negative loop counts")
     p_alpha = np.asarray(p_alpha, dtype=np.float64)
     if p_alpha.ndim not in (1, 2) or np.any((p_alpha < 0) | (p_alpha > 1)):
-        raise ValueError("p_alpha must be a (R,) or (B, R) array of probabilities")
+        raise InvalidInputError("p_alpha must be a (R,) or (B, R) array of probabilities")
     p_loss = np.asarray(p_loss, dtype=np.float64)
     if np.any((p_loss < 0) | (p_loss > 1)):
-        raise ValueError("p_loss must be a probability")
+        raise InvalidInputError("p_loss must be a probability")
     if mode != "sync" and (T is None or p_alpha.shape[-1] > T):
-        raise ValueError(f"asynchronous modes need a frame T >= R = {p_alpha.shape[-1]}, got {T!r}")
+        raise InvalidInputError(f"asynchronous modes need a frame T >= R = {p_alpha.shape[-1]}, got {T!r}")
     if mode == "async_offsets":
         if offsets is None:
-            raise ValueError("mode 'async_offsets' needs offsets")
+            raise InvalidInputError("mode 'async_offsets' needs offsets")
         offsets = np.asarray(offsets, dtype=np.int64)
         if np.any((offsets < 0) | (offsets >= T)):
-            raise ValueError(f"offsets must lie in [0, T = {T})")
+            raise InvalidInputError(f"offsets must lie in [0, T = {T})")
     if callable(events):
         source = events
         g_shape = None
     else:
         g = np.asarray(events, dtype=np.float64)
         if g.ndim < 2 or np.any(~np.isfinite(g)) or np.any((g < 0) | (g > 1)):
-            raise ValueError("event probabilities must be a (K, F+1) or (B, K, F+1) array in [0, 1]")
+            raise InvalidInputError("event probabilities must be a (K, F+1) or (B, K, F+1) array in [0, 1]")
         g_shape = g.shape
     K = counts.shape[-1]
     R = p_alpha.shape[-1]
@@ -144,7 +145,7 @@ def solve_network(
         sizes.append(int(batch))
     B = max(sizes) if sizes else 1
     if any(s not in (1, B) for s in sizes):
-        raise ValueError(f"inconsistent batch sizes {sizes}")
+        raise InvalidInputError(f"inconsistent batch sizes {sizes}")
     counts_b = np.broadcast_to(counts, (B, K))
     alpha_b = np.broadcast_to(p_alpha, (B, R))
     loss_b = np.broadcast_to(p_loss, (B,))

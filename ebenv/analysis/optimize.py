@@ -20,6 +20,7 @@ from ebenv.analysis.api import AnalysisResult, analyze
 from ebenv.analysis.events import EventModel
 from ebenv.analysis.events.factory import threshold_model
 from ebenv.config import NetworkConfig
+from ebenv.errors import InvalidInputError
 from ebenv.triggers import Threshold
 
 __all__ = ["OptimizationResult", "optimize_threshold", "thresholds_for_event_probs"]
@@ -61,9 +62,9 @@ def thresholds_for_event_probs(
     target = np.asarray(event_probs, dtype=np.float64)
     if F is None or target.size != F + 1:
         need = None if F is None else F + 1
-        raise ValueError(f"event_probs must have F+1 = {need} values for this network (finite memory)")
+        raise InvalidInputError(f"event_probs must have F+1 = {need} values for this network (finite memory)")
     if np.any((target < 0) | (target > 1)):
-        raise ValueError(f"event_probs must be probabilities, got {target.tolist()}")
+        raise InvalidInputError(f"event_probs must be probabilities, got {target.tolist()}")
     res = analyze(config, event_probs=target)
     c = float(res.delivery_prob_per_loop[loop])
     lp = config.loops[loop]
@@ -126,10 +127,10 @@ def optimize_threshold(
     index from there (within ``bounds``).
     """
     if objective not in ("reliability", "lqg_cost"):
-        raise ValueError(f"objective must be 'reliability' or 'lqg_cost', got {objective!r}")
+        raise InvalidInputError(f"objective must be 'reliability' or 'lqg_cost', got {objective!r}")
     lo, hi = float(bounds[0]), float(bounds[1])
     if not (0.0 <= lo < hi and math.isfinite(hi)):
-        raise ValueError(f"bounds must satisfy 0 <= low < high < inf, got {bounds}")
+        raise InvalidInputError(f"bounds must satisfy 0 <= low < high < inf, got {bounds}")
     count = [0]
     cache: dict[Any, AnalysisResult] = {}
 

@@ -69,6 +69,7 @@ from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.core.plant import Plant
 from ebenv.core.slots import SlotCode, SlotRecorder
 from ebenv.core.timeline import Timeline
+from ebenv.errors import InvalidInputError
 
 __all__ = [
     "DIVERGENCE_BOUND",
@@ -158,17 +159,17 @@ def validate_offsets(offsets: object, M: int, N: int, T: int, name: str = "offse
     """
     arr = np.asarray(offsets)
     if arr.dtype.kind not in "iuf":
-        raise ValueError(f"{name} must be integers in [0, T = {T}), got {offsets!r}")
+        raise InvalidInputError(f"{name} must be integers in [0, T = {T}), got {offsets!r}")
     if arr.dtype.kind == "f":
         bad = ~np.isfinite(arr) | (arr != np.floor(arr))
         if np.any(bad):
-            raise ValueError(f"{name} must be integers in [0, T = {T}), got {arr[bad].ravel()[0]!r}")
+            raise InvalidInputError(f"{name} must be integers in [0, T = {T}), got {arr[bad].ravel()[0]!r}")
     shapes = [(M,), (N, M)] if N > 1 else [(M,), (1, M)]
     if arr.shape not in shapes:
         want = " or ".join(str(sh) for sh in shapes)
-        raise ValueError(f"{name} must have shape {want} (one per loop), got shape {arr.shape}")
+        raise InvalidInputError(f"{name} must have shape {want} (one per loop), got shape {arr.shape}")
     if arr.size and (arr.min() < 0 or arr.max() >= T):
-        raise ValueError(f"{name} must be in [0, T = {T}), got {arr.min() if arr.min() < 0 else arr.max()!r}")
+        raise InvalidInputError(f"{name} must be in [0, T = {T}), got {arr.min() if arr.min() < 0 else arr.max()!r}")
     off = arr.astype(np.int64)
     return np.broadcast_to(off.T if off.ndim == 2 else off[:, None], (M, N)).copy()
 
@@ -209,16 +210,16 @@ class NetworkEngine:
         divergence_bound: float = DIVERGENCE_BOUND,
     ) -> None:
         if not isinstance(config, NetworkConfig):
-            raise ValueError(f"config must be a NetworkConfig, got {type(config).__name__}")
+            raise InvalidInputError(f"config must be a NetworkConfig, got {type(config).__name__}")
         if isinstance(n_networks, bool) or not isinstance(n_networks, int | np.integer) or n_networks < 1:
-            raise ValueError(f"n_networks must be an integer >= 1, got {n_networks!r}")
+            raise InvalidInputError(f"n_networks must be an integer >= 1, got {n_networks!r}")
         if (
             isinstance(divergence_bound, bool)
             or not isinstance(divergence_bound, int | float | np.integer | np.floating)
             or not np.isfinite(divergence_bound)
             or not 0 < divergence_bound <= 1e30
         ):
-            raise ValueError(f"divergence_bound must be a number in (0, 1e30], got {divergence_bound!r}")
+            raise InvalidInputError(f"divergence_bound must be a number in (0, 1e30], got {divergence_bound!r}")
         self.config = config
         self.divergence_bound = float(divergence_bound)
         self.N = int(n_networks)
@@ -550,7 +551,9 @@ class NetworkEngine:
         if arr.shape != (self.N, self.M):
             arr = arr.reshape(self.N, self.M) if arr.size == self.N * self.M else None
             if arr is None:
-                raise ValueError(f"decisions must have shape (N, M) = ({self.N}, {self.M}), got {np.shape(value)}")
+                raise InvalidInputError(
+                    f"decisions must have shape (N, M) = ({self.N}, {self.M}), got {np.shape(value)}"
+                )
         return np.array(arr.T, dtype=bool, order="C")  # a copy: the caller may reuse its array
 
     def step(self, decisions: Decisions) -> StepResult:

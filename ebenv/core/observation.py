@@ -28,6 +28,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ebenv.errors import InvalidInputError
+
 if TYPE_CHECKING:
     from ebenv.config import NetworkConfig
 
@@ -114,7 +116,7 @@ class Observation:
         fields: dict[str, np.ndarray | Callable[[], np.ndarray]] | None = None,
     ) -> None:
         if array is None and fields is None:
-            raise ValueError("Observation needs an array or fields")
+            raise InvalidInputError("Observation needs an array or fields")
         self.spec = spec
         self._rng = rng
         self.step = step
@@ -133,7 +135,7 @@ class Observation:
         """Wrap an observation array of shape ``(N, M, d)``, ``(M, d)`` or ``(d,)``."""
         arr = np.asarray(array, dtype=np.float32)
         if arr.shape[-1:] != (spec.size,):
-            raise ValueError(f"observation must end in a dimension of size {spec.size}, got shape {arr.shape}")
+            raise InvalidInputError(f"observation must end in a dimension of size {spec.size}, got shape {arr.shape}")
         while arr.ndim < 3:
             arr = arr[None]
         return cls(spec, rng=rng, step=step, array=arr)
@@ -142,7 +144,7 @@ class Observation:
     def rng(self) -> np.random.Generator:
         """The run's generator; raises :class:`ValueError` when the observation was built without one."""
         if self._rng is None:
-            raise ValueError(
+            raise InvalidInputError(
                 "this observation has no random generator: pass rng= (e.g. "
                 "trigger.decide_array(batch, env.spec, rng=env.np_random)) so that seeded runs are reproducible"
             )

@@ -30,6 +30,7 @@ from ebenv.core.engine import DIVERGENCE_BOUND, NetworkEngine, StepResult
 from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.envs.checks import INFO_KEYS
 from ebenv.envs.render import SlotLog, ansi_line, timeline_image
+from ebenv.errors import InvalidInputError
 from ebenv.triggers import Threshold
 
 __all__ = [
@@ -73,11 +74,11 @@ def resolve_options(
     elif isinstance(config, str):
         config = preset(config)
     elif not isinstance(config, NetworkConfig):
-        raise ValueError(f"config must be a NetworkConfig, a preset name or None, got {type(config).__name__}")
+        raise InvalidInputError(f"config must be a NetworkConfig, a preset name or None, got {type(config).__name__}")
     if reward not in REWARD_MODES:
-        raise ValueError(f"reward must be one of {REWARD_MODES}, got {reward!r}")
+        raise InvalidInputError(f"reward must be one of {REWARD_MODES}, got {reward!r}")
     if not isinstance(tx_cost, int | float) or not np.isfinite(tx_cost) or tx_cost < 0:
-        raise ValueError(f"tx_cost must be a finite number >= 0, got {tx_cost!r}")
+        raise InvalidInputError(f"tx_cost must be a finite number >= 0, got {tx_cost!r}")
     if max_cycles is not None:
         config = config.replace(horizon=max_cycles)
     return config
@@ -86,14 +87,14 @@ def resolve_options(
 def check_render_mode(render_mode: str | None, modes: tuple[str, ...] = RENDER_MODES) -> str | None:
     """``render_mode`` if it is ``None`` or one of ``modes``, else ``ValueError``."""
     if render_mode is not None and render_mode not in modes:
-        raise ValueError(f"render_mode must be one of {modes} or None, got {render_mode!r}")
+        raise InvalidInputError(f"render_mode must be one of {modes} or None, got {render_mode!r}")
     return render_mode
 
 
 def check_loop(loop: Any, M: int) -> int:
     """The learning loop's index as an ``int`` in ``[0, M)``, else ``ValueError``."""
     if isinstance(loop, bool) or not isinstance(loop, int | np.integer) or not 0 <= loop < M:
-        raise ValueError(f"loop must be an integer in [0, M = {M}), got {loop!r}")
+        raise InvalidInputError(f"loop must be an integer in [0, M = {M}), got {loop!r}")
     return int(loop)
 
 
@@ -101,7 +102,7 @@ def check_others(others: Any) -> Any:
     """The other loops' trigger (default ``Threshold(1.0)``); it must be callable on observations."""
     others = Threshold(1.0) if others is None else others
     if not callable(others):
-        raise ValueError(f"others must be a trigger (callable on observations), got {type(others).__name__}")
+        raise InvalidInputError(f"others must be a trigger (callable on observations), got {type(others).__name__}")
     return others
 
 
@@ -301,7 +302,7 @@ class EngineAdapter:
     @np_random.setter
     def np_random(self, value: np.random.Generator) -> None:
         if not isinstance(value, np.random.Generator):
-            raise ValueError(f"np_random must be a numpy.random.Generator, got {type(value).__name__}")
+            raise InvalidInputError(f"np_random must be a numpy.random.Generator, got {type(value).__name__}")
         self.engine.rng = value
         self._np_random_seed = -1
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from ebenv.config import NetworkConfig
 from ebenv.core.engine import validate_offsets
+from ebenv.errors import InvalidInputError
 
 __all__ = [
     "DIVERGENCE_KEYS",
@@ -67,10 +68,10 @@ def binary_action(value: Any, name: str) -> bool:
     if isinstance(value, int | np.integer):
         if value in (0, 1):
             return bool(value)
-        raise ValueError(f"{name} must be 0 or 1, got {_describe(value)}")
+        raise InvalidInputError(f"{name} must be 0 or 1, got {_describe(value)}")
     if isinstance(value, np.ndarray) and value.size == 1 and value.dtype.kind in "biu":
         return binary_action(value.reshape(-1)[0], name)
-    raise ValueError(f"{name} must be 0 or 1 (an integer or bool), got {_describe(value)}")
+    raise InvalidInputError(f"{name} must be 0 or 1 (an integer or bool), got {_describe(value)}")
 
 
 def binary_actions(actions: Any, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:
@@ -82,15 +83,17 @@ def binary_actions(actions: Any, shape: tuple[int, ...], name: str = "actions") 
     """
     arr = np.asarray(actions)
     if arr.dtype.kind not in "biu":
-        raise ValueError(f"{name} must be integers 0 or 1 (or bools), got dtype {arr.dtype} in {_describe(actions)}")
+        raise InvalidInputError(
+            f"{name} must be integers 0 or 1 (or bools), got dtype {arr.dtype} in {_describe(actions)}"
+        )
     if arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got shape {arr.shape}")
+        raise InvalidInputError(f"{name} must have shape {shape}, got shape {arr.shape}")
     if arr.dtype.kind != "b" and (arr.view(f"u{arr.dtype.itemsize}") > 1).any():  # negatives wrap to large
         bad = (arr != 0) & (arr != 1)
         if bad.any():
             i = tuple(int(v) for v in np.argwhere(bad)[0])
             where = i[0] if len(i) == 1 else i
-            raise ValueError(f"{name} must be 0 or 1, got {arr[i]!r} at index {where}")
+            raise InvalidInputError(f"{name} must be 0 or 1, got {arr[i]!r} at index {where}")
     return arr.astype(bool)
 
 
@@ -117,19 +120,19 @@ def reset_offsets(
     if options is None:
         return None
     if not isinstance(options, Mapping):
-        raise ValueError(f"reset options must be a dict, got {type(options).__name__}")
+        raise InvalidInputError(f"reset options must be a dict, got {type(options).__name__}")
     names = sorted(str(k) for k in options if k not in RESET_OPTIONS)
     if names:
         message = f"unknown reset option(s) {names}; the options are {list(RESET_OPTIONS)}"
         if unknown == "raise":
-            raise ValueError(message)
+            raise InvalidInputError(message)
         warnings.warn(message + " (ignored)", UserWarning, stacklevel=3)
     offsets = options.get("offsets")
     if offsets is None:
         return None
     ch = config.channel
     if ch.synchronous:
-        raise ValueError(
+        raise InvalidInputError(
             "reset option 'offsets' needs an asynchronous network (ChannelConfig.T set); this network is synchronous"
         )
     return validate_offsets(offsets, config.M, n_networks, ch.frame, "reset option 'offsets'").T  # (N, M)

@@ -27,6 +27,7 @@ from ebenv.envs.base import (
     state_space,
 )
 from ebenv.envs.checks import binary_action, neutral_info, reset_offsets
+from ebenv.errors import InvalidInputError
 
 # observation_space, resolve_options, rewards_from and the mode tuples live in ebenv.envs.base;
 # they are re-exported here for code that imported them from this module.
@@ -175,14 +176,14 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
     def _decisions(self, actions: dict[str, Any]) -> np.ndarray:
         """The ``(1, M)`` decisions of an action dict (missing agents and ``None``: 0)."""
         if not isinstance(actions, dict):
-            raise ValueError(f"actions must be a dict from agent name to 0 or 1, got {type(actions).__name__}")
+            raise InvalidInputError(f"actions must be a dict from agent name to 0 or 1, got {type(actions).__name__}")
         dec = np.zeros((1, self.config.M), dtype=bool)
         row = dec[0]
         mapping = self.agent_name_mapping
         for a, act in actions.items():
             j = mapping.get(a)
             if j is None:
-                raise ValueError(
+                raise InvalidInputError(
                     f"unknown agent {a!r}; agents are {self.possible_agents[0]} .. {self.possible_agents[-1]}"
                 )
             if act is not None:

@@ -40,6 +40,7 @@ from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND, StepResult
 from ebenv.envs.base import EngineAdapter, Episode, divergence_flags, info_column, observation_space
 from ebenv.envs.checks import INFO_KEYS, binary_actions, reset_offsets
+from ebenv.errors import InvalidInputError
 
 __all__ = ["NetworkVecEnv"]
 
@@ -95,7 +96,7 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         allowed = tuple(k for k in INFO_KEYS if k != "closed")
         for key in info_keys:
             if key not in allowed:
-                raise ValueError(f"info_keys entries must be among {allowed}, got {key!r}")
+                raise InvalidInputError(f"info_keys entries must be among {allowed}, got {key!r}")
         self.info_keys = tuple(info_keys)
         self.spec_obs = self.engine.spec
         super().__init__(self.n_networks * self.M, observation_space(self.engine.spec), spaces.Discrete(2))
@@ -192,7 +193,7 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         """
         chosen = {i % self.num_envs for i in self._indices(indices)}
         if len(chosen) != self.num_envs:
-            raise ValueError(
+            raise InvalidInputError(
                 f"set_attr({attr_name!r}) must set every environment (indices=None): the {self.num_envs} "
                 f"environments of NetworkVecEnv share one engine and one set of options; got indices "
                 f"for {len(chosen)} of them"

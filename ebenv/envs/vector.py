@@ -61,6 +61,7 @@ from ebenv.envs.base import (
     observation_space,
 )
 from ebenv.envs.checks import binary_actions, neutral_info, reset_offsets
+from ebenv.errors import InvalidInputError
 
 __all__ = ["EventLoopVectorEnv"]
 
@@ -72,9 +73,9 @@ def _episode_length(horizon: int, max_episode_steps: int | None) -> int:
     if max_episode_steps is None or max_episode_steps == -1:
         return horizon
     if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int | np.integer):
-        raise ValueError(f"max_episode_steps must be an integer >= 1, -1 or None, got {max_episode_steps!r}")
+        raise InvalidInputError(f"max_episode_steps must be an integer >= 1, -1 or None, got {max_episode_steps!r}")
     if max_episode_steps < 1:
-        raise ValueError(f"max_episode_steps must be an integer >= 1, -1 or None, got {max_episode_steps!r}")
+        raise InvalidInputError(f"max_episode_steps must be an integer >= 1, -1 or None, got {max_episode_steps!r}")
     return min(horizon, int(max_episode_steps))
 
 
@@ -116,7 +117,7 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
     ) -> None:
         self.render_mode = check_render_mode(render_mode, ())
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+            raise InvalidInputError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self._setup(
             config,
             reward=reward,
@@ -156,7 +157,7 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         ``options``: ``{"offsets": ...}`` (asynchronous networks: ``(M,)`` for all or ``(N, M)``).
         """
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)):
-            raise ValueError(
+            raise InvalidInputError(
                 f"seed must be an int or None (the sub-environments share one generator), got {type(seed).__name__}"
             )
         offsets = reset_offsets(options, self.config, self.num_envs)

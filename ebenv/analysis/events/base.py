@@ -19,6 +19,7 @@ import numpy as np
 from ebenv.analysis.stability import Stability
 from ebenv.config import LoopConfig
 from ebenv.control import lqr
+from ebenv.errors import InvalidInputError
 
 __all__ = ["EventModel", "error_weight", "thresholds_per_memory"]
 
@@ -38,7 +39,7 @@ def thresholds_per_memory(values: float | Sequence[float], F: int) -> np.ndarray
     """
     vals = np.atleast_1d(np.asarray(values, dtype=np.float64)).ravel()
     if vals.size == 0 or np.any(~np.isfinite(vals)) or np.any(vals < 0):
-        raise ValueError(f"thresholds must be finite and >= 0, got {vals.tolist()}")
+        raise InvalidInputError(f"thresholds must be finite and >= 0, got {vals.tolist()}")
     return vals[np.minimum(np.arange(F + 1), vals.size - 1)]
 
 

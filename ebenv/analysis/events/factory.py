@@ -19,6 +19,7 @@ from ebenv.analysis.events.interpolated import InterpolatedModel
 from ebenv.analysis.events.montecarlo import MonteCarloModel
 from ebenv.analysis.events.probability import ProbabilityModel
 from ebenv.config import LoopConfig, NetworkConfig
+from ebenv.errors import InvalidInputError
 from ebenv.triggers import AnalysisModel, EventProbability, Threshold
 
 __all__ = ["describe_trigger", "event_models", "probability_models", "threshold_model"]
@@ -44,7 +45,7 @@ def describe_trigger(trigger: Any) -> AnalysisModel:
     if callable(describe):
         spec = describe()
         if not isinstance(spec, AnalysisModel):
-            raise ValueError(f"{trigger!r}.analysis_model() must return an AnalysisModel, got {spec!r}")
+            raise InvalidInputError(f"{trigger!r}.analysis_model() must return an AnalysisModel, got {spec!r}")
         return spec
     legacy = None
     if hasattr(trigger, "delta"):
@@ -52,7 +53,7 @@ def describe_trigger(trigger: Any) -> AnalysisModel:
     elif hasattr(trigger, "p") and np.ndim(trigger.p) == 1:
         legacy = EventProbability(trigger.p)
     if legacy is None:
-        raise ValueError(
+        raise InvalidInputError(
             "the analysis models a Threshold, EventProbability, Always or Never trigger "
             f"(ebenv.triggers), not {trigger!r}"
         )
@@ -70,7 +71,9 @@ def _per_loop(config: NetworkConfig, trigger: Any) -> list[Any]:
     if isinstance(trigger, Sequence) and not isinstance(trigger, str):
         triggers = list(trigger)
         if len(triggers) != config.M:
-            raise ValueError(f"give one trigger for all loops or one per loop (M = {config.M}), got {len(triggers)}")
+            raise InvalidInputError(
+                f"give one trigger for all loops or one per loop (M = {config.M}), got {len(triggers)}"
+            )
         return triggers
     return [trigger] * config.M
 
@@ -124,7 +127,7 @@ def event_models(
         analysis cannot model.
     """
     if method not in METHODS:
-        raise ValueError(f"method must be 'auto', 'grid' or 'montecarlo', got {method!r}")
+        raise InvalidInputError(f"method must be 'auto', 'grid' or 'montecarlo', got {method!r}")
     cache: dict[Any, EventModel] = {}
     out: list[EventModel] = []
     F = config.memory

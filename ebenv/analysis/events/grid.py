@@ -27,6 +27,7 @@ from ebenv.analysis.events.base import EventModel, error_weight, thresholds_per_
 from ebenv.analysis.solver import gmres
 from ebenv.analysis.stability import Stability, judge
 from ebenv.config import LoopConfig
+from ebenv.errors import InvalidInputError
 
 __all__ = ["GridModel"]
 
@@ -158,9 +159,9 @@ class GridModel(EventModel):
         span: float = 7.5,
     ) -> None:
         if loop.n != 1:
-            raise ValueError("GridModel needs a scalar plant (n = 1); use MonteCarloModel")
+            raise InvalidInputError("GridModel needs a scalar plant (n = 1); use MonteCarloModel")
         if not isinstance(F, int) or not 1 <= F <= 3:
-            raise ValueError(f"GridModel supports memory F in 1..3, got {F!r}; use MonteCarloModel")
+            raise InvalidInputError(f"GridModel supports memory F in 1..3, got {F!r}; use MonteCarloModel")
         self.loop = loop
         self.F = F
         self.A = float(loop.A[0, 0])
@@ -168,7 +169,7 @@ class GridModel(EventModel):
         self.delta = thresholds_per_memory(delta, F)
         self.Mw = float(error_weight(loop)[0, 0])
         if self.W <= 0.0:
-            raise ValueError("GridModel needs W > 0 (with W = 0 the error is always 0: no events)")
+            raise InvalidInputError("GridModel needs W > 0 (with W = 0 the error is always 0: no events)")
         a = np.sqrt(self.delta / self.W)  # thresholds on |s| / sigma
         self.a = a
         D = F - 1

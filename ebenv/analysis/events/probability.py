@@ -15,6 +15,7 @@ import numpy as np
 from ebenv.analysis.events.base import EventModel, error_weight
 from ebenv.analysis.stability import Stability, geometric_moment_sum, judge, spectral_radius
 from ebenv.config import LoopConfig
+from ebenv.errors import InvalidInputError
 
 __all__ = ["ProbabilityModel"]
 
@@ -33,7 +34,7 @@ class ProbabilityModel(EventModel):
         self.loop = loop
         self.p = np.asarray(p, dtype=np.float64)
         if self.p.ndim != 1 or self.p.size < 1 or np.any((self.p < 0) | (self.p > 1)):
-            raise ValueError(f"event probabilities must be a list of values in [0, 1], got {self.p.tolist()}")
+            raise InvalidInputError(f"event probabilities must be a list of values in [0, 1], got {self.p.tolist()}")
         self.F = self.p.size - 1
         self.max_delay = max_delay
         self._rho_sq = spectral_radius(loop.A) ** 2
