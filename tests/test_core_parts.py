@@ -150,3 +150,57 @@ def test_observation_changes_nothing(name):
         ra, rb = a.step(trig), b.step(trig)
         assert np.array_equal(ra.cost, rb.cost) and np.array_equal(ra.delivery_slot, rb.delivery_slot)
     assert np.array_equal(a.observation().array, b.observation().array)
+
+
+@pytest.mark.parametrize(
+    "shape,trailing",
+    [((3, 16, 9000, 1), None), ((16, 9000, 2), None), ((5, 16, 9000), False), ((2, 7, 20000), False)],
+)
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32, np.int64, np.float64])
+def test_blend_of_large_arrays_and_register_blocks(shape, trailing, dtype):
+    """Large arrays are blended in pieces, register blocks ``(k, M, N)`` with ``trailing=False``:
+    the same bits as ``np.where``."""
+    rng = np.random.default_rng(1)
+    M, N = (shape[-2], shape[-1]) if trailing is False else (shape[-3], shape[-2])
+    dst = (rng.random(shape) * 100).astype(dtype)
+    src = (rng.random(shape) * 100).astype(dtype)
+    mask = rng.random((M, N)) < 0.6
+    want = np.where(mask if trailing is False else mask[..., None], src, dst)
+    blend(dst, src, Mask(mask), trailing=trailing)
+    assert np.array_equal(dst.view(np.uint8), want.view(np.uint8))
+    clear(dst, Mask(mask), trailing=trailing)
+    full = np.broadcast_to(mask if trailing is False else mask[..., None], shape)
+    assert np.all(dst[full] == 0) and np.array_equal(dst[~full], want[~full])
+
+
+@pytest.mark.parametrize("p_loss", [0.0, 0.3])
+def test_sync_contention_slot_by_slot(p_loss):
+    """``contention.contend`` against a plain slot-by-slot CSMA, and its per-loop counts."""
+    from ebenv.core.contention import contend, record_details
+
+    rng = np.random.default_rng(2)
+    R, M, N = 4, 6, 50
+    p_alpha = np.array([0.3, 0.5, 0.7, 0.9], dtype=np.float32)
+    u = rng.random((R, M, N), dtype=np.float32)
+    u_loss = rng.random((R, M, N), dtype=np.float32) if p_loss else None
+    event = rng.random((M, N)) < 0.7
+    active = event.copy()
+    att, alone = np.zeros((R, M, N), bool), np.zeros((R, M, N), bool)
+    cnt = np.zeros((R, N), np.uint8)
+    contend(u, u_loss, p_alpha, p_loss, active, att, alone, cnt)
+    still = event.copy()
+    for r in range(R):
+        tx = still & (u[r] < p_alpha[r])
+        n_tx = tx.sum(axis=0)
+        ok = tx & (n_tx == 1)
+        if u_loss is not None:
+            ok &= u_loss[r] >= p_loss
+        assert np.array_equal(att[r], tx) and np.array_equal(cnt[r], n_tx) and np.array_equal(alone[r], ok)
+        still &= ~ok
+    assert np.array_equal(active, still)
+    det = record_details(att, alone, cnt)
+    assert np.array_equal(det["attempts"], att.sum(axis=0))
+    assert np.array_equal(det["collisions"], (att & (cnt >= 2)[:, None, :]).sum(axis=0))
+    assert np.array_equal(det["busy_count"], (cnt[:, None, :] > att).sum(axis=0))
+    slot = np.where(alone.any(axis=0), np.argmax(alone, axis=0) + 1, 0)
+    assert np.array_equal(det["delivery_slot"], slot)

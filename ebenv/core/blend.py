@@ -52,19 +52,55 @@ def _scratch(shape: tuple[int, ...], u: type) -> np.ndarray:
     return out
 
 
-def blend(dst: np.ndarray, src: np.ndarray, mask: Mask) -> None:
-    """``dst[mask] = src[mask]`` bit for bit (``src`` of ``dst``'s dtype, broadcastable)."""
+def blend(dst: np.ndarray, src: np.ndarray, mask: Mask, trailing: bool | None = None) -> None:
+    """``dst[mask] = src[mask]`` bit for bit (``src`` of ``dst``'s dtype, broadcastable).
+
+    The ``(M, N)`` mask applies to ``dst``'s axes ``(M, N)``: by default they lead, with one
+    trailing axis when ``dst`` has more dimensions (e.g. ``(M, N, n)``, ``(3, M, N, n)``); with
+    ``trailing=False`` they are ``dst``'s last two (a block of registers ``(k, M, N)``).
+    """
     u = _UINT[dst.itemsize]
     d = dst.view(u)
     if not isinstance(src, np.ndarray) or src.dtype != dst.dtype:
         src = np.asarray(src, dtype=dst.dtype)
-    tmp = np.bitwise_xor(d, src.view(u), out=_scratch(dst.shape, u))
-    tmp &= mask.bits(dst.itemsize, trailing=dst.ndim > mask.mask.ndim)
+    if trailing is None:
+        trailing = dst.ndim > mask.mask.ndim
+    bits = mask.bits(dst.itemsize, trailing=trailing)
+    s = src.view(u)
+    if dst.nbytes >= _LARGE and s.shape == d.shape:
+        _blend_pieces(d, s, bits)
+        return
+    tmp = np.bitwise_xor(d, s, out=_scratch(dst.shape, u))
+    tmp &= bits
     d ^= tmp
 
 
-def clear(dst: np.ndarray, mask: Mask) -> None:
-    """``dst[mask] = 0``."""
+#: arrays of at least this many bytes are blended in pieces of about ``_PIECE`` bytes, so that
+#: the work array stays in cache (one pass over memory instead of three)
+_LARGE = 1 << 20
+_PIECE = 1 << 17
+
+
+def _blend_pieces(d: np.ndarray, s: np.ndarray, bits: np.ndarray) -> None:
+    """:func:`blend` of a large array piece by piece along the mask's first axis (``M``)."""
+    p = d.ndim - bits.ndim  # where the mask's axes start in d
+    row = d[(0,) * (p + 1)].nbytes  # bytes of one loop in one leading index
+    step = max(1, _PIECE // max(row, 1))
+    M = bits.shape[0]
+    tmp_full = _scratch((min(step, M), *d.shape[p + 1 :]), d.dtype.type)
+    for lead in np.ndindex(*d.shape[:p]):
+        dl, sl = d[lead], s[lead]
+        for j in range(0, M, step):
+            dj = dl[j : j + step]
+            tmp = np.bitwise_xor(dj, sl[j : j + step], out=tmp_full[: dj.shape[0]])
+            tmp &= bits[j : j + step]
+            dj ^= tmp
+
+
+def clear(dst: np.ndarray, mask: Mask, trailing: bool | None = None) -> None:
+    """``dst[mask] = 0`` (``trailing`` as in :func:`blend`)."""
     u = _UINT[dst.itemsize]
     d = dst.view(u)
-    d &= mask.bits(dst.itemsize, trailing=dst.ndim > mask.mask.ndim, invert=True)
+    if trailing is None:
+        trailing = dst.ndim > mask.mask.ndim
+    d &= mask.bits(dst.itemsize, trailing=trailing, invert=True)

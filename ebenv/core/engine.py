@@ -23,6 +23,7 @@ slots that start there, spilling into the next frame when ``o_j + R > T``. A loo
 
 Parts. The loops' matrices and the arithmetic of closing a period are :class:`~ebenv.core.plant.Plant`;
 where each loop's attempts fall in an asynchronous frame is :class:`~ebenv.core.timeline.Timeline`;
+the contention of a synchronous frame's ``R`` slots is :func:`~ebenv.core.contention.contend`;
 the slot record for rendering is :class:`~ebenv.core.slots.SlotRecorder` with the codes
 :class:`~ebenv.core.slots.SlotCode`; masked copies are :func:`~ebenv.core.blend.blend`. This class
 holds the state and runs the frames: synchronous (:meth:`NetworkEngine._step_sync`, slots
@@ -65,6 +66,7 @@ import numpy as np
 
 from ebenv.config import NetworkConfig
 from ebenv.core.blend import Mask, blend, clear
+from ebenv.core.contention import contend, record_details
 from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.core.plant import Plant
 from ebenv.core.slots import SlotCode, SlotRecorder
@@ -288,20 +290,27 @@ class NetworkEngine:
         self.s[...] = x0  # scheduler input x_k - xhat_{F,k}
         F = self.F
         if F is not None and F > 1:
-            self._ring = np.zeros((F, M, N, n))
-            self._ring[(-1) % F] = x0  # x_0 plays the role of w_{-1}
+            # the noise of the last F + 1 periods, period p in slot p % (F + 1): a close of period
+            # p reads w_{p-F} from slot (p + 1) % (F + 1); synchronous frames draw their noise
+            # into its slot, asynchronous ones copy it there at the frame end (every loop's
+            # period k has frame k's noise), so no close writes it
+            self._ring = np.zeros((F + 1, M, N, n))
+            self._ring[F] = x0  # slot of period -1: x_0 plays the role of w_{-1}
         self.d = np.zeros((M, N), dtype=np.int64)  # d_{k-1}: periods since the last delivery
         self.last_outcome = np.zeros((M, N), dtype=np.int8)
         self.last_busy = np.zeros((M, N), dtype=np.float32)
         # registers of the period in flight
-        self.event = np.zeros((M, N), dtype=bool)
-        self.active = np.zeros((M, N), dtype=bool)
-        self.delivered = np.zeros((M, N), dtype=bool)
-        self.attempts = np.zeros((M, N), dtype=np.uint8)
-        self.collisions = np.zeros((M, N), dtype=np.uint8)
-        self.delivery_slot = np.zeros((M, N), dtype=np.uint8)
-        self.busy_count = np.zeros((M, N), dtype=np.uint8)
-        self.decision_delay = np.zeros((M, N), dtype=np.int64)
+        # the byte registers live in one block (rows: active, event, delivered, attempts,
+        # collisions, delivery_slot, busy_count) and the decision delay beside the next delay
+        # (``_i8``: rows decision_delay, scratch d of a close), so that one masked copy covers
+        # several of them in the asynchronous frames
+        self._reg8 = reg8 = np.zeros((7, M, N), dtype=np.uint8)
+        self.active = reg8[0].view(bool)
+        self.event = reg8[1].view(bool)
+        self.delivered = reg8[2].view(bool)
+        self.attempts, self.collisions, self.delivery_slot, self.busy_count = reg8[3], reg8[4], reg8[5], reg8[6]
+        self._i8 = np.zeros((2, M, N), dtype=np.int64)
+        self.decision_delay = self._i8[0]
         self.w = np.zeros((M, N, n))  # the noise of the period in flight
         self.since = np.full((M, N), R, dtype=np.int64)  # slots since the sample (>= R: idle)
         self._busy_from_record = False  # sync: last_busy is to be derived from the slot record
@@ -316,12 +325,13 @@ class NetworkEngine:
         M, N, n, R, T = self.M, self.N, self.n, self.R, self.frame
         block = np.empty((3, M, N, n))  # x, eps, s of the next state: swapped with the state in sync mode
         self._scratch_flat = block.reshape(-1)
+        self._set_check_flat()
         self._buf = {
             "block": block,
             "x": block[0],
             "eps": block[1],
             "s": block[2],
-            "d": np.empty((M, N), dtype=np.int64),
+            "d": np.empty((M, N), dtype=np.int64) if self.synchronous else self._i8[1],
             "outcome": np.empty((M, N), dtype=np.int8),
             "busy": np.empty((M, N), dtype=np.float32),
             "cost": np.empty((M, N)),
@@ -337,7 +347,6 @@ class NetworkEngine:
         if self.synchronous:
             self._u = np.empty((R, M, N), dtype=np.float32)
             self._u_loss = np.empty((R, M, N), dtype=np.float32) if self.p_loss > 0 else None
-            self._slot_weights = np.arange(1, R + 1, dtype=np.uint8)[:, None, None]
             self._groups: list[Mask] | None = None
             self._timeline: Timeline | None = None
         else:
@@ -350,15 +359,19 @@ class NetworkEngine:
             self._coll = np.empty((T, M, N), dtype=bool)
             self._work_u8 = np.empty((T, M, N), dtype=np.uint8)
             self._closed = np.zeros((M, N), dtype=bool)
+            # the frame's results, laid out like their sources: rows 1..5 of the byte registers
+            # and the int64 pair (decision_delay, d)
+            self._res8 = res8 = np.zeros((5, M, N), dtype=np.uint8)
+            self._res_i8 = res_i8 = np.zeros((2, M, N), dtype=np.int64)
             self._res = {
                 "cost": np.zeros((M, N)),
-                "event": np.zeros((M, N), dtype=bool),
-                "delivered": np.zeros((M, N), dtype=bool),
-                "attempts": np.zeros((M, N), dtype=np.uint8),
-                "collisions": np.zeros((M, N), dtype=np.uint8),
-                "delivery_slot": np.zeros((M, N), dtype=np.uint8),
-                "decision_delay": np.zeros((M, N), dtype=np.int64),
-                "delay": np.zeros((M, N), dtype=np.int64),
+                "event": res8[0].view(bool),
+                "delivered": res8[1].view(bool),
+                "attempts": res8[2],
+                "collisions": res8[3],
+                "delivery_slot": res8[4],
+                "decision_delay": res_i8[0],
+                "delay": res_i8[1],
             }
             self._offsets_changed()
 
@@ -410,10 +423,11 @@ class NetworkEngine:
         x0 = Plant.mat(self._X0f, self.rng.standard_normal((M, count, n)))
         for arr in (self.x, self.eps, self.s):
             arr[:, sel] = x0
+        self.w[:, sel] = 0.0  # (before the ring: in synchronous mode it is a ring slot)
         F = self.F
         if F is not None and F > 1:
             self._ring[:, :, sel] = 0.0
-            self._ring[(self.k - 1) % F][:, sel] = x0
+            self._ring[(self.k - 1) % (F + 1)][:, sel] = x0
         for reg in (
             self.d,
             self.last_outcome,
@@ -428,7 +442,6 @@ class NetworkEngine:
             self.decision_delay,
         ):
             reg[:, sel] = 0
-        self.w[:, sel] = 0.0
         self.since[:, sel] = R
         self._diverged[:, sel] = False
         self._diverged_at[:, sel] = -1
@@ -463,8 +476,15 @@ class NetworkEngine:
         False on NaN, inf or a large sum, and the per-loop check of :meth:`_guard` decides.
         One dot product over one contiguous block.
         """
-        v = self._scratch_flat
+        v = self._check_flat
         return bool(v @ v < self.divergence_bound)
+
+    def _set_check_flat(self) -> None:
+        """The part of the scratch block that :meth:`_within_bound` checks: ``x`` and ``eps``,
+        and ``s`` only where :meth:`_guard` checks it (memory ``F > 1``; else ``s`` is ``eps``
+        or the noise)."""
+        v = self._scratch_flat
+        self._check_flat = v if self.plant.check_s else v[: 2 * (v.size // 3)]
 
     def _guard(self, new: dict[str, np.ndarray], mask: np.ndarray | None, period: int) -> None:
         """Flag loops whose new state is out of bounds and keep every diverged loop frozen.
@@ -588,11 +608,9 @@ class NetworkEngine:
         """Asynchronous sample: loops in ``group`` start a period with decisions ``dec`` and
         the frame's noise ``w_frame`` (None: the batched frame keeps the noise and ``since``
         itself)."""
-        blend(self.event, dec, group)
-        blend(self.active, dec, group)
+        blend(self._reg8[0:2], dec.view(np.uint8), group, trailing=False)  # active, event
+        clear(self._reg8[2:], group, trailing=False)  # delivered .. busy_count
         blend(self.decision_delay, self.d, group)
-        for reg in (self.delivered, self.attempts, self.collisions, self.delivery_slot, self.busy_count):
-            clear(reg, group)
         if w_frame is not None:
             clear(self.since, group)
             blend(self.w, w_frame, group)
@@ -639,24 +657,17 @@ class NetworkEngine:
         """
         R = self.R
         dec = self._decide(decisions)
+        F = self.F
+        if F is not None and F > 1:
+            self.w = self._ring[self.k % (F + 1)]  # the period's noise is drawn into its ring slot
         self.plant.gauss(self.rng, self._Wf, self.w)
         self.event = dec
         np.copyto(self.active, dec)
         np.copyto(self.decision_delay, self.d)
         u = self.rng.random(out=self._u, dtype=np.float32)
         u_loss = None if self._u_loss is None else self.rng.random(out=self._u_loss, dtype=np.float32)
-        att, alone, cnt, active = self._att, self._alone, self._cnt, self.active
-        np.less(u, self._p_alpha[:, None, None], out=att)
-        if u_loss is not None:
-            kept = u_loss >= self.p_loss
-        for r in range(R):
-            att_r = att[r]
-            att_r &= active
-            c = np.add.reduce(att_r.view(np.uint8), axis=0, dtype=self._cnt_dtype, out=cnt[r])
-            a_r = np.logical_and(att_r, c == 1, out=alone[r])
-            if u_loss is not None:
-                a_r &= kept[r]
-            active ^= a_r
+        att, alone, cnt = self._att, self._alone, self._cnt
+        contend(u, u_loss, self._p_alpha, self.p_loss, self.active, att, alone, cnt)
         np.logical_or.reduce(alone, axis=0, out=self.delivered)
         multi = cnt >= 2
         stage_attempts = cnt.astype(np.int64)
@@ -669,15 +680,7 @@ class NetworkEngine:
     def _record_details(self) -> dict[str, np.ndarray]:
         """``(M, N)`` attempts, collisions, busy slots and delivery slot of every loop in the last
         synchronous frame, computed from its slot record (fresh arrays; the engine is unchanged)."""
-        att, alone, cnt = self._att, self._alone, self._cnt
-        att_u8 = att.view(np.uint8)
-        collided = att & (cnt >= 2)[:, None, :]
-        return {
-            "attempts": np.add.reduce(att_u8, axis=0, dtype=np.uint8),
-            "collisions": np.add.reduce(collided.view(np.uint8), axis=0, dtype=np.uint8),
-            "busy_count": np.add.reduce((cnt[:, None, :] > att_u8).view(np.uint8), axis=0, dtype=np.uint8),
-            "delivery_slot": np.add.reduce(alone.view(np.uint8) * self._slot_weights, axis=0, dtype=np.uint8),
-        }
+        return record_details(self._att, self._alone, self._cnt)
 
     def _record_busy(self) -> np.ndarray:
         """``(M, N)`` busy fraction of the last synchronous frame, from its slot record."""
@@ -726,6 +729,7 @@ class NetworkEngine:
                             closed_vals[key] = np.zeros_like(val)
                         blend(closed_vals[key], val, closing_mask)
             self.since += 1
+        self._ring_frame_noise(w_frame)
         if not closed_vals:
             zero = np.zeros((M, N))
             closed_vals = {
@@ -795,12 +799,14 @@ class NetworkEngine:
                 self._count(0, P, window)
                 if carry.any():  # the spilled periods of the last frame have ended: close them
                     vals = self._close(Mask(carry), self.k - 1, copy=False, w=w_prev)
-                    for key, out in res.items():
-                        np.multiply(vals[key], carry, out=out, casting="unsafe")
+                    np.multiply(vals["cost"], carry, out=res["cost"])
+                    np.multiply(self._reg8[1:6], carry.view(np.uint8), out=self._res8)
+                    np.multiply(self._i8, carry, out=self._res_i8)  # decision_delay, delay
                     closed |= carry
                 else:
-                    for out in res.values():
-                        out.fill(0)
+                    res["cost"].fill(0)
+                    self._res8.fill(0)
+                    self._res_i8.fill(0)
                 dec = fixed if fixed is not None else self._decide(decisions, provisional=False)
                 self._start(tl.spilled, dec, None)
             a = np.logical_and(pre[s], active, out=att[s])
@@ -813,19 +819,20 @@ class NetworkEngine:
         # every period that does not spill ends in this frame
         vals = self._close(tl.nonspilled, self.k, copy=False, w=w_frame)
         self.w, self._w_frame = w_frame, w_prev  # every loop's period in flight now has this frame's noise
-        if P == T:
-            for key, out in res.items():
-                np.copyto(out, vals[key])
-                clear(out, tl.spilled)
+        self._ring_frame_noise(w_frame)
+        if P == T:  # nothing spills
+            np.copyto(res["cost"], vals["cost"])
+            np.copyto(self._res8, self._reg8[1:6])
+            np.copyto(self._res_i8, self._i8)
         else:
-            for key, out in res.items():
-                blend(out, vals[key], tl.nonspilled)
+            blend(res["cost"], vals["cost"], tl.nonspilled)
+            blend(self._res8, self._reg8[1:6], tl.nonspilled, trailing=False)
+            blend(self._res_i8, self._i8, tl.nonspilled, trailing=False)
         closed |= tl.nonspilled.mask
         np.copyto(self.since, tl.since_end)
         # per-stage totals: stage r of a loop is slot (o + r) mod T of this frame
         # (one gather of att + 2 * collided: its sum is attempts + 2 collisions, its half collisions)
-        multi = cnt >= 2
-        code = np.logical_and(att, multi[:, None, :], out=self._coll).view(np.uint8)
+        code = self._coll.view(np.uint8)  # the collided transmissions, from _count
         code <<= 1
         code |= att.view(np.uint8)
         by_stage = np.take(code.reshape(-1), tl.stage_index)
@@ -834,8 +841,14 @@ class NetworkEngine:
         stage_collisions = np.add.reduce(by_stage, axis=1, dtype=np.int64)
         stage_attempts = total - 2 * stage_collisions
         if self.record_slots:
-            self._recorder.record(slice(0, T), att[:, :, 0], alone[:, :, 0], cnt[:, 0], multi[:, 0])
+            self._recorder.record(slice(0, T), att[:, :, 0], alone[:, :, 0], cnt[:, 0], cnt[:, 0] >= 2)
         return self._result(closed, res, stage_attempts, stage_collisions)
+
+    def _ring_frame_noise(self, w_frame: np.ndarray) -> None:
+        """Asynchronous frame end: the noise of period ``k`` of every loop into its ring slot."""
+        F = self.F
+        if F is not None and F > 1:
+            np.copyto(self._ring[self.k % (F + 1)], w_frame)
 
     def _count(self, start: int, stop: int, window: np.ndarray) -> None:
         """Add slots ``start .. stop-1`` of the frame's record to the per-period registers."""
@@ -846,8 +859,8 @@ class NetworkEngine:
         att_u8 = att.view(np.uint8)
         work = self._work_u8[sl]
         np.add(self.attempts, np.add.reduce(att_u8, axis=0, dtype=np.uint8), out=self.attempts)
-        np.logical_and(att, (cnt >= 2)[:, None, :], out=work.view(bool))
-        self.collisions += np.add.reduce(work, axis=0, dtype=np.uint8)
+        collided = np.logical_and(att, (cnt >= 2)[:, None, :], out=self._coll[sl])  # kept for the stage totals
+        self.collisions += np.add.reduce(collided.view(np.uint8), axis=0, dtype=np.uint8)
         np.greater(cnt[:, None, :], att_u8, out=work.view(bool))
         work &= window[sl].view(np.uint8)
         self.busy_count += np.add.reduce(work, axis=0, dtype=np.uint8)
@@ -903,21 +916,13 @@ class NetworkEngine:
         """
         b = self._buf
         F = self.F
-        w_old = self._ring[period % F] if F is not None and F > 1 else None
+        w_old = self._ring[(period + 1) % (F + 1)] if F is not None and F > 1 else None
         w = self.w if w is None else w
         self.plant.close(b, self.x, self.eps, self.s, self.d, w, w_old, self.delivered, self.event)
         busy = b["busy"]
         if not self.synchronous:  # synchronous mode derives it from the slot record on demand
             np.multiply(self.busy_count, np.float32(1.0 / self.R), out=busy)
-        return {
-            "x": b["x"],
-            "eps": b["eps"],
-            "s": b["s"],
-            "d": b["d"],
-            "outcome": b["outcome"],
-            "busy": busy,
-            "cost": b["cost"],
-        }
+        return b  # its keys x, eps, s, d, outcome, busy, cost (and work arrays)
 
     def _close(
         self, mask: Mask | None, period: int, copy: bool = True, w: np.ndarray | None = None
@@ -929,30 +934,20 @@ class NetworkEngine:
         """
         w = self.w if w is None else w  # the closing periods' noise
         new = self._close_values(period, w)
-        if self._any_diverged or not self._within_bound():
+        v = self._check_flat  # (the check of _within_bound, inline)
+        if self._any_diverged or not v @ v < self.divergence_bound:
             self._guard(new, None if mask is None else mask.mask, period)
-        F = self.F
-        if F is not None and F > 1:
-            idx = period % F
-            if mask is None:
-                self._ring[idx] = w
-            else:
-                blend(self._ring[idx], w, mask)
         if mask is None:
             # swap the state with the scratch buffers (no copy)
             b = self._buf
             b["block"], self._state_block = self._state_block, b["block"]
             self._scratch_flat, self._state_flat = self._state_flat, self._scratch_flat
-            for key, attr in (
-                ("x", "x"),
-                ("eps", "eps"),
-                ("s", "s"),
-                ("d", "d"),
-                ("outcome", "last_outcome"),
-            ):
-                old = getattr(self, attr)
-                setattr(self, attr, b[key])
-                b[key] = old
+            self._set_check_flat()
+            b["x"], self.x = self.x, b["x"]
+            b["eps"], self.eps = self.eps, b["eps"]
+            b["s"], self.s = self.s, b["s"]
+            b["d"], self.d = self.d, b["d"]
+            b["outcome"], self.last_outcome = self.last_outcome, b["outcome"]
             period_cost = b["cost"]
             delay = self.d
             self._busy_from_record = True

@@ -69,6 +69,10 @@ class Plant:
         self.check_s = self.F is not None and self.F > 1  # otherwise s is eps or w
         self.scalar = n == 1 and m == 1
         self.has_q2 = bool(np.any(self.Q2 != 0))
+        # the scalar path's constants, sliced once
+        self._neg_L = -self.L
+        self._q1 = self.Q1[:, :, 0]
+        self._q2 = self.Q2[:, :, 0]
 
     def overflow_safe(self, bound: float) -> bool:
         """Whether one period from states with squared norms below ``bound`` stays far from
@@ -131,11 +135,13 @@ class Plant:
         if self.scalar:
             A, B = self.A, self.B
             np.subtract(x, post, out=tmp)  # xhat_{k|k}
-            tmp *= -self.L  # u_k
-            cost = np.multiply(x[..., 0], x[..., 0], out=b["cost"])
-            cost *= self.Q1[:, :, 0]
+            tmp *= self._neg_L  # u_k
+            x0 = x[..., 0]
+            cost = np.multiply(x0, x0, out=b["cost"])
+            cost *= self._q1
             if self.has_q2:
-                cost += self.Q2[:, :, 0] * (tmp[..., 0] * tmp[..., 0])
+                u0 = tmp[..., 0]
+                cost += self._q2 * (u0 * u0)
             x_next = np.multiply(B, tmp, out=b["x"])
             x_next += w
             np.multiply(A, x, out=tmp)
