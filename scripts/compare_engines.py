@@ -5,7 +5,9 @@ Runs both on every preset and variant x trigger for a few hundred frames (with a
 every observation, StepResult array, divergence register, state view and slot record for
 equality. Prints one line per case and exits 1 on any difference.
 
-Usage: ``python scripts/compare_engines.py [--before FILE] [--steps 300]``
+Usage: ``python scripts/compare_engines.py [--before FILE] [--steps 300]``. The saved engine is
+one file of an earlier commit, e.g. the engine before its restructuring:
+``git show 9a0b612:ebenv/core/engine.py > /tmp/engine_before.py``.
 """
 
 from __future__ import annotations
