@@ -46,6 +46,7 @@ from ebenv.cli_common import (
     network_name,
     network_options,
     out_dir,
+    positive_int,
     print_json,
     run_simulation,
     seed_int,
@@ -239,10 +240,15 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    if args.grid:
+        return _cmd_grid(args)
+    extra = [opt for opt, val in (("--workers", args.workers), ("--method", args.method)) if val is not None]
+    if extra:
+        raise UsageError(f"{' and '.join(extra)} go with --grid, not with --deltas")
     from ebenv.sweep import threshold_sweep
 
     config = _config(args)
-    deltas = parse_deltas(args.deltas)
+    deltas = parse_deltas(args.deltas if args.deltas is not None else "0:8:1")
     out = _out_dir(args.out) if args.out else None
     _check_memory(config, args.networks)
     bar = None
@@ -271,6 +277,66 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     print(sw.markdown())
     if files:
         print(f"\nwritten: {', '.join(str(f) for f in files)}")
+    return 0
+
+
+def _grid_axes(texts: Sequence[str]) -> dict[str, list[Any]]:
+    """The ``--grid NAME=VALUES`` options as axes; bad text is a :class:`UsageError` naming ``--grid``."""
+    from ebenv.errors import InvalidInputError
+    from ebenv.grid import parse_axis
+
+    axes: dict[str, list[Any]] = {}
+    for text in texts:
+        try:
+            name, values = parse_axis(text)
+        except InvalidInputError as exc:
+            raise UsageError(f"--grid {text!r}: {exc}") from None
+        if name in axes:
+            raise UsageError(f"--grid {text!r}: axis {name} is given twice")
+        axes[name] = values
+    return axes
+
+
+def _cmd_grid(args: argparse.Namespace) -> int:
+    """``ebenv sweep --grid ...``: the design-space sweep of :func:`ebenv.grid.grid`."""
+    from ebenv.errors import InvalidInputError
+    from ebenv.grid import grid
+
+    if args.deltas is not None:
+        raise UsageError("--grid and --deltas exclude each other: give the thresholds as --grid delta=...")
+    axes = _grid_axes(args.grid)
+    config = _config(args)
+    out = _out_dir(args.out) if args.out else None
+    largest = max((m for m in axes.get("M", []) if isinstance(m, int) and 1 <= m <= 100_000), default=None)
+    if args.method != "analysis":
+        _check_memory(config if largest is None else config.replace(M=largest), args.networks)
+    try:
+        with user_file(out or ".", "write results to"):
+            res = grid(
+                config,
+                axes,
+                method=args.method or "both",
+                n_networks=args.networks,
+                n_periods=args.periods,
+                burn_in=args.burn_in,
+                seed=args.seed,
+                out=out,
+                workers=args.workers or 1,
+                progress=_progress(args),
+            )
+            files = res.write(out) if out is not None else []
+    except InvalidInputError as exc:
+        if str(exc).startswith("grid axis"):
+            raise UsageError(f"--grid: {exc}") from None
+        raise
+    if args.json:
+        _print_json({"rows": res.table(), "files": [str(f) for f in files]})
+        return 0
+    print(res.markdown())
+    note = f"{len(res.rows)} points: {res.evaluated} evaluated, {res.reused} read back from {out}/points"
+    print(f"\n{note}" if out is not None else f"\n{len(res.rows)} points")
+    if files:
+        print(f"written: {', '.join(str(f) for f in files)}")
     return 0
 
 
@@ -379,11 +445,27 @@ def build_parser(plugins: Iterable[Callable[[Any], None]] | None = None) -> argp
     p = sub.add_parser(
         "sweep",
         help="threshold sweep: analysis and simulation side by side (table, CSV, plots)",
-        epilog="Example: ebenv sweep --preset paper_network --deltas 0:8:1 --out results/sweep",
+        epilog="Example: ebenv sweep --preset paper_network --deltas 0:8:1 --out results/sweep. Grid: "
+        'ebenv sweep --grid "M=5,10,20" --grid "delta=0:8:17" --workers 2 --out results/grid',
     )
     network_options(p)
     mc_options(p, networks=64, periods=1000)
-    p.add_argument("--deltas", default="0:8:1", help="START:STOP:STEP or a list (default 0:8:1)")
+    p.add_argument("--deltas", default=None, help="START:STOP:STEP or a list (default 0:8:1)")
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="NAME=VALUES",
+        help="a grid axis instead of --deltas (repeatable): NAME one of M, R, p_alpha, T, p_loss, memory, A, W, "
+        "delta, seed; VALUES a,b,c or START:STOP:COUNT (inclusive). Example: --grid M=5,10 --grid delta=0:8:17",
+    )
+    p.add_argument(
+        "--method",
+        choices=["analysis", "simulation", "both"],
+        default=None,
+        help="with --grid: what to evaluate at every point (default both)",
+    )
+    p.add_argument("--workers", type=positive_int, default=None, help="with --grid: local worker processes (default 1)")
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser(

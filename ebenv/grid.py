@@ -1,0 +1,704 @@
+"""Design-space sweeps: analysis and simulation over a grid of any network field.
+
+:func:`grid` evaluates a base network at every point of the Cartesian product of some axes
+(``M``, ``R``, ``p_alpha``, ``T``, ``p_loss``, ``memory``, ``A``, ``W``, the threshold ``delta``
+and replicate ``seed``) and returns one tidy table, one row per point with every parameter
+and every metric::
+
+    from ebenv.grid import grid
+    res = grid(ebenv.preset("paper_network"), {"M": [5, 10], "delta": [0, 1, 2]},
+               n_networks=64, n_periods=1000, out="results/grid", workers=2)
+    res.rows[0]["simulation_reliability"]
+
+Guarantees (``docs/scaling.md``):
+
+* **Validated first.** Every point's configuration is built through the configuration's own
+  validated API (:meth:`~ebenv.config.NetworkConfig.replace`) before any work; a bad value is
+  an :class:`~ebenv.errors.InvalidInputError` naming the axis and the value.
+* **Order-free seeds.** A point's simulation seed comes from a
+  :class:`numpy.random.SeedSequence` whose entropy is the sweep seed and a hash of the point's
+  canonical parameters (the ``delta`` axis excluded by default: points that differ only in the
+  threshold share random numbers, as in :func:`ebenv.sweep.threshold_sweep`). Any subset of
+  the points, in any order, on any number of workers, gives bit-identical rows.
+* **Resumable.** With ``out``, each finished point is written at once, atomically, to
+  ``out/points/<key>.json``; a rerun skips the points already there. The sweep's settings
+  (base network, method, budget, seed) are kept in ``out/sweep-settings.json`` and in every
+  point file; a folder holding another sweep's points is refused, never reused silently.
+
+The evaluation of one point, :func:`evaluate_point`, is a pure top-level function of a
+picklable :class:`PointTask`: the process pool runs it today, a Ray task can run it unchanged.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import itertools
+import json
+import math
+import os
+import signal
+import warnings
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from dataclasses import replace as dc_replace
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ebenv.config import NetworkConfig
+from ebenv.errors import InvalidInputError
+from ebenv.outputs import dumps_json, loads_json, result_set, writable_dir, write_json
+from ebenv.validation import check_choice, check_float, check_int, describe
+
+__all__ = [
+    "AXES",
+    "GridResult",
+    "PointTask",
+    "evaluate_chunk",
+    "evaluate_point",
+    "grid",
+    "parse_axis",
+    "point_key",
+    "point_seed",
+]
+
+#: The axes a grid may have, with what each value means.
+AXES: dict[str, str] = {
+    "M": "number of identical loops (each copies the base network's first loop), integer >= 1",
+    "R": "contention slots per period, integer >= 1",
+    "p_alpha": "persistence, the same in every stage, in (0, 1]",
+    "T": "asynchronous frame length (integer >= R), or 'sync' for a synchronous channel",
+    "p_loss": "packet-loss probability, in [0, 1)",
+    "memory": "trigger memory F, integer >= 1, or 'none' for unlimited memory",
+    "A": "state coefficient of every loop (scalar plants only)",
+    "W": "process-noise variance of every loop (scalar plants only), >= 0",
+    "delta": "threshold of the Threshold trigger, >= 0",
+    "seed": "replicate index, integer >= 0 (a new independent simulation seed)",
+}
+_INT_AXES = frozenset({"M", "R", "seed"})
+_CHANNEL_AXES = ("R", "p_alpha", "T", "p_loss")
+_LOOP_AXES = ("A", "W")
+#: Version of the point-file format; part of the settings, so old point files are refused.
+FORMAT = 1
+METHODS = ("both", "analysis", "simulation")
+#: Most points in one grid.
+MAX_POINTS = 1_000_000
+#: Most analysis-only points in one chunk sent to a worker.
+MAX_CHUNK = 16
+#: Jobs queued per worker of the process pool.
+AHEAD = 4
+
+
+# --------------------------------------------------------------------------- axes
+
+
+def _axis_value(name: str, value: Any) -> Any:
+    """One axis value, normalised to its canonical plain type (int, float or None)."""
+    where = f"grid axis {name}"
+    if name == "T" and (value is None or (isinstance(value, str) and value.strip().lower() in ("sync", "none"))):
+        return None
+    if name == "memory" and (value is None or (isinstance(value, str) and value.strip().lower() == "none")):
+        return None
+    if name in _INT_AXES or name in ("T", "memory"):
+        return check_int(where, value, minimum=0 if name == "seed" else 1)
+    if name == "W" or name == "delta":
+        number = check_float(where, value, low=0.0)
+    elif name == "p_alpha":
+        number = check_float(where, value, low=0.0, high=1.0, low_open=True)
+    elif name == "p_loss":
+        number = check_float(where, value, low=0.0, high=1.0, high_open=True)
+    else:
+        number = check_float(where, value)
+    return number + 0.0  # -0.0 and 0.0 are one point
+
+
+def _check_axes(axes: Mapping[str, Sequence[Any]]) -> dict[str, list[Any]]:
+    """The axes as ``{name: [canonical values]}``; unknown names, empty axes and repeats refused."""
+    if not isinstance(axes, Mapping) or not axes:
+        raise InvalidInputError(f"grid needs at least one axis, a mapping name -> values; got {describe(axes)}")
+    out: dict[str, list[Any]] = {}
+    for name, values in axes.items():
+        check_choice("grid axis", name, AXES)
+        if isinstance(values, str | bytes) or not isinstance(values, Sequence | np.ndarray) or len(values) == 0:
+            raise InvalidInputError(f"grid axis {name} needs a non-empty sequence of values, got {describe(values)}")
+        canon = [_axis_value(name, v) for v in values]
+        if len(set(map(repr, canon))) != len(canon):
+            raise InvalidInputError(f"grid axis {name} repeats a value: {describe(canon)}")
+        out[name] = canon
+    return out
+
+
+def parse_axis(text: str) -> tuple[str, list[Any]]:
+    """``NAME=a,b,c`` or ``NAME=START:STOP:COUNT`` (inclusive, evenly spaced) as ``(name, values)``.
+
+    Integer axes (``M``, ``R``, ``T``, ``memory``, ``seed``) need integer points; ``T`` also
+    takes ``sync`` and ``memory`` ``none``. Raises :class:`InvalidInputError` (the command line
+    adds the option's name).
+    """
+    name, sep, values = text.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise InvalidInputError("use NAME=a,b,c or NAME=START:STOP:COUNT")
+    check_choice("grid axis", name, AXES)
+    items = [v.strip() for v in values.split(",")]
+    if len(items) == 1 and items[0].count(":") == 2:
+        return name, _parse_range(name, items[0])
+    if not all(items):
+        raise InvalidInputError(f"axis {name}: empty value in {values!r}; use a,b,c or START:STOP:COUNT")
+    return name, [_parse_number(name, v) for v in items]
+
+
+def _parse_number(name: str, text: str) -> Any:
+    """One value of a ``--grid`` list, in the axis' type."""
+    low = text.lower()
+    if (name == "T" and low in ("sync", "none")) or (name == "memory" and low == "none"):
+        return None
+    try:
+        return int(text) if name in _INT_AXES or name in ("T", "memory") else float(text)
+    except ValueError:
+        kind = "an integer" if name in _INT_AXES or name in ("T", "memory") else "a number"
+        raise InvalidInputError(f"axis {name}: {text!r} is not {kind}") from None
+
+
+def _parse_range(name: str, text: str) -> list[Any]:
+    """``START:STOP:COUNT``: COUNT evenly spaced values from START to STOP inclusive."""
+    start_s, stop_s, count_s = text.split(":")
+    try:
+        start, stop, count = float(start_s), float(stop_s), int(count_s)
+    except ValueError:
+        raise InvalidInputError(f"axis {name}: {text!r} is not START:STOP:COUNT (numbers, COUNT an integer)") from None
+    if not (math.isfinite(start) and math.isfinite(stop)) or not 1 <= count <= MAX_POINTS:
+        raise InvalidInputError(f"axis {name}: {text!r} needs finite START, STOP and 1 <= COUNT <= {MAX_POINTS}")
+    values = [round(float(v), 12) for v in np.linspace(start, stop, count)]
+    if name in _INT_AXES or name in ("T", "memory"):
+        if any(v != round(v) for v in values):
+            raise InvalidInputError(f"axis {name}: {text!r} gives non-integer values {describe(values)}")
+        return [int(round(v)) for v in values]
+    return values
+
+
+# --------------------------------------------------------------------------- points
+
+
+def _canonical(params: Mapping[str, Any]) -> str:
+    """Canonical JSON of a point's parameters (sorted keys, no spaces)."""
+    return json.dumps(dict(params), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def point_key(params: Mapping[str, Any]) -> str:
+    """The file name stem of a point: a stable hash of its canonical parameters."""
+    return hashlib.sha256(_canonical(params).encode()).hexdigest()[:20]
+
+
+def point_seed(sweep_seed: int, params: Mapping[str, Any], shared: Sequence[str] = ("delta",)) -> int:
+    """The simulation seed of a point, from the sweep seed and its parameters only.
+
+    ``shared``: axes left out of the derivation (points differing only in them share random
+    numbers). Entropy: the sweep seed, then the 32-bit words of the SHA-256 of the canonical
+    parameters; the seed is the first 63 bits the :class:`numpy.random.SeedSequence` generates.
+    """
+    kept = {k: v for k, v in params.items() if k not in shared}
+    digest = hashlib.sha256(_canonical(kept).encode()).digest()
+    words = np.frombuffer(digest, dtype="<u4").tolist()
+    state = np.random.SeedSequence([int(sweep_seed), *words]).generate_state(1, np.uint64)
+    return int(state[0]) & (2**63 - 1)
+
+
+def _with_loops(config: NetworkConfig, name: str, value: float) -> NetworkConfig:
+    """Every loop of a scalar network with its ``A`` or ``W`` set to ``value``."""
+    if config.n_max != 1:
+        raise InvalidInputError(
+            f"grid axis {name} sets a scalar for every loop and needs scalar plants (n = 1); "
+            f"this network has state dimension {config.n_max}: sweep a TOML config per plant instead"
+        )
+    loops = tuple(dc_replace(loop, **{name: value}) for loop in config.loops)
+    return config.replace(loops=loops)
+
+
+def _point_config(base: NetworkConfig, params: Mapping[str, Any]) -> NetworkConfig:
+    """The base network with the point's fields replaced, validated; errors name the axes."""
+
+    def step(names: Sequence[str], build: Callable[[], NetworkConfig]) -> NetworkConfig:
+        try:
+            return build()
+        except InvalidInputError as exc:
+            shown = ", ".join(f"{n}={params[n]!r}" for n in names)
+            raise InvalidInputError(f"grid axis {shown}: {exc}") from None
+
+    config = base
+    if "M" in params:
+        config = step(["M"], lambda: config.replace(M=params["M"]))
+    for name in _LOOP_AXES:
+        if name in params:
+            config = step([name], lambda n=name, c=config: _with_loops(c, n, params[n]))
+    channel = {k: params[k] for k in _CHANNEL_AXES if k in params}
+    if channel:
+        config = step(list(channel), lambda: config.replace(**channel))
+    if "memory" in params:
+        config = step(["memory"], lambda: config.replace(memory=params["memory"]))
+    return config
+
+
+@dataclass(frozen=True)
+class PointTask:
+    """Everything one point's evaluation needs, picklable (a process-pool or Ray task).
+
+    Attributes:
+        key: the point's key (:func:`point_key`).
+        params: the point's axis values.
+        config: the point's network, as :meth:`NetworkConfig.to_dict`.
+        delta: the threshold of the point's ``Threshold`` trigger.
+        method: ``"both"``, ``"analysis"`` or ``"simulation"``.
+        n_networks, n_periods, burn_in: the Monte-Carlo budget.
+        sim_seed: the simulation seed (:func:`point_seed`).
+        contention: the analysis' busy-channel model.
+    """
+
+    key: str
+    params: dict[str, Any]
+    config: dict[str, Any]
+    delta: float
+    method: str
+    n_networks: int
+    n_periods: int
+    burn_in: int
+    sim_seed: int
+    contention: str = "auto"
+
+
+def _analysis_metrics(config: NetworkConfig, delta: float, contention: str) -> dict[str, Any]:
+    """Reliability, LQG cost, stability and convergence of the analysis at one point."""
+    from ebenv.analysis import analyze
+    from ebenv.triggers import Threshold
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # non-convergence is the ``converged`` column
+        a = analyze(config, trigger=Threshold(delta), contention=contention)
+    cost = None if a.lqg_cost is None else float(a.lqg_cost)
+    stable = None if a.stable is None else bool(a.stable)
+    return {
+        "analysis_reliability": float(a.reliability),
+        "analysis_lqg_cost": cost,
+        "analysis_stable": stable,
+        "analysis_converged": bool(a.converged),
+    }
+
+
+def _simulation_metrics(config: NetworkConfig, task: PointTask) -> dict[str, Any]:
+    """Reliability, LQG cost, event rate and per-stage busy probability with 95% half-widths."""
+    from ebenv.simulate import DivergenceWarning, simulate
+    from ebenv.triggers import Threshold
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DivergenceWarning)  # divergence is the ``diverged`` column
+        res = simulate(
+            config,
+            Threshold(task.delta),
+            n_networks=task.n_networks,
+            n_periods=task.n_periods,
+            burn_in=task.burn_in,
+            seed=task.sim_seed,
+        )
+    out: dict[str, Any] = {}
+    for name in ("reliability", "lqg_cost", "event_rate"):
+        out[f"simulation_{name}"] = float(getattr(res, name))
+        out[f"simulation_{name}_ci"] = float(res.ci[name])
+    busy, busy_ci = np.atleast_1d(res.busy_prob), np.atleast_1d(res.ci["busy_prob"])
+    for r in range(len(busy)):
+        out[f"simulation_busy_prob_{r + 1}"] = float(busy[r])
+        out[f"simulation_busy_prob_{r + 1}_ci"] = float(busy_ci[r])
+    out["simulation_diverged"] = bool(res.diverged)
+    return out
+
+
+def evaluate_point(task: PointTask) -> dict[str, Any]:
+    """One row of the table: the point's parameters, its seed and its metrics.
+
+    A pure function of ``task`` (no global state, no files): the same task gives the same row
+    bit for bit in any process. The row is returned as it reads back from strict JSON, so a
+    fresh row and a stored one are equal.
+    """
+    config = NetworkConfig.from_dict(task.config)
+    row: dict[str, Any] = dict(task.params)
+    if task.method in ("both", "simulation"):
+        row["sim_seed"] = task.sim_seed
+    if task.method in ("both", "analysis"):
+        row |= _analysis_metrics(config, task.delta, task.contention)
+    if task.method in ("both", "simulation"):
+        row |= _simulation_metrics(config, task)
+    return loads_json(dumps_json(row, indent=None))
+
+
+def evaluate_chunk(tasks: Sequence[PointTask]) -> list[tuple[str, dict[str, Any]]]:
+    """:func:`evaluate_point` for each task, as ``(key, row)`` pairs (one pool job)."""
+    return [(t.key, evaluate_point(t)) for t in tasks]
+
+
+# --------------------------------------------------------------------------- the result
+
+
+@dataclass
+class GridResult:
+    """A finished grid sweep.
+
+    Attributes:
+        rows: one dict per point, in grid order (the first axis varies slowest): the axis
+            values, ``sim_seed`` and the metrics (``analysis_*``, ``simulation_*`` with
+            ``*_ci`` 95% half-widths, ``simulation_busy_prob_<r>`` per stage).
+        axes: the axes and their values.
+        settings: the sweep's settings (base network, method, budget, seed).
+        evaluated, reused: how many points this run computed and how many it read back.
+    """
+
+    rows: list[dict[str, Any]]
+    axes: dict[str, list[Any]]
+    settings: dict[str, Any] = field(default_factory=dict)
+    evaluated: int = 0
+    reused: int = 0
+
+    @property
+    def columns(self) -> list[str]:
+        """Every column: the axes, ``sim_seed``, the analysis, then the simulation metrics
+        (``simulation_busy_prob_<r>`` by stage, ``simulation_diverged`` last)."""
+        seen: dict[str, None] = dict.fromkeys(self.axes)
+        for row in self.rows:
+            seen.update(dict.fromkeys(row))
+        return sorted(seen, key=lambda c: _column_rank(c, list(self.axes)))
+
+    def table(self) -> list[dict[str, Any]]:
+        """The rows, each with every column (``None`` where a point has no such metric)."""
+        cols = self.columns
+        return [{c: row.get(c) for c in cols} for row in self.rows]
+
+    def markdown(self, limit: int = 50) -> str:
+        """The first ``limit`` rows as a markdown table (the main metrics only)."""
+        main = [c for c in self.columns if not c.startswith("simulation_busy") and c != "sim_seed"]
+        lines = ["| " + " | ".join(main) + " |", "|" + "---|" * len(main)]
+        for row in self.table()[:limit]:
+            lines.append("| " + " | ".join(_cell(row[c]) for c in main) + " |")
+        if len(self.rows) > limit:
+            lines.append(f"\n... {len(self.rows) - limit} more rows (see sweep.csv)")
+        return "\n".join(lines)
+
+    def write(self, out: str | Path, stem: str = "sweep") -> list[Path]:
+        """Write ``stem.csv`` and ``stem.json`` (settings, axes and rows) as one result set."""
+        doc = {"settings": self.settings, "axes": self.axes, "rows": self.table()}
+        with result_set(out) as rs:
+            return [rs.write_csv(f"{stem}.csv", self.table(), self.columns), rs.write_json(f"{stem}.json", doc)]
+
+
+_METRIC_ORDER = [
+    "sim_seed",
+    "analysis_reliability",
+    "analysis_lqg_cost",
+    "analysis_stable",
+    "analysis_converged",
+    "simulation_reliability",
+    "simulation_reliability_ci",
+    "simulation_lqg_cost",
+    "simulation_lqg_cost_ci",
+    "simulation_event_rate",
+    "simulation_event_rate_ci",
+]
+
+
+def _column_rank(column: str, axes: list[str]) -> tuple[int, int, int]:
+    """Sort key of a column (see :attr:`GridResult.columns`)."""
+    if column in axes:
+        return (0, axes.index(column), 0)
+    if column in _METRIC_ORDER:
+        return (1, _METRIC_ORDER.index(column), 0)
+    if column.startswith("simulation_busy_prob_"):
+        stage = column.removeprefix("simulation_busy_prob_").removesuffix("_ci")
+        return (2, int(stage) if stage.isdigit() else 0, column.endswith("_ci"))
+    return (3 if column == "simulation_diverged" else 4, 0, 0)
+
+
+def _cell(value: Any) -> str:
+    """A table cell: floats to 4 significant digits, None empty."""
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+# --------------------------------------------------------------------------- storage
+
+
+class _Store:
+    """The resumable folder: ``sweep-settings.json`` and one ``points/<key>.json`` per point."""
+
+    def __init__(self, out: Path, settings: dict[str, Any]) -> None:
+        self.out = writable_dir(out)
+        self.points = writable_dir(self.out / "points")
+        self.settings = loads_json(dumps_json(settings))
+        self.digest = hashlib.sha256(_canonical(self.settings).encode()).hexdigest()[:20]
+        self._check_settings()
+
+    def _check_settings(self) -> None:
+        """Refuse a folder of another sweep; record the settings in a new one."""
+        path = self.out / "sweep-settings.json"
+        if not path.exists():
+            write_json(path, self.settings)
+            return
+        try:
+            old = loads_json(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise InvalidInputError(f"cannot read {str(path)!r}: {exc}") from None
+        if old != self.settings:
+            differ = sorted(k for k in set(old) | set(self.settings) if old.get(k) != self.settings.get(k))
+            raise InvalidInputError(
+                f"{str(self.out)!r} holds a sweep with other settings (different {', '.join(differ)}); "
+                "its points cannot be reused: use another output folder or remove this one"
+            )
+
+    def load(self, key: str, params: Mapping[str, Any]) -> dict[str, Any] | None:
+        """The stored row of a point, or ``None``; a point file of another sweep is refused."""
+        path = self.points / f"{key}.json"
+        if not path.exists():
+            return None
+        try:
+            doc = loads_json(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise InvalidInputError(f"cannot read point file {str(path)!r}: {exc}") from None
+        if not isinstance(doc, dict) or doc.get("settings") != self.digest or doc.get("params") != dict(params):
+            raise InvalidInputError(
+                f"point file {str(path)!r} belongs to another sweep (other settings or parameters); "
+                "use another output folder or remove this one"
+            )
+        return doc["row"]
+
+    def save(self, key: str, params: Mapping[str, Any], row: Mapping[str, Any]) -> None:
+        """Store one finished point, atomically."""
+        write_json(self.points / f"{key}.json", {"settings": self.digest, "params": dict(params), "row": dict(row)})
+
+
+# --------------------------------------------------------------------------- running
+
+
+def _chunks(tasks: list[PointTask], workers: int, method: str) -> list[list[PointTask]]:
+    """Jobs for the pool: one point each with simulation; analysis-only points in chunks.
+
+    Analysis points take milliseconds, so they are grouped into about four chunks per worker
+    (at most :data:`MAX_CHUNK` points each) to keep the pool's per-job overhead small.
+    """
+    if method != "analysis" or workers <= 1:
+        return [[t] for t in tasks]
+    size = max(1, min(MAX_CHUNK, math.ceil(len(tasks) / (4 * workers))))
+    return [tasks[i : i + size] for i in range(0, len(tasks), size)]
+
+
+def _ignore_sigint() -> None:
+    """Pool workers leave Ctrl-C to the main process (which keeps the finished points)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_serial(tasks: list[PointTask]) -> Iterator[tuple[str, dict[str, Any]]]:
+    """Evaluate the tasks one by one in this process."""
+    for task in tasks:
+        yield task.key, evaluate_point(task)
+
+
+#: The thread-count variables of the BLAS libraries numpy and scipy may load.
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_thread_per_worker() -> Iterator[None]:
+    """Spawned workers start with one BLAS thread each (unless the user set a count).
+
+    Otherwise every worker starts one BLAS thread per core: two workers on two cores run four
+    spinning threads and are several times slower than one process. The variables are set
+    in this process only while the workers are spawned, and restored after.
+    """
+    added = [name for name in _THREAD_VARS if name not in os.environ]
+    for name in added:
+        os.environ[name] = "1"
+    try:
+        yield
+    finally:
+        for name in added:
+            os.environ.pop(name, None)
+
+
+def _run_pool(
+    tasks: list[PointTask],
+    workers: int,
+    method: str,
+    job: Callable[[list[PointTask]], list[tuple[str, dict[str, Any]]]] = evaluate_chunk,
+) -> Iterator[tuple[str, dict[str, Any]]]:
+    """Evaluate the tasks on a local process pool, yielding each point as its job finishes.
+
+    At most :data:`AHEAD` jobs per worker are queued at a time (bounded memory, a prompt stop);
+    the workers are spawned (not forked), so a script calling this needs the usual
+    ``if __name__ == "__main__":`` guard.
+    """
+    chunks = iter(_chunks(tasks, workers, method))
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_ignore_sigint)
+    finished_ok = False
+    try:
+        with _one_thread_per_worker():  # the first submissions spawn the workers
+            pending = {pool.submit(job, c) for c in itertools.islice(chunks, AHEAD * workers)}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            pending |= {pool.submit(job, c) for c in itertools.islice(chunks, len(done))}
+            for fut in done:
+                yield from fut.result()
+        finished_ok = True
+    finally:
+        if not finished_ok:  # an interruption or an error: drop the queued jobs, stop the running ones
+            processes = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in processes:
+                proc.terminate()
+        pool.shutdown(wait=True)
+
+
+def _settings(base: NetworkConfig, method: str, budget: dict[str, int], delta: float, shared: Sequence[str]) -> dict:
+    """What makes two sweeps' points interchangeable (kept in ``sweep-settings.json``)."""
+    return {
+        "format": FORMAT,
+        "method": method,
+        **budget,
+        "delta": delta,
+        "shared_random_numbers": list(shared),
+        "base": base.to_dict(),
+    }
+
+
+def _tasks(base: NetworkConfig, axes: dict[str, list[Any]], settings: dict[str, Any]) -> list[PointTask]:
+    """Every point of the grid as a task, in grid order; all validated before any work."""
+    n = math.prod(len(v) for v in axes.values())
+    if n > MAX_POINTS:
+        raise InvalidInputError(f"the grid has {n} points; at most {MAX_POINTS}")
+    tasks = []
+    for combo in itertools.product(*axes.values()):
+        params = dict(zip(axes, combo, strict=True))
+        config = _point_config(base, params)
+        tasks.append(
+            PointTask(
+                key=point_key(params),
+                params=params,
+                config=config.to_dict(),
+                delta=params.get("delta", settings["delta"]),
+                method=settings["method"],
+                n_networks=settings["n_networks"],
+                n_periods=settings["n_periods"],
+                burn_in=settings["burn_in"],
+                sim_seed=point_seed(settings["seed"], params, settings["shared_random_numbers"]),
+                contention=settings["contention"],
+            )
+        )
+    return tasks
+
+
+def grid(
+    base: NetworkConfig,
+    axes: Mapping[str, Sequence[Any]],
+    *,
+    method: str = "both",
+    n_networks: int = 64,
+    n_periods: int = 1000,
+    burn_in: int = 100,
+    seed: int = 0,
+    delta: float = 1.0,
+    contention: str = "auto",
+    shared_random_numbers: Sequence[str] = ("delta",),
+    out: str | Path | None = None,
+    workers: int = 1,
+    progress: bool = False,
+    on_point: Callable[[str, dict[str, Any]], None] | None = None,
+) -> GridResult:
+    """Evaluate ``base`` under ``Threshold(delta)`` at every point of the grid ``axes``.
+
+    Args:
+        base: the network every point starts from.
+        axes: ``{name: values}``, names from :data:`AXES`; the grid is their Cartesian product.
+        method: ``"both"`` (default), ``"analysis"`` or ``"simulation"``.
+        n_networks, n_periods, burn_in: the Monte-Carlo budget of every simulated point.
+        seed: the sweep seed; each point's seed is :func:`point_seed` of it.
+        delta: the threshold where ``delta`` is not an axis.
+        contention: the analysis' busy-channel model (see :func:`ebenv.analyze`).
+        shared_random_numbers: axes left out of the seed derivation (common random numbers).
+        out: a folder to store every finished point in, and to resume from (``None``: keep
+            nothing). The table itself is written by :meth:`GridResult.write`.
+        workers: 1 evaluates here; more use a local process pool (identical rows).
+        progress: draw a tqdm bar (points done, points/s, time left).
+        on_point: called as ``on_point(key, row)`` after each point this run evaluates and
+            stores; an exception it raises stops the sweep, the stored points kept.
+
+    Raises:
+        InvalidInputError: a bad axis, value or setting (before any work), or an ``out``
+            folder holding another sweep.
+    """
+    settings = _checked_settings(
+        base, method, n_networks, n_periods, burn_in, seed, delta, contention, shared_random_numbers
+    )
+    workers = check_int("workers", workers, minimum=1)
+    canon = _check_axes(axes)
+    tasks = _tasks(base, canon, settings)
+    store = _Store(Path(out), settings) if out is not None else None
+    rows: dict[str, dict[str, Any]] = {}
+    if store is not None:
+        for t in tasks:
+            stored = store.load(t.key, t.params)
+            if stored is not None:
+                rows[t.key] = stored
+    todo = [t for t in tasks if t.key not in rows]
+    reused = len(rows)
+    params = {t.key: t.params for t in tasks}
+    bar = _bar(len(tasks), reused) if progress else None
+    results = _run_pool(todo, workers, method) if workers > 1 and len(todo) > 1 else _run_serial(todo)
+    try:
+        for key, row in results:
+            if store is not None:
+                store.save(key, params[key], row)
+            rows[key] = row
+            if bar is not None:
+                bar.update(1)
+            if on_point is not None:
+                on_point(key, row)
+    finally:
+        results.close()  # a pool stops at once (its queued jobs dropped), not when collected
+        if bar is not None:
+            bar.close()
+    return GridResult([rows[t.key] for t in tasks], canon, settings, evaluated=len(todo), reused=reused)
+
+
+def _checked_settings(
+    base: NetworkConfig,
+    method: str,
+    n_networks: int,
+    n_periods: int,
+    burn_in: int,
+    seed: int,
+    delta: float,
+    contention: str,
+    shared: Sequence[str],
+) -> dict[str, Any]:
+    """The validated settings of a sweep."""
+    if not isinstance(base, NetworkConfig):
+        raise InvalidInputError(f"grid needs a NetworkConfig, got {type(base).__name__}")
+    budget = {
+        "n_networks": check_int("n_networks", n_networks, minimum=1),
+        "n_periods": check_int("n_periods", n_periods, minimum=1),
+        "burn_in": check_int("burn_in", burn_in, minimum=0),
+        "seed": check_int("seed", seed, minimum=0),
+    }
+    method = check_choice("method", method, METHODS)
+    shared = [check_choice("shared_random_numbers", s, AXES) for s in shared]
+    settings = _settings(base, method, budget, check_float("delta", delta, low=0.0), shared)
+    settings["contention"] = check_choice("contention", contention, ("auto", "bianchi", "exact"))
+    return settings
+
+
+def _bar(total: int, done: int) -> Any:
+    """A tqdm bar over the points, starting at the points already stored."""
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=done, desc="grid", unit="point", smoothing=0.1)
