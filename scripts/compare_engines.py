@@ -7,7 +7,7 @@ equality. Prints one line per case and exits 1 on any difference.
 
 Usage: ``python scripts/compare_engines.py [--before FILE] [--steps 300]``. The saved engine is
 one file of an earlier commit, e.g. the engine before its restructuring:
-``git show 9a0b612:ebenv/core/engine.py > /tmp/engine_before.py``.
+``git show 9a0b612:ebenv/core/engine.py > engine_before.py`` and ``--before engine_before.py``.
 """
 
 from __future__ import annotations
