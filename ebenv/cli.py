@@ -39,7 +39,6 @@ from ebenv.cli_common import (
     EXIT_USAGE,
     Parser,
     check_memory,
-    fmt,
     load_config,
     loop_list,
     mc_options,
@@ -66,16 +65,6 @@ PLUGIN_GROUP = "ebenv.commands"
 #: own errors. Anything else (a plain ``ValueError`` from numpy included) is a bug and shows
 #: its traceback.
 USER_ERRORS: tuple[type[Exception], ...] = (EbenvError,)
-
-# The names the sweep command (``_cmd_sweep``) uses for the shared helpers of ebenv.cli_common.
-_config = load_config
-_out_dir = out_dir
-_check_memory = check_memory
-_progress = show_progress
-_network_name = network_name
-_print_json = print_json
-_fmt = fmt
-
 
 # --------------------------------------------------------------------------- parsing helpers
 
@@ -172,7 +161,7 @@ def parse_deltas(text: str) -> list[float]:
 def _cmd_presets(args: argparse.Namespace) -> int:
     rows = [{"name": name, "description": preset_description(name)} for name in presets()]
     if args.json:
-        _print_json(rows)
+        print_json(rows)
     else:
         for row in rows:
             print(f"{row['name']:24s} {row['description']}")
@@ -181,14 +170,14 @@ def _cmd_presets(args: argparse.Namespace) -> int:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     trigger = parse_trigger(args.trigger)
-    return run_simulation(args, _config(args), trigger, repr(trigger), _network_name(args))
+    return run_simulation(args, load_config(args), trigger, repr(trigger), network_name(args))
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from ebenv.analysis import analyze
 
-    config = _config(args)
-    out = _out_dir(args.out) if args.out else None
+    config = load_config(args)
+    out = out_dir(args.out) if args.out else None
     if args.event_probs:
         try:
             probs = [float(v) for v in args.event_probs.split(",")]
@@ -208,11 +197,11 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         with user_file(out / "analysis.json"):
             write_json(out / "analysis.json", res.to_dict())
     if args.json:
-        _print_json(res.to_dict())
+        print_json(res.to_dict())
         return 0
     contention = res.extra.get("contention", args.contention)
     model = "exact per-period contention" if contention == "exact" else "Bianchi's decoupling"
-    print(f"network: {_network_name(args)}   trigger: {label}   (analysis: Markov chain, {res.mode}, {model})")
+    print(f"network: {network_name(args)}   trigger: {label}   (analysis: Markov chain, {res.mode}, {model})")
     print("| statistic | value |\n|---|---|")
     print(f"| reliability P(delta=1) | {res.reliability:.4f} |")
     print(f"| P(delivery given event) | {res.delivery_prob:.4f} |")
@@ -247,12 +236,12 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         raise UsageError(f"{' and '.join(extra)} go with --grid, not with --deltas")
     from ebenv.sweep import threshold_sweep
 
-    config = _config(args)
+    config = load_config(args)
     deltas = parse_deltas(args.deltas if args.deltas is not None else "0:8:1")
-    out = _out_dir(args.out) if args.out else None
-    _check_memory(config, args.networks)
+    out = out_dir(args.out) if args.out else None
+    check_memory(config, args.networks)
     bar = None
-    if _progress(args):
+    if show_progress(args):
         from tqdm.auto import tqdm
 
         bar = tqdm(total=2 * len(deltas), desc="sweep", unit="point")
@@ -270,9 +259,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     files = []
     if out is not None:
         with user_file(out, "write results to"):
-            files = sw.write(out, title=f"{_network_name(args)}: threshold sweep")
+            files = sw.write(out, title=f"{network_name(args)}: threshold sweep")
     if args.json:
-        _print_json({"rows": sw.rows(), "files": [str(f) for f in files]})
+        print_json({"rows": sw.rows(), "files": [str(f) for f in files]})
         return 0
     print(sw.markdown())
     if files:
@@ -305,11 +294,11 @@ def _cmd_grid(args: argparse.Namespace) -> int:
     if args.deltas is not None:
         raise UsageError("--grid and --deltas exclude each other: give the thresholds as --grid delta=...")
     axes = _grid_axes(args.grid)
-    config = _config(args)
-    out = _out_dir(args.out) if args.out else None
+    config = load_config(args)
+    out = out_dir(args.out) if args.out else None
     largest = max((m for m in axes.get("M", []) if isinstance(m, int) and 1 <= m <= 100_000), default=None)
     if args.method != "analysis":
-        _check_memory(config if largest is None else config.replace(M=largest), args.networks)
+        check_memory(config if largest is None else config.replace(M=largest), args.networks)
     try:
         with user_file(out or ".", "write results to"):
             res = grid(
@@ -322,7 +311,7 @@ def _cmd_grid(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 out=out,
                 workers=args.workers or 1,
-                progress=_progress(args),
+                progress=show_progress(args),
             )
             files = res.write(out) if out is not None else []
     except InvalidInputError as exc:
@@ -330,7 +319,7 @@ def _cmd_grid(args: argparse.Namespace) -> int:
             raise UsageError(f"--grid: {exc}") from None
         raise
     if args.json:
-        _print_json({"rows": res.table(), "files": [str(f) for f in files]})
+        print_json({"rows": res.table(), "files": [str(f) for f in files]})
         return 0
     print(res.markdown())
     note = f"{len(res.rows)} points: {res.evaluated} evaluated, {res.reused} read back from {out}/points"
@@ -343,11 +332,11 @@ def _cmd_grid(args: argparse.Namespace) -> int:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from ebenv.reproduce import reproduce
 
-    out = _out_dir(args.out)
+    out = out_dir(args.out)
     with user_file(out, "write results to"):
-        files = reproduce(out, quick=args.quick, seed=args.seed, progress=_progress(args))
+        files = reproduce(out, quick=args.quick, seed=args.seed, progress=show_progress(args))
     if args.json:
-        _print_json({"out": str(out), "files": sorted(str(p) for p in files.values())})
+        print_json({"out": str(out), "files": sorted(str(p) for p in files.values())})
         return 0
     print((out / "table1.md").read_text())
     print(f"results in {out}/ (open report.md): {', '.join(sorted(files))}")

@@ -52,7 +52,6 @@ __all__ = [
     "loads_json",
     "plain",
     "result_set",
-    "save_figure",
     "strict",
     "write_json",
     "writable_dir",
@@ -262,25 +261,6 @@ def csv_text(rows: Iterable[Mapping[str, Any]], fieldnames: list[str] | None = N
             cells[k] = ";".join("" if x is None else str(x) for x in v) if isinstance(v, list) else v
         writer.writerow(cells)
     return buf.getvalue()
-
-
-# --------------------------------------------------------------------------- figures
-
-
-def save_figure(fig: Any, out: str | Path, stem: str, dpi: int = 110) -> list[Path]:
-    """Save a matplotlib figure as ``stem.png`` and ``stem.svg`` in ``out``, atomically; close it."""
-    import matplotlib.pyplot as plt
-
-    paths = []
-    try:
-        for ext in ("png", "svg"):
-            path = Path(out) / f"{stem}.{ext}"
-            with atomic_path(path) as tmp:
-                fig.savefig(tmp, dpi=dpi, format=ext)
-            paths.append(path)
-    finally:
-        plt.close(fig)
-    return paths
 
 
 # --------------------------------------------------------------------------- sets of files

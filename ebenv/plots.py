@@ -40,7 +40,7 @@ def threshold_panels(
         log_cost: logarithmic cost axis.
 
     Returns ``(figure, reliability axes, cost axes)``; save it with
-    :func:`ebenv.outputs.save_figure`.
+    :meth:`ebenv.outputs.ResultSet.save_figure` (with the other files of its result).
     """
     import matplotlib
 
