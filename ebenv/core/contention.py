@@ -31,13 +31,14 @@ def contend(
     Args:
         u: ``(R, M, N)`` float32 uniforms of the transmissions; u_loss: ``(R, M, N)`` uniforms
             of the losses (None when ``p_loss = 0``).
-        p_alpha: ``(R,)`` float32 per-stage transmission probabilities; p_loss: loss probability.
+        p_alpha: ``(R,)`` float32 per-stage transmission probabilities, or ``(R, M, N)`` ones per
+            stage, loop and network (the engine's ``access="persistence"``); p_loss: loss probability.
         active: ``(M, N)`` loops still contending (their event); updated in place (False once
             delivered).
         att, alone: ``(R, M, N)`` out: transmissions and deliveries per slot.
         cnt: ``(R, N)`` out: transmitters per slot (its dtype is the count's).
     """
-    np.less(u, p_alpha[:, None, None], out=att)
+    np.less(u, p_alpha[:, None, None] if p_alpha.ndim == 1 else p_alpha, out=att)
     kept = None if u_loss is None else u_loss >= p_loss
     for r in range(att.shape[0]):
         att_r = att[r]

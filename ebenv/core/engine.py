@@ -74,6 +74,7 @@ from ebenv.core.timeline import Timeline
 from ebenv.errors import InvalidInputError
 
 __all__ = [
+    "ACCESS_MODES",
     "DIVERGENCE_BOUND",
     "Decisions",
     "DivergenceWarning",
@@ -88,6 +89,10 @@ __all__ = [
 #: declared diverged: far above any stable run, and small enough that states, float32
 #: observations and costs stay finite.
 DIVERGENCE_BOUND = 1e10
+
+#: What a step's decisions may be (:class:`NetworkEngine`'s ``access``): ``"event"`` booleans
+#: (contention with the configured ``p_alpha``) or ``"persistence"`` transmit probabilities.
+ACCESS_MODES = ("event", "persistence")
 
 
 class DivergenceWarning(RuntimeWarning):
@@ -199,6 +204,18 @@ class NetworkEngine:
         seed: seed of the engine's ``numpy.random.Generator`` (``None``: fresh entropy).
         divergence_bound: a loop diverges (and is frozen) when ``|x|^2``, ``|eps|^2`` or
             ``|s|^2`` reaches this value or is not finite (default :data:`DIVERGENCE_BOUND`).
+        access: what a step's decisions are (see :data:`ACCESS_MODES`):
+
+            * ``"event"`` (default, the paper's model): booleans, True where the loop's sample
+              is an event; an event contends with the configured ``p_alpha`` in its ``R``
+              attempts.
+            * ``"persistence"``: transmit probabilities in ``[0, 1]``, ``(N, M)`` (the same in
+              each of the period's ``R`` attempts) or ``(N, M, R)`` (one per attempt). A loop
+              whose probabilities are all 0 has no event; any other loop has an event and
+              transmits in its ``r``-th attempt with its probability ``r`` while not yet
+              delivered. Probability 1 in one attempt only is a dedicated slot (a schedule).
+              ``event * p_alpha`` gives exactly the trajectory of ``"event"`` mode (the same
+              random numbers are drawn). Asynchronous frames then always run slot by slot.
 
     Use :meth:`reset`, then alternate :meth:`observation` and :meth:`step`.
     """
@@ -210,6 +227,7 @@ class NetworkEngine:
         seed: int | None = None,
         *,
         divergence_bound: float = DIVERGENCE_BOUND,
+        access: str = "event",
     ) -> None:
         if not isinstance(config, NetworkConfig):
             raise InvalidInputError(f"config must be a NetworkConfig, got {type(config).__name__}")
@@ -222,6 +240,10 @@ class NetworkEngine:
             or not 0 < divergence_bound <= 1e30
         ):
             raise InvalidInputError(f"divergence_bound must be a number in (0, 1e30], got {divergence_bound!r}")
+        if access not in ACCESS_MODES:
+            raise InvalidInputError(f"access must be one of {', '.join(ACCESS_MODES)}, got {access!r}")
+        #: what decisions are: ``"event"`` booleans or ``"persistence"`` transmit probabilities
+        self.access = access
         self.config = config
         self.divergence_bound = float(divergence_bound)
         self.N = int(n_networks)
@@ -323,6 +345,11 @@ class NetworkEngine:
     def _allocate(self) -> None:
         """Every work buffer of a step, allocated once per reset (no allocation per frame)."""
         M, N, n, R, T = self.M, self.N, self.n, self.R, self.frame
+        persistence = self.access == "persistence"
+        # persistence access: the decided per-attempt probabilities (R, M, N), and (asynchronous)
+        # those of each loop's period in flight
+        self._p_new = np.zeros((R, M, N), dtype=np.float32) if persistence else None
+        self._persist = np.zeros((R, M, N), dtype=np.float32) if persistence and not self.synchronous else None
         block = np.empty((3, M, N, n))  # x, eps, s of the next state: swapped with the state in sync mode
         self._scratch_flat = block.reshape(-1)
         self._set_check_flat()
@@ -346,6 +373,7 @@ class NetworkEngine:
         self._cnt = np.zeros((T, N), dtype=self._cnt_dtype)
         if self.synchronous:
             self._u = np.empty((R, M, N), dtype=np.float32)
+            self._p_contend = self._p_alpha if self._p_new is None else self._p_new
             self._u_loss = np.empty((R, M, N), dtype=np.float32) if self.p_loss > 0 else None
             self._groups: list[Mask] | None = None
             self._timeline: Timeline | None = None
@@ -565,8 +593,13 @@ class NetworkEngine:
     # ------------------------------------------------------------------ step
 
     def _decide(self, decisions: Decisions, provisional: bool = True) -> np.ndarray:
-        """The ``(M, N)`` boolean decisions (a fresh array), from an array or a callable."""
+        """The ``(M, N)`` boolean decisions (a fresh array), from an array or a callable.
+
+        With ``access="persistence"`` the decided probabilities are also left in ``_p_new``.
+        """
         value = decisions(self._observation(provisional)) if callable(decisions) else decisions
+        if self._p_new is not None:
+            return self._probabilities(value)
         arr = np.asarray(value)
         if arr.shape != (self.N, self.M):
             arr = arr.reshape(self.N, self.M) if arr.size == self.N * self.M else None
@@ -575,6 +608,33 @@ class NetworkEngine:
                     f"decisions must have shape (N, M) = ({self.N}, {self.M}), got {np.shape(value)}"
                 )
         return np.array(arr.T, dtype=bool, order="C")  # a copy: the caller may reuse its array
+
+    def _probabilities(self, value: object) -> np.ndarray:
+        """Persistence access: check ``(N, M)`` or ``(N, M, R)`` transmit probabilities, store
+        them in ``_p_new`` as ``(R, M, N)`` float32 and return the ``(M, N)`` events (any > 0)."""
+        N, M, R = self.N, self.M, self.R
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "iuf":
+            raise InvalidInputError(
+                f"with access='persistence' decisions must be transmit probabilities in [0, 1] "
+                f"(numbers), got dtype {arr.dtype}"
+            )
+        if arr.shape == (N, M):
+            np.copyto(self._p_new, arr.T[None], casting="unsafe")
+        elif arr.shape == (N, M, R):
+            np.copyto(self._p_new, arr.transpose(2, 1, 0), casting="unsafe")
+        else:
+            raise InvalidInputError(
+                f"with access='persistence' decisions must have shape (N, M) = ({N}, {M}) or "
+                f"(N, M, R) = ({N}, {M}, {R}), got {arr.shape}"
+            )
+        p = self._p_new
+        if not (np.all(p >= 0) and np.all(p <= 1)):  # (NaN fails both)
+            raise InvalidInputError(
+                "with access='persistence' decisions must be transmit probabilities in [0, 1], "
+                f"got values in [{np.nanmin(arr)}, {np.nanmax(arr)}]" + (" and NaN" if np.isnan(arr).any() else "")
+            )
+        return np.logical_or.reduce(p > 0, axis=0)
 
     def step(self, decisions: Decisions) -> StepResult:
         """Advance every network by one frame.
@@ -586,11 +646,18 @@ class NetworkEngine:
                 offset, with the exact state at that slot; a callable that is
                 :func:`offset_batchable` (deterministic and loop by loop, e.g. ``Threshold``)
                 is called at most twice per frame instead (see :mod:`ebenv.core.timeline`),
-                with the exact state of every loop sampling at that call.
+                with the exact state of every loop sampling at that call. With
+                ``access="persistence"``: ``(N, M)`` or ``(N, M, R)`` transmit probabilities
+                (see :class:`NetworkEngine`), or a function returning them.
         """
         if self.synchronous:
             run = self._step_sync
-        elif self._timeline is not None and self._timeline.phase2 is not None and offset_batchable(decisions):
+        elif (
+            self._p_new is None
+            and self._timeline is not None
+            and self._timeline.phase2 is not None
+            and offset_batchable(decisions)
+        ):
             run = self._step_async_batched
         else:
             run = self._step_async
@@ -611,6 +678,8 @@ class NetworkEngine:
         blend(self._reg8[0:2], dec.view(np.uint8), group, trailing=False)  # active, event
         clear(self._reg8[2:], group, trailing=False)  # delivered .. busy_count
         blend(self.decision_delay, self.d, group)
+        if self._persist is not None:
+            blend(self._persist, self._p_new, group, trailing=False)
         if w_frame is not None:
             clear(self.since, group)
             blend(self.w, w_frame, group)
@@ -667,7 +736,7 @@ class NetworkEngine:
         u = self.rng.random(out=self._u, dtype=np.float32)
         u_loss = None if self._u_loss is None else self.rng.random(out=self._u_loss, dtype=np.float32)
         att, alone, cnt = self._att, self._alone, self._cnt
-        contend(u, u_loss, self._p_alpha, self.p_loss, self.active, att, alone, cnt)
+        contend(u, u_loss, self._p_contend, self.p_loss, self.active, att, alone, cnt)
         np.logical_or.reduce(alone, axis=0, out=self.delivered)
         multi = cnt >= 2
         stage_attempts = cnt.astype(np.int64)
@@ -714,7 +783,11 @@ class NetworkEngine:
                 self._recorder.codes[slot] = SlotCode.IDLE
             if in_window.any():
                 u = self.rng.random((M, N), dtype=np.float32)
-                p = self._p_alpha[np.minimum(self.since, R - 1)]
+                stage = np.minimum(self.since, R - 1)
+                if self._persist is None:
+                    p = self._p_alpha[stage]
+                else:
+                    p = np.take_along_axis(self._persist, stage[None], axis=0)[0]
                 att = self.active & in_window & (u < p)
                 u_loss = self.rng.random((M, N), dtype=np.float32) if self.p_loss > 0 else None
                 self._contend(slot, att, u_loss, self.since, stage_attempts, stage_collisions)
