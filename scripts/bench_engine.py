@@ -9,15 +9,16 @@ Prints, in one run on one core, the median loop-periods per second of
 
 at N = 256, 1024, 4096, 16384 networks, with the ratios async / sync (same N) and
 rate(16384) / rate(1024). With ``--before FILE`` (default ``/tmp/engine_before.py`` when it
-exists) the engine saved in FILE runs in the same process and each row also shows the
-before/after ratio.
+exists) the engine saved in FILE runs in the same process (on today's helper modules) and each
+row also shows the before/after ratio; ``--before git:REV`` runs the engine of git revision REV
+on its own ``ebenv/core`` helper modules (e.g. ``--before git:HEAD`` against uncommitted work).
 
 A loop-period is one loop closing one sampling period (M per network per frame).
 
 Usage::
 
     python scripts/bench_engine.py [--sizes 256 1024 4096 16384] [--repeats 7] [--min-time 0.2]
-                                   [--before /tmp/engine_before.py | --before none]
+                                   [--before /tmp/engine_before.py | --before git:REV | --before none]
 """
 
 from __future__ import annotations
@@ -29,9 +30,13 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
+import importlib  # noqa: E402
 import importlib.util  # noqa: E402
+import re  # noqa: E402
 import statistics  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -48,13 +53,47 @@ DEFAULT_BEFORE = Path("/tmp/engine_before.py")
 
 
 def load_engine_file(path: Path) -> ModuleType:
-    """Import an engine module saved as a file (e.g. ``git show HEAD:ebenv/core/engine.py``)."""
+    """Import an engine module saved as a file (e.g. ``git show HEAD:ebenv/core/engine.py``).
+
+    Its helper modules (``ebenv.core.*``) are today's.
+    """
     spec = importlib.util.spec_from_file_location("ebenv_engine_before", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)
     return module
+
+
+def load_engine_revision(rev: str) -> ModuleType:
+    """Import the engine of git revision ``rev`` together with its own ``ebenv/core`` helpers.
+
+    Every ``ebenv/core/*.py`` of that commit is imported as a private package (its
+    ``ebenv.core.`` imports redirected to it), so that the old engine runs on the blend, plant,
+    timeline ... modules it was written against; the rest of ebenv is today's.
+    """
+    root = Path(__file__).resolve().parent.parent
+    package = "ebenv_core_" + re.sub(r"\W", "_", rev)
+    names = subprocess.run(
+        ["git", "ls-tree", "--name-only", f"{rev}:ebenv/core"], cwd=root, check=True, capture_output=True, text=True
+    ).stdout.split()
+    out = Path(tempfile.mkdtemp(prefix="bench_engine_")) / package
+    out.mkdir()
+    for name in names:
+        if name.endswith(".py"):
+            text = subprocess.run(
+                ["git", "show", f"{rev}:ebenv/core/{name}"], cwd=root, check=True, capture_output=True, text=True
+            ).stdout
+            (out / name).write_text(re.sub(r"\bebenv\.core\b", package, text))
+    sys.path.insert(0, str(out.parent))
+    return importlib.import_module(f"{package}.engine")
+
+
+def load_engine(source: str) -> ModuleType:
+    """An engine to compare with: a saved engine file, or ``git:REV`` (see :func:`load_engine_revision`)."""
+    if source.startswith("git:"):
+        return load_engine_revision(source[4:])
+    return load_engine_file(Path(source))
 
 
 def configs() -> dict[str, NetworkConfig]:
@@ -104,7 +143,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     engines = {"now": engine_now}
     if args.before != "none":
-        engines["before"] = load_engine_file(Path(args.before))
+        engines["before"] = load_engine(args.before)
     cfgs = configs()
     results: dict[tuple[str, str, int], float] = {}
     for n in args.sizes:  # interleaved per N (bounded memory), every engine and network together

@@ -4,13 +4,17 @@
 random masks of a network batch (a branch per element); the same selection done with the
 masks widened to all-ones / all-zeros integers and ``xor``/``and`` on the arrays' bits runs at
 memory speed and copies every bit exactly (NaN payloads included).
+
+:class:`Planes` lays several such arrays of different dtypes out in one buffer, so that one
+:func:`blend_planes` copies all of them under one mask (the engine's state: ``x``, ``eps``,
+``s``, ``d``, outcome and busy fraction in three numpy calls instead of twelve).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Mask", "blend", "clear"]
+__all__ = ["Mask", "Planes", "blend", "blend_planes", "clear"]
 
 _UINT = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}
 
@@ -36,6 +40,70 @@ class Mask:
             m = ~self.mask if invert else self.mask
             out = self._bits[key] = np.negative(m.astype(u))
         return out[..., None] if trailing else out
+
+    def plane_bits(self, planes: Planes) -> np.ndarray:
+        """All-ones bytes where the mask is True over the whole buffer of ``planes`` (uint64 words)."""
+        key = ("planes", planes.layout)
+        out = self._bits.get(key)
+        if out is None:
+            m = np.negative(self.mask.reshape(-1).astype(np.uint8))
+            parts = [np.tile(np.repeat(m, width), copies) for copies, width in planes.widths]
+            parts.append(np.zeros(planes.padding, dtype=np.uint8))
+            out = self._bits[key] = np.concatenate(parts).view(np.uint64)
+        return out
+
+
+class Planes:
+    """Arrays indexed ``(..., M, N, ...)`` of several dtypes, one after another in one buffer.
+
+    Args:
+        M, N: the mask's shape (every plane's ``(M, N)`` axes).
+        specs: ``(name, dtype, lead, trail)`` per plane: the array has shape
+            ``(*lead, M, N, *trail)``; a mask element covers its ``lead`` copies and ``trail``.
+
+    Attributes:
+        arrays: the planes by name (contiguous views into :attr:`words`, zeros at first).
+        words: the buffer as ``uint64`` words (padded to a whole word).
+        widths: per plane, its leading copies and the bytes of one ``(M, N)`` entry.
+        layout: the layout's signature (what a mask's widened bits depend on).
+    """
+
+    def __init__(self, M: int, N: int, specs: list[tuple[str, type, tuple[int, ...], tuple[int, ...]]]) -> None:
+        sizes, widths = [], []
+        for _, dtype, lead, trail in specs:
+            copies = int(np.prod(lead, dtype=np.int64))
+            item = np.dtype(dtype).itemsize * int(np.prod(trail, dtype=np.int64))
+            sizes.append(copies * M * N * item)
+            widths.append((copies, item))
+        self.widths = tuple(widths)
+        total = sum(sizes)
+        self.padding = -total % 8
+        self.words = np.zeros((total + self.padding) // 8, dtype=np.uint64)
+        raw = self.words.view(np.uint8)
+        self.arrays: dict[str, np.ndarray] = {}
+        start = 0
+        for (name, dtype, lead, trail), size in zip(specs, sizes, strict=True):
+            self.arrays[name] = raw[start : start + size].view(dtype).reshape(*lead, M, N, *trail)
+            start += size
+        self.layout = (M, N, self.widths)
+
+
+def blend_planes(dst: Planes, src: Planes, mask: Mask) -> None:
+    """``dst[mask] = src[mask]`` for every plane at once, bit for bit (same layout)."""
+    d, s = dst.words, src.words
+    bits = mask.plane_bits(dst)
+    if d.nbytes >= _LARGE:
+        step = _PIECE // 8
+        tmp_full = _scratch((step,), np.uint64)
+        for j in range(0, d.shape[0], step):
+            dj = d[j : j + step]
+            tmp = np.bitwise_xor(dj, s[j : j + step], out=tmp_full[: dj.shape[0]])
+            tmp &= bits[j : j + step]
+            dj ^= tmp
+        return
+    tmp = np.bitwise_xor(d, s, out=_scratch(d.shape, np.uint64))
+    tmp &= bits
+    d ^= tmp
 
 
 _SCRATCH: dict[tuple[tuple[int, ...], int], np.ndarray] = {}

@@ -31,8 +31,18 @@ holds the state and runs the frames: synchronous (:meth:`NetworkEngine._step_syn
 batched over offsets (:meth:`NetworkEngine._step_async_batched`, for array decisions and
 :func:`offset_batchable` callables when ``T >= 2R - 2``) or slot by slot
 (:meth:`NetworkEngine._step_async`, every other case). Both asynchronous loops draw the same
-random numbers in the same order and give the same trajectory bit for bit. Every buffer is
-allocated at reset; :meth:`NetworkEngine.observation` changes nothing.
+random numbers in the same order and give the same trajectory bit for bit, and an engine may
+switch between them from one frame to the next. Every buffer is allocated at reset;
+:meth:`NetworkEngine.observation` changes nothing.
+
+Asynchronous bookkeeping. The state (``x``, ``eps``, ``s``, ``d``, last outcome and busy
+fraction) lives in one :class:`~ebenv.core.blend.Planes` buffer, laid out like the scratch
+planes a close computes, so that one masked copy (:func:`~ebenv.core.blend.blend_planes`)
+commits the closing loops. The batched frame keeps only what the simulation needs eagerly (who
+is still contending, the busy slots; a delivery is an event no longer contending, ``event xor
+active``); the slot records of its last two frames stay, and a period's attempts, collisions
+and delivery slot, like the per-stage totals, are derived from them when a
+:class:`StepResult` is asked for them (valid until the next step, like every result array).
 
 Decisions inside an asynchronous frame. A callable is evaluated at the sampling instants with
 the exact observation of every loop that samples there. The slot-by-slot loop calls it once per
@@ -65,7 +75,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ebenv.config import NetworkConfig
-from ebenv.core.blend import Mask, blend, clear
+from ebenv.core.blend import Mask, Planes, blend, blend_planes, clear
 from ebenv.core.contention import contend, record_details
 from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.core.plant import Plant
@@ -119,8 +129,10 @@ class StepResult:
         decision_delay: ``d_{k-1}`` at the decision (periods since the last delivery); the
             memory index is ``min(decision_delay, F)``.
         delay: ``d_k`` after the period's outcome (0 on delivery).
-        stage_attempts: ``(R, N)`` attempts in stage r during this frame, per network.
-        stage_collisions: ``(R, N)`` collided attempts in stage r during this frame, per network.
+        stage_attempts: ``(R, N)`` int64 attempts in stage r during this frame, per network
+            (computed on access).
+        stage_collisions: ``(R, N)`` int64 collided attempts in stage r during this frame, per
+            network (computed on access).
         attempts: number of transmissions the loop made in that period (computed on access).
         collisions: how many of them collided (computed on access).
         delivery_slot: the stage (1..R) that delivered, 0 if none (computed on access).
@@ -134,10 +146,16 @@ class StepResult:
     delivered: np.ndarray
     decision_delay: np.ndarray
     delay: np.ndarray
-    stage_attempts: np.ndarray
-    stage_collisions: np.ndarray
     details: Callable[[], dict[str, np.ndarray]] = field(repr=False)
     diverged: np.ndarray | None = None
+
+    @property
+    def stage_attempts(self) -> np.ndarray:
+        return self.details()["stage_attempts"]
+
+    @property
+    def stage_collisions(self) -> np.ndarray:
+        return self.details()["stage_collisions"]
 
     @property
     def attempts(self) -> np.ndarray:
@@ -150,6 +168,26 @@ class StepResult:
     @property
     def delivery_slot(self) -> np.ndarray:
         return self.details()["delivery_slot"]
+
+
+_PER_LOOP = ("attempts", "collisions", "delivery_slot")
+_STAGE_TOTALS = ("stage_attempts", "stage_collisions")
+
+
+class _Details(dict):
+    """A frame's per-loop counts (:data:`_PER_LOOP`) and stage totals (:data:`_STAGE_TOTALS`),
+    each group computed by its function when one of its keys is first read."""
+
+    def __init__(self, per_loop: Callable[[], tuple], stage_totals: Callable[[], tuple]) -> None:
+        super().__init__()
+        self._make = {_PER_LOOP: per_loop, _STAGE_TOTALS: stage_totals}
+
+    def __missing__(self, key: str) -> np.ndarray:
+        for keys, make in self._make.items():
+            if key in keys:
+                self.update(zip(keys, make(), strict=True))
+                return self[key]
+        raise KeyError(key)
 
 
 def validate_offsets(offsets: object, M: int, N: int, T: int, name: str = "offsets") -> np.ndarray:
@@ -261,6 +299,7 @@ class NetworkEngine:
 
         #: the loops' matrices and the arithmetic of closing a period
         self.plant = Plant(config)
+        self.plant.bind(self.N)
         self._Wf, self._X0f = self.plant.Wf, self.plant.X0f
         self._safe = self.plant.overflow_safe(self.divergence_bound)
         self._cnt_dtype = np.uint8 if M < 255 else np.uint32
@@ -303,8 +342,18 @@ class NetworkEngine:
             else:
                 self.offsets = validate_offsets(offsets, M, N, self.frame)
         x0 = self.plant.gauss(self.rng, self._X0f, np.empty((M, N, n)))
-        # x, eps and s live in one block, so that one dot product checks all three for divergence
-        self._state_block = np.empty((3, M, N, n))
+        # x, eps and s live in one block, so that one dot product checks all three for divergence;
+        # asynchronous: together with d, the last outcome and busy fraction in one buffer, so that
+        # one masked copy commits a close (the same layout as the scratch planes of a close)
+        self._planes = None if self.synchronous else self._new_planes()
+        if self._planes is None:
+            self._state_block = np.empty((3, M, N, n))
+            self.d = np.zeros((M, N), dtype=np.int64)  # d_{k-1}: periods since the last delivery
+            self.last_outcome = np.zeros((M, N), dtype=np.int8)
+            self.last_busy = np.zeros((M, N), dtype=np.float32)
+        else:
+            a = self._planes.arrays
+            self._state_block, self.d, self.last_outcome, self.last_busy = a["block"], a["d"], a["outcome"], a["busy"]
         self._state_flat = self._state_block.reshape(-1)
         self.x, self.eps, self.s = self._state_block  # views
         self.x[...] = x0
@@ -318,21 +367,16 @@ class NetworkEngine:
             # period k has frame k's noise), so no close writes it
             self._ring = np.zeros((F + 1, M, N, n))
             self._ring[F] = x0  # slot of period -1: x_0 plays the role of w_{-1}
-        self.d = np.zeros((M, N), dtype=np.int64)  # d_{k-1}: periods since the last delivery
-        self.last_outcome = np.zeros((M, N), dtype=np.int8)
-        self.last_busy = np.zeros((M, N), dtype=np.float32)
         # registers of the period in flight
         # the byte registers live in one block (rows: active, event, delivered, attempts,
-        # collisions, delivery_slot, busy_count) and the decision delay beside the next delay
-        # (``_i8``: rows decision_delay, scratch d of a close), so that one masked copy covers
-        # several of them in the asynchronous frames
+        # collisions, delivery_slot, busy_count), so that one masked copy covers several of them
+        # in the asynchronous frames
         self._reg8 = reg8 = np.zeros((7, M, N), dtype=np.uint8)
         self.active = reg8[0].view(bool)
         self.event = reg8[1].view(bool)
         self.delivered = reg8[2].view(bool)
         self.attempts, self.collisions, self.delivery_slot, self.busy_count = reg8[3], reg8[4], reg8[5], reg8[6]
-        self._i8 = np.zeros((2, M, N), dtype=np.int64)
-        self.decision_delay = self._i8[0]
+        self.decision_delay = np.zeros((M, N), dtype=np.int64)  # (the slot-by-slot asynchronous frames)
         self.w = np.zeros((M, N, n))  # the noise of the period in flight
         self.since = np.full((M, N), R, dtype=np.int64)  # slots since the sample (>= R: idle)
         self._busy_from_record = False  # sync: last_busy is to be derived from the slot record
@@ -350,7 +394,15 @@ class NetworkEngine:
         # those of each loop's period in flight
         self._p_new = np.zeros((R, M, N), dtype=np.float32) if persistence else None
         self._persist = np.zeros((R, M, N), dtype=np.float32) if persistence and not self.synchronous else None
-        block = np.empty((3, M, N, n))  # x, eps, s of the next state: swapped with the state in sync mode
+        # the next state of a close: x, eps, s (swapped with the state in sync mode), d, outcome and
+        # busy fraction; asynchronous: planes in the layout of the state's
+        self._scratch_planes = None if self.synchronous else self._new_planes()
+        if self._scratch_planes is None:
+            block, d = np.empty((3, M, N, n)), np.empty((M, N), dtype=np.int64)
+            outcome, busy = np.empty((M, N), dtype=np.int8), np.empty((M, N), dtype=np.float32)
+        else:
+            a = self._scratch_planes.arrays
+            block, d, outcome, busy = a["block"], a["d"], a["outcome"], a["busy"]
         self._scratch_flat = block.reshape(-1)
         self._set_check_flat()
         self._buf = {
@@ -358,20 +410,31 @@ class NetworkEngine:
             "x": block[0],
             "eps": block[1],
             "s": block[2],
-            "d": np.empty((M, N), dtype=np.int64) if self.synchronous else self._i8[1],
-            "outcome": np.empty((M, N), dtype=np.int8),
-            "busy": np.empty((M, N), dtype=np.float32),
+            "d": d,
+            "outcome": outcome,
+            "busy": busy,
             "cost": np.empty((M, N)),
             "post": np.empty((M, N, n)),
             "tmp": np.empty((M, N, n)),
             "keep": np.empty((M, N), dtype=bool),
             "full": np.empty((M, N), dtype=bool),
+            "keepi": np.empty((M, N), dtype=np.int64),
+            "keepf": np.empty((M, N)),
+            "fullf": np.empty((M, N)),
         }
-        # slot record of the last frame: (slots, M, N) transmissions and deliveries, (slots, N) counts
-        self._att = np.zeros((T, M, N), dtype=bool)
-        self._alone = np.zeros((T, M, N), dtype=bool)
-        self._cnt = np.zeros((T, N), dtype=self._cnt_dtype)
+        # slot record of the last frame: (slots, M, N) transmissions and deliveries, (slots, N) counts;
+        # asynchronous: of the last two frames (halves 0 and 1, the current one is _rec_cur), so
+        # that a spilled period's stages in the frame before are still there when it closes
+        halves = () if self.synchronous else (2,)
+        self._rec_att = np.zeros((*halves, T, M, N), dtype=bool)
+        self._rec_alone = np.zeros((*halves, T, M, N), dtype=bool)
+        self._rec_cnt = np.zeros((*halves, T, N), dtype=self._cnt_dtype)
+        self._rec_cur = 0
+        #: asynchronous: the last frame was batched, and the first stages of its spilled periods are
+        #: in its record only (else in the attempts, collisions and delivery_slot registers)
+        self._heads_in_record = False
         if self.synchronous:
+            self._att, self._alone, self._cnt = self._rec_att, self._rec_alone, self._rec_cnt
             self._u = np.empty((R, M, N), dtype=np.float32)
             self._p_contend = self._p_alpha if self._p_new is None else self._p_new
             self._u_loss = np.empty((R, M, N), dtype=np.float32) if self.p_loss > 0 else None
@@ -384,24 +447,37 @@ class NetworkEngine:
             self._kept = np.empty((T, M, N), dtype=bool) if self.p_loss > 0 else None
             self._window = np.empty((T, M, N), dtype=bool)
             self._carry = np.empty((M, N), dtype=bool)
-            self._coll = np.empty((T, M, N), dtype=bool)
             self._work_u8 = np.empty((T, M, N), dtype=np.uint8)
             self._closed = np.zeros((M, N), dtype=bool)
-            # the frame's results, laid out like their sources: rows 1..5 of the byte registers
-            # and the int64 pair (decision_delay, d)
-            self._res8 = res8 = np.zeros((5, M, N), dtype=np.uint8)
+            self._all_closed = np.ones((M, N), dtype=bool)  # StepResult.closed of a steady frame
+            self._all_closed.flags.writeable = False
+            self._att, self._alone, self._cnt = self._rec_att[0], self._rec_alone[0], self._rec_cnt[0]
+            # the batched frame's results, laid out like their sources: rows event, delivered of
+            # the byte registers, and the int64 pair (decision_delay, delay)
+            self._res8 = res8 = np.zeros((2, M, N), dtype=np.uint8)
             self._res_i8 = res_i8 = np.zeros((2, M, N), dtype=np.int64)
             self._res = {
                 "cost": np.zeros((M, N)),
                 "event": res8[0].view(bool),
                 "delivered": res8[1].view(bool),
-                "attempts": res8[2],
-                "collisions": res8[3],
-                "delivery_slot": res8[4],
                 "decision_delay": res_i8[0],
                 "delay": res_i8[1],
             }
             self._offsets_changed()
+
+    def _new_planes(self) -> Planes:
+        """The asynchronous state's (and a close's scratch) buffer: x, eps, s; d; busy; outcome."""
+        n = self.n
+        return Planes(
+            self.M,
+            self.N,
+            [
+                ("block", np.float64, (3,), (n,)),
+                ("d", np.int64, (), ()),
+                ("busy", np.float32, (), ()),
+                ("outcome", np.int8, (), ()),
+            ],
+        )
 
     def _offsets_changed(self) -> None:
         """Recompute what depends on the asynchronous offsets."""
@@ -592,10 +668,12 @@ class NetworkEngine:
 
     # ------------------------------------------------------------------ step
 
-    def _decide(self, decisions: Decisions, provisional: bool = True) -> np.ndarray:
+    def _decide(self, decisions: Decisions, provisional: bool = True, copy: bool = True) -> np.ndarray:
         """The ``(M, N)`` boolean decisions (a fresh array), from an array or a callable.
 
-        With ``access="persistence"`` the decided probabilities are also left in ``_p_new``.
+        With ``copy=False`` a boolean result may be a transposed view of the decided array
+        (for a caller that reads it before control returns to the user). With
+        ``access="persistence"`` the decided probabilities are also left in ``_p_new``.
         """
         value = decisions(self._observation(provisional)) if callable(decisions) else decisions
         if self._p_new is not None:
@@ -607,6 +685,8 @@ class NetworkEngine:
                 raise InvalidInputError(
                     f"decisions must have shape (N, M) = ({self.N}, {self.M}), got {np.shape(value)}"
                 )
+        if not copy and arr.dtype == np.bool_:
+            return arr.T
         return np.array(arr.T, dtype=bool, order="C")  # a copy: the caller may reuse its array
 
     def _probabilities(self, value: object) -> np.ndarray:
@@ -630,9 +710,10 @@ class NetworkEngine:
             )
         p = self._p_new
         if not (np.all(p >= 0) and np.all(p <= 1)):  # (NaN fails both)
+            bad = p[~((p >= 0) & (p <= 1))]
+            shown = "NaN" if np.isnan(bad).any() else f"{bad.flat[0]:g}"
             raise InvalidInputError(
-                "with access='persistence' decisions must be transmit probabilities in [0, 1], "
-                f"got values in [{np.nanmin(arr)}, {np.nanmax(arr)}]" + (" and NaN" if np.isnan(arr).any() else "")
+                f"with access='persistence' decisions must be transmit probabilities in [0, 1], got {shown}"
             )
         return np.logical_or.reduce(p > 0, axis=0)
 
@@ -677,10 +758,10 @@ class NetworkEngine:
         itself)."""
         blend(self._reg8[0:2], dec.view(np.uint8), group, trailing=False)  # active, event
         clear(self._reg8[2:], group, trailing=False)  # delivered .. busy_count
-        blend(self.decision_delay, self.d, group)
         if self._persist is not None:
             blend(self._persist, self._p_new, group, trailing=False)
         if w_frame is not None:
+            blend(self.decision_delay, self.d, group)
             clear(self.since, group)
             blend(self.w, w_frame, group)
 
@@ -732,19 +813,24 @@ class NetworkEngine:
         self.plant.gauss(self.rng, self._Wf, self.w)
         self.event = dec
         np.copyto(self.active, dec)
-        np.copyto(self.decision_delay, self.d)
         u = self.rng.random(out=self._u, dtype=np.float32)
         u_loss = None if self._u_loss is None else self.rng.random(out=self._u_loss, dtype=np.float32)
         att, alone, cnt = self._att, self._alone, self._cnt
         contend(u, u_loss, self._p_contend, self.p_loss, self.active, att, alone, cnt)
         np.logical_or.reduce(alone, axis=0, out=self.delivered)
-        multi = cnt >= 2
-        stage_attempts = cnt.astype(np.int64)
-        stage_collisions = stage_attempts * multi
         if self.record_slots:
-            self._recorder.record(slice(0, R), att[:, :, 0], alone[:, :, 0], cnt[:, 0], multi[:, 0])
+            self._recorder.record(slice(0, R), att[:, :, 0], alone[:, :, 0], cnt[:, 0], cnt[:, 0] >= 2)
         closed = self._close(None, self.k)
-        return self._result(None, closed, stage_attempts, stage_collisions)
+
+        def per_loop() -> tuple[np.ndarray, ...]:
+            rec = record_details(att, alone, cnt)
+            return tuple(rec[k].T for k in _PER_LOOP)
+
+        def stage_totals() -> tuple[np.ndarray, ...]:
+            stage_attempts = cnt.astype(np.int64)
+            return stage_attempts, stage_attempts * (cnt >= 2)
+
+        return self._result(None, closed, _Details(per_loop, stage_totals))
 
     def _record_details(self) -> dict[str, np.ndarray]:
         """``(M, N)`` attempts, collisions, busy slots and delivery slot of every loop in the last
@@ -769,6 +855,11 @@ class NetworkEngine:
         assert self._groups is not None and self._timeline is not None
         fixed = None if callable(decisions) else self._decide(decisions)
         w_frame = self.plant.gauss(self.rng, self._Wf, self._w_frame)
+        # a loop's d does not change while its period is in flight: the decision delay of every
+        # period in flight (also those a batched frame started, which keeps no such register)
+        np.copyto(self.decision_delay, self.d)
+        if self._heads_in_record:
+            self._registers_from_record()
         stage_attempts = np.zeros((R, N), dtype=np.int64)
         stage_collisions = np.zeros((R, N), dtype=np.int64)
         closed_mask = np.zeros((M, N), dtype=bool)
@@ -815,7 +906,9 @@ class NetworkEngine:
                 "decision_delay": zero.astype(np.int64),
                 "delay": zero.astype(np.int64),
             }
-        return self._result(closed_mask, closed_vals, stage_attempts, stage_collisions)
+        fixed = {k: closed_vals[k].T for k in ("attempts", "collisions", "delivery_slot")}
+        fixed.update(stage_attempts=stage_attempts, stage_collisions=stage_collisions)
+        return self._result(closed_mask, closed_vals, fixed)
 
     def _step_async_batched(self, decisions: Decisions) -> StepResult:
         """One asynchronous frame with the decisions of all offsets taken at two points.
@@ -825,12 +918,15 @@ class NetworkEngine:
         callable: those are evaluated at the frame start for the loops that do not spill and
         at slot ``phase2`` for those that do, when each of them has closed its last period.
         Contention runs slot by slot only for its sequential part (who is still contending);
-        attempts, collisions, sensing and delivery slots are counted for many slots at once.
+        the busy slots are counted for many slots at once, and the per-period counts and stage
+        totals are derived from the two-frame slot record on first access (see
+        :meth:`_period_counts`). The decision delay of every period closing in the frame is
+        ``d`` at the frame start (a loop's ``d`` changes only when its own period closes).
         """
         R, T = self.R, self.frame
         tl = self._timeline
         assert tl is not None and tl.phase2 is not None
-        fixed = None if callable(decisions) else self._decide(decisions)
+        fixed = None if callable(decisions) else self._decide(decisions, copy=False)
         w_prev = self.w  # the noise of the periods in flight (started in the last frame)
         w_frame = self.plant.gauss(self.rng, self._Wf, self._w_frame)
         carry = np.less(self.since, R, out=self._carry)  # spilled loops with a period in flight
@@ -846,7 +942,11 @@ class NetworkEngine:
             else:
                 u = self.rng.random((n_draw, *self._u_frame.shape[1:]), dtype=np.float32)
             uu = u[:, 0] if kept is not None else u
-            if n_draw == T:
+            if n_draw == T and steady:  # (outside the window p_window is -1: no transmission)
+                np.less(uu, tl.p_window, out=pre)
+                if kept is not None:
+                    np.greater_equal(u[:, 1], np.float32(self.p_loss), out=kept)
+            elif n_draw == T:
                 np.less(uu, tl.p, out=pre)
                 if kept is not None:
                     np.greater_equal(u[:, 1], np.float32(self.p_loss), out=kept)
@@ -859,63 +959,123 @@ class NetworkEngine:
                     kept[draw] = u[:, 1] >= np.float32(self.p_loss)
         else:
             pre.fill(False)
-        pre &= window
+        if not (n_draw == T and steady):
+            pre &= window
+        heads_in_record = self._heads_in_record  # where the first stages of the carried periods are
+        cur = self._rec_cur = 1 - self._rec_cur  # this frame's half of the two-frame record
+        self._att, self._alone, self._cnt = self._rec_att[cur], self._rec_alone[cur], self._rec_cnt[cur]
+        att, alone, cnt = self._att, self._alone, self._cnt
+        res, reg8, active = self._res, self._reg8, self.active
+        # every period that closes in this frame was decided with today's d (a loop's d changes
+        # only when its own period closes)
+        np.copyto(res["decision_delay"], self.d)
         # phase 1: every loop that does not spill samples (its last period closed in the last frame)
-        dec = fixed if fixed is not None else self._decide(decisions, provisional=False)
-        self._start(tl.nonspilled, dec, None)
-        res, closed = self._res, self._closed
-        closed.fill(False)
-        att, alone, cnt, active = self._att, self._alone, self._cnt, self.active
+        dec = fixed if fixed is not None else self._decide(decisions, provisional=False, copy=False)
+        self._start_batched(tl.nonspilled, dec)
         P = tl.phase2 if tl.any_spilled else T
         for s in range(T):
             if s == P:
-                self._count(0, P, window)
+                self._count_busy(0, P, window)
                 if carry.any():  # the spilled periods of the last frame have ended: close them
-                    vals = self._close(Mask(carry), self.k - 1, copy=False, w=w_prev)
+                    np.logical_xor(self.event, active, out=self.delivered)  # (active: event not yet delivered)
+                    vals = self._close(tl.spilled if steady else Mask(carry), self.k - 1, copy=False, w=w_prev)
                     np.multiply(vals["cost"], carry, out=res["cost"])
-                    np.multiply(self._reg8[1:6], carry.view(np.uint8), out=self._res8)
-                    np.multiply(self._i8, carry, out=self._res_i8)  # decision_delay, delay
-                    closed |= carry
+                    np.multiply(reg8[1:3], carry.view(np.uint8), out=self._res8)  # event, delivered
                 else:
                     res["cost"].fill(0)
                     self._res8.fill(0)
-                    self._res_i8.fill(0)
-                dec = fixed if fixed is not None else self._decide(decisions, provisional=False)
-                self._start(tl.spilled, dec, None)
+                dec = fixed if fixed is not None else self._decide(decisions, provisional=False, copy=False)
+                self._start_batched(tl.spilled, dec)
             a = np.logical_and(pre[s], active, out=att[s])
             c = np.add.reduce(a.view(np.uint8), axis=0, dtype=self._cnt_dtype, out=cnt[s])
             al = np.logical_and(a, c == 1, out=alone[s])
             if kept is not None:
                 al &= kept[s]
             active ^= al
-        self._count(P if P < T else 0, T, window)
+        self._count_busy(P if P < T else 0, T, window)
         # every period that does not spill ends in this frame
+        np.logical_xor(self.event, active, out=self.delivered)
         vals = self._close(tl.nonspilled, self.k, copy=False, w=w_frame)
         self.w, self._w_frame = w_frame, w_prev  # every loop's period in flight now has this frame's noise
         self._ring_frame_noise(w_frame)
         if P == T:  # nothing spills
             np.copyto(res["cost"], vals["cost"])
-            np.copyto(self._res8, self._reg8[1:6])
-            np.copyto(self._res_i8, self._i8)
+            np.copyto(self._res8, reg8[1:3])
         else:
             blend(res["cost"], vals["cost"], tl.nonspilled)
-            blend(self._res8, self._reg8[1:6], tl.nonspilled, trailing=False)
-            blend(self._res_i8, self._i8, tl.nonspilled, trailing=False)
-        closed |= tl.nonspilled.mask
+            blend(self._res8, reg8[1:3], tl.nonspilled, trailing=False)
+        np.copyto(res["delay"], self.d)  # every closed period's d is committed
+        if steady:  # every loop closed a period
+            closed = self._all_closed
+        else:
+            closed = np.logical_or(carry, tl.nonspilled.mask, out=self._closed)
+            self._res_i8 *= closed
         np.copyto(self.since, tl.since_end)
-        # per-stage totals: stage r of a loop is slot (o + r) mod T of this frame
-        # (one gather of att + 2 * collided: its sum is attempts + 2 collisions, its half collisions)
-        code = self._coll.view(np.uint8)  # the collided transmissions, from _count
+        self._heads_in_record = True
+        if self.record_slots:
+            self._recorder.record(slice(0, T), att[:, :, 0], alone[:, :, 0], cnt[:, 0], cnt[:, 0] >= 2)
+
+        def per_loop() -> tuple[np.ndarray, ...]:  # from the two-frame record
+            counts = self._period_counts(tl, cur, None if heads_in_record else ~tl.head)
+            if not heads_in_record:  # the first stages of the carried periods are in the registers
+                spilled = tl.spilled.mask.view(np.uint8)
+                for got, reg in zip(counts, (self.attempts, self.collisions, self.delivery_slot), strict=True):
+                    got += reg * spilled
+            if not steady:
+                for got in counts:
+                    got *= closed
+            return tuple(v.T for v in counts)
+
+        return self._result(closed, res, _Details(per_loop, lambda: self._stage_totals(tl, att, cnt)))
+
+    def _start_batched(self, group: Mask, dec: np.ndarray) -> None:
+        """Batched asynchronous sample: the loops in ``group`` start a period with decisions
+        ``dec`` (the frame keeps the noise, ``since`` and the per-period counts itself)."""
+        blend(self._reg8[0:2], dec.view(np.uint8), group, trailing=False)  # active, event
+        clear(self.busy_count, group)
+
+    def _period_counts(
+        self, tl: Timeline, cur: int, keep: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(M, N)`` uint8 attempts, collisions and delivery slot over the ``R`` stages of the
+        period that closes in the frame recorded in half ``cur`` of the two-frame record (the
+        stages of a spilled period in the frame before come from the other half); only the
+        ``(R, M, N)`` stages in ``keep`` when given (``tl``: the frame's timeline). Fresh arrays."""
+        idx = tl.period_index[cur]
+        att = np.take(self._rec_att.reshape(-1), idx)
+        alone = np.take(self._rec_alone.reshape(-1), idx)
+        if keep is not None:
+            att &= keep
+            alone &= keep
+        attempts = np.add.reduce(att.view(np.uint8), axis=0, dtype=np.uint8)
+        att &= np.take(self._rec_cnt.reshape(-1), tl.period_cnt_index[cur]) >= 2  # now: collided
+        collisions = np.add.reduce(att.view(np.uint8), axis=0, dtype=np.uint8)
+        delivery_slot = np.add.reduce(alone.view(np.uint8) * tl.stage_weight, axis=0, dtype=np.uint8)
+        return attempts, collisions, delivery_slot
+
+    def _registers_from_record(self) -> None:
+        """After a batched frame: the attempts, collisions and delivery-slot registers of the
+        periods in flight from its record (their first stages), for the slot-by-slot frame."""
+        tl = self._timeline
+        assert tl is not None
+        # seen from the frame after, the first stages of the spilled periods are in this half
+        counts = self._period_counts(tl, 1 - self._rec_cur, tl.head)
+        for reg, got in zip((self.attempts, self.collisions, self.delivery_slot), counts, strict=True):
+            np.copyto(reg, got)
+        self._heads_in_record = False
+
+    def _stage_totals(self, tl: Timeline, att: np.ndarray, cnt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(R, N)`` int64 attempts and collisions per stage in a batched frame's record: stage
+        ``r`` of a loop is slot ``(o + r) mod T`` of the frame (one gather of ``att + 2 collided``:
+        its sum is attempts + 2 collisions, its half the collisions)."""
+        code = np.logical_and(att, (cnt >= 2)[:, None, :]).view(np.uint8)  # collided
         code <<= 1
         code |= att.view(np.uint8)
         by_stage = np.take(code.reshape(-1), tl.stage_index)
         total = np.add.reduce(by_stage, axis=1, dtype=np.int64)
         by_stage >>= 1
         stage_collisions = np.add.reduce(by_stage, axis=1, dtype=np.int64)
-        stage_attempts = total - 2 * stage_collisions
-        if self.record_slots:
-            self._recorder.record(slice(0, T), att[:, :, 0], alone[:, :, 0], cnt[:, 0], cnt[:, 0] >= 2)
-        return self._result(closed, res, stage_attempts, stage_collisions)
+        return total - 2 * stage_collisions, stage_collisions
 
     def _ring_frame_noise(self, w_frame: np.ndarray) -> None:
         """Asynchronous frame end: the noise of period ``k`` of every loop into its ring slot."""
@@ -923,46 +1083,21 @@ class NetworkEngine:
         if F is not None and F > 1:
             np.copyto(self._ring[self.k % (F + 1)], w_frame)
 
-    def _count(self, start: int, stop: int, window: np.ndarray) -> None:
-        """Add slots ``start .. stop-1`` of the frame's record to the per-period registers."""
+    def _count_busy(self, start: int, stop: int, window: np.ndarray) -> None:
+        """Add the busy slots (another loop transmitted) of slots ``start .. stop-1`` of the
+        frame's record to the loops' ``busy_count``."""
         if stop <= start:
             return
         sl = slice(start, stop)
-        att, alone, cnt = self._att[sl], self._alone[sl], self._cnt[sl]
-        att_u8 = att.view(np.uint8)
         work = self._work_u8[sl]
-        np.add(self.attempts, np.add.reduce(att_u8, axis=0, dtype=np.uint8), out=self.attempts)
-        collided = np.logical_and(att, (cnt >= 2)[:, None, :], out=self._coll[sl])  # kept for the stage totals
-        self.collisions += np.add.reduce(collided.view(np.uint8), axis=0, dtype=np.uint8)
-        np.greater(cnt[:, None, :], att_u8, out=work.view(bool))
+        np.greater(self._cnt[sl][:, None, :], self._att[sl].view(np.uint8), out=work.view(bool))
         work &= window[sl].view(np.uint8)
         self.busy_count += np.add.reduce(work, axis=0, dtype=np.uint8)
-        np.multiply(alone.view(np.uint8), self._timeline.stage1[sl], out=work)
-        self.delivery_slot += np.add.reduce(work, axis=0, dtype=np.uint8)
-        self.delivered |= np.logical_or.reduce(alone, axis=0)
 
-    def _result(
-        self,
-        closed: np.ndarray | None,
-        vals: dict[str, np.ndarray],
-        stage_attempts: np.ndarray,
-        stage_collisions: np.ndarray,
-    ) -> StepResult:
-        if closed is None:  # synchronous: derived from the slot record on first access
-            cache: dict[str, np.ndarray] = {}
-
-            def details() -> dict[str, np.ndarray]:
-                if not cache:
-                    rec = self._record_details()
-                    cache.update({k: rec[k].T for k in ("attempts", "collisions", "delivery_slot")})
-                return cache
-
-        else:
-            fixed = {k: vals[k].T for k in ("attempts", "collisions", "delivery_slot")}
-
-            def details() -> dict[str, np.ndarray]:
-                return fixed
-
+    def _result(self, closed: np.ndarray | None, vals: dict[str, np.ndarray], details: dict) -> StepResult:
+        """The frame's :class:`StepResult`; ``details`` holds (or, a :class:`_Details`, computes
+        on first access) its per-loop ``(N, M)`` attempts, collisions, delivery slots and
+        ``(R, N)`` stage totals."""
         return StepResult(
             closed=None if closed is None else closed.T,
             cost=vals["cost"].T,
@@ -970,9 +1105,7 @@ class NetworkEngine:
             delivered=vals["delivered"].T,
             decision_delay=vals["decision_delay"].T,
             delay=vals["delay"].T,
-            stage_attempts=stage_attempts,
-            stage_collisions=stage_collisions,
-            details=details,
+            details=lambda: details,
         )
 
     # ------------------------------------------------------------------ closing a period
@@ -1023,14 +1156,14 @@ class NetworkEngine:
             b["outcome"], self.last_outcome = self.last_outcome, b["outcome"]
             period_cost = b["cost"]
             delay = self.d
+            decision_delay = b["d"]  # the d before the close: valid until the next close
             self._busy_from_record = True
         else:
-            blend(self._state_block, self._buf["block"], mask)  # x, eps and s at once
-            blend(self.d, new["d"], mask)
-            blend(self.last_outcome, new["outcome"], mask)
-            blend(self.last_busy, new["busy"], mask)
+            assert self._planes is not None and self._scratch_planes is not None
+            blend_planes(self._planes, self._scratch_planes, mask)  # x, eps, s, d, outcome, busy at once
             period_cost = new["cost"].copy() if copy else new["cost"]
             delay = new["d"].copy() if copy else new["d"]
+            decision_delay = self.decision_delay
         values = {
             "cost": period_cost,
             "event": self.event,
@@ -1038,7 +1171,7 @@ class NetworkEngine:
             "attempts": self.attempts,
             "collisions": self.collisions,
             "delivery_slot": self.delivery_slot,
-            "decision_delay": self.decision_delay,
+            "decision_delay": decision_delay,
             "delay": delay,
         }
         if mask is not None and copy:

@@ -27,6 +27,17 @@ from ebenv.control import lqr, noise_factor
 __all__ = ["Plant"]
 
 
+_ONE = np.int64(1)
+
+#: large batches: the scalar close runs on blocks of loops of about this many elements
+_CHUNK = 1 << 14
+_SCALAR_BUFFERS = ("keepf", "fullf", "full", "post", "tmp", "cost", "x", "eps", "s")
+
+#: batches of ``_WHOLE_MIN`` to ``_WHOLE_CONSTANTS`` loops (``M N``) get whole-array constants and
+#: float factors (see :meth:`Plant.bind`); below, numpy's per-call cost dominates either way
+_WHOLE_MIN, _WHOLE_CONSTANTS = 1 << 8, 1 << 15
+
+
 def _norm(mats: np.ndarray) -> float:
     """Largest spectral norm of a stack of matrices."""
     return float(max(np.linalg.norm(m, 2) for m in mats)) if len(mats) else 0.0
@@ -66,13 +77,30 @@ class Plant:
         self.Q2 = _pad([lp.Q2 for lp in loops], m, m)
         with np.errstate(over="ignore", invalid="ignore"):
             self.AF = np.stack([np.linalg.matrix_power(a, self.F or 1) for a in self.A])
+        self._F_minus_1 = np.int64((self.F or 1) - 1)
         self.check_s = self.F is not None and self.F > 1  # otherwise s is eps or w
         self.scalar = n == 1 and m == 1
         self.has_q2 = bool(np.any(self.Q2 != 0))
-        # the scalar path's constants, sliced once
-        self._neg_L = -self.L
-        self._q1 = self.Q1[:, :, 0]
-        self._q2 = self.Q2[:, :, 0]
+        self.bind(1)
+
+    def bind(self, N: int) -> None:
+        """Prepare the scalar path's per-loop constants for batches of ``N`` networks: ``(M, 1)``
+        columns, or (batches of a few hundred to 32768 loops) whole ``(M, N)`` arrays, with which
+        numpy's elementwise loops run several times faster than with a broadcast column (same
+        values, same bits)."""
+        M = self.A.shape[0]
+        whole = self.scalar and _WHOLE_MIN <= M * N <= _WHOLE_CONSTANTS
+        self._N, self._whole = N, whole
+        if not self.scalar:
+            return
+
+        def const(mats: np.ndarray) -> np.ndarray:
+            col = np.ascontiguousarray(mats[:, :, 0])
+            return np.ascontiguousarray(np.broadcast_to(col, (M, N))) if whole else col
+
+        self._A, self._B, self._neg_L = const(self.A), const(self.B), const(-self.L)
+        self._q1, self._q2, self._AF = const(self.Q1), const(self.Q2), const(self.AF)
+        self._Wf = const(self.Wf)
 
     def overflow_safe(self, bound: float) -> bool:
         """Whether one period from states with squared norms below ``bound`` stays far from
@@ -102,7 +130,10 @@ class Plant:
         """``factor @ z`` per loop for standard normal ``z`` (``out.shape`` of them), into ``out``."""
         rng.standard_normal(out=out)
         if self.scalar:
-            out *= factor
+            if factor is self.Wf and out.shape[1] == self._N:  # the bound constant (same values)
+                out[..., 0] *= self._Wf
+            else:
+                out *= factor
             return out
         out[...] = self.mat(factor, out)
         return out
@@ -120,7 +151,8 @@ class Plant:
         event: np.ndarray,
     ) -> None:
         """The closing of every loop's period, into ``buf`` (``x``, ``eps``, ``s``, ``d``,
-        ``outcome``, ``cost``; work arrays ``keep``, ``post``, ``tmp``, ``full``).
+        ``outcome``, ``cost``; work arrays ``keep``, ``post``, ``tmp``, ``full``, ``keepi``
+        (int64 ``(M, N)``), and for scalar loops ``keepf``, ``fullf`` (float64 ``(M, N)``)).
 
         Args:
             x, eps, s: ``(M, N, n)`` state, prior estimation error, scheduler input.
@@ -129,26 +161,29 @@ class Plant:
         """
         b = buf
         keep = np.logical_not(delivered, out=b["keep"])
-        keep3 = keep[..., None]
-        post = np.multiply(eps, keep3, out=b["post"])  # posterior estimation error xtilde_k
-        tmp = b["tmp"]
         if self.scalar:
-            A, B = self.A, self.B
-            np.subtract(x, post, out=tmp)  # xhat_{k|k}
-            tmp *= self._neg_L  # u_k
-            x0 = x[..., 0]
-            cost = np.multiply(x0, x0, out=b["cost"])
-            cost *= self._q1
-            if self.has_q2:
-                u0 = tmp[..., 0]
-                cost += self._q2 * (u0 * u0)
-            x_next = np.multiply(B, tmp, out=b["x"])
-            x_next += w
-            np.multiply(A, x, out=tmp)
-            x_next += tmp
-            eps_next = np.multiply(A, post, out=b["eps"])
-            eps_next += w
+            x0, e0, s0, w0 = x[..., 0], eps[..., 0], s[..., 0], w[..., 0]
+            M, N = x0.shape
+            rows = max(1, _CHUNK // N)
+            if self._whole or rows >= M:
+                self._close_scalar(b, x0, e0, s0, d, w0, w_old, keep)
+            else:  # large batches: blocks of loops (rows) whose ~20 passes stay in cache
+                for a in range(0, M, rows):
+                    r = slice(a, a + rows)
+                    self._close_scalar(
+                        {k: b[k][r] for k in _SCALAR_BUFFERS},
+                        x0[r],
+                        e0[r],
+                        s0[r],
+                        d[r],
+                        w0[r],
+                        None if w_old is None else w_old[r],
+                        keep[r],
+                        r,
+                    )
         else:
+            keep3 = keep[..., None]
+            post = np.multiply(eps, keep3, out=b["post"])  # posterior estimation error xtilde_k
             u = -self.mat(self.L, x - post)
             b["x"][...] = self.mat(self.A, x) + self.mat(self.B, u) + w
             eps_next = b["eps"]
@@ -157,27 +192,84 @@ class Plant:
             cost[...] = self.quad(self.Q1, x)
             if self.has_q2:
                 cost += self.quad(self.Q2, u)
-        F = self.F
-        s_next = b["s"]
-        if F is None:
-            s_next[...] = eps_next
-        elif F == 1:
-            s_next[...] = w
-        else:
-            assert w_old is not None
-            full = np.greater_equal(d, F - 1, out=b["full"])
-            full &= keep
-            if self.scalar:
-                np.multiply(self.A, s, out=s_next)
-                np.multiply(self.AF, w_old, out=tmp)
+            F = self.F
+            s_next = b["s"]
+            if F is None:
+                s_next[...] = eps_next
+            elif F == 1:
+                s_next[...] = w
             else:
+                assert w_old is not None
+                full = np.greater_equal(d, F - 1, out=b["full"])
+                full &= keep
+                tmp = b["tmp"]
                 s_next[...] = self.mat(self.A, s)
                 tmp[...] = self.mat(self.AF, w_old)
-            tmp *= full[..., None]
+                tmp *= full[..., None]
+                s_next -= tmp
+                s_next *= keep3  # a delivery restarts the window: s_{k+1} = w_k
+                s_next += w
+        d_next = np.add(d, _ONE, out=b["d"])
+        if self._whole:  # (small batches: a same-type product is faster than a cast one)
+            np.copyto(b["keepi"], keep)
+            d_next *= b["keepi"]
+        else:
+            d_next *= keep
+        delivered8 = delivered.view(np.int8)
+        outcome = np.add(delivered8, delivered8, out=b["outcome"])  # 2 delivered - event:
+        outcome -= event.view(np.int8)  # 1 delivered, -1 event lost, 0 no event
+
+    def _close_scalar(
+        self,
+        b: dict[str, np.ndarray],
+        x: np.ndarray,
+        eps: np.ndarray,
+        s: np.ndarray,
+        d: np.ndarray,
+        w: np.ndarray,
+        w_old: np.ndarray | None,
+        keep: np.ndarray,
+        rows: slice = slice(None),
+    ) -> None:
+        """:meth:`close` of scalar loops on ``(M, N)`` arrays (elementwise, with the constants of
+        :meth:`bind` and, for small batches, float 0/1 factors instead of booleans: the same
+        products, bit for bit). The arrays may be the block ``rows`` of the loops (the constants'
+        rows)."""
+        if self._whole:  # small batches: same-type products (faster than casting a boolean)
+            keepf = b["keepf"]
+            np.copyto(keepf, keep)  # (not delivered) as 0.0 / 1.0
+        else:  # large batches: the cast inside the product costs less than a pass over memory
+            keepf = keep
+        post = np.multiply(eps, keepf, out=b["post"][..., 0])  # posterior estimation error xtilde_k
+        tmp = np.subtract(x, post, out=b["tmp"][..., 0])  # xhat_{k|k}
+        tmp *= self._neg_L[rows]  # u_k
+        cost = np.multiply(x, x, out=b["cost"])
+        cost *= self._q1[rows]
+        if self.has_q2:
+            cost += self._q2[rows] * (tmp * tmp)
+        x_next = np.multiply(self._B[rows], tmp, out=b["x"][..., 0])
+        x_next += w
+        np.multiply(self._A[rows], x, out=tmp)
+        x_next += tmp
+        eps_next = np.multiply(self._A[rows], post, out=b["eps"][..., 0])
+        eps_next += w
+        F = self.F
+        s_next = b["s"][..., 0]
+        if F is None:
+            np.copyto(s_next, eps_next)
+        elif F == 1:
+            np.copyto(s_next, w)
+        else:
+            assert w_old is not None
+            full = np.greater_equal(d, self._F_minus_1, out=b["full"])  # the window is full
+            full &= keep
+            fullf = full
+            if self._whole:
+                fullf = b["fullf"]
+                np.copyto(fullf, full)  # as 0.0 / 1.0
+            np.multiply(self._A[rows], s, out=s_next)
+            np.multiply(self._AF[rows], w_old[..., 0], out=tmp)
+            tmp *= fullf
             s_next -= tmp
-            s_next *= keep3  # a delivery restarts the window: s_{k+1} = w_k
+            s_next *= keepf  # a delivery restarts the window: s_{k+1} = w_k
             s_next += w
-        d_next = np.add(d, 1, out=b["d"])
-        d_next *= keep
-        outcome = np.negative(event.view(np.int8), out=b["outcome"])  # -1 event, 0 none
-        outcome += delivered.view(np.int8) * np.int8(2)  # delivered: -1 + 2 = 1

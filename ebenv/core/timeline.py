@@ -35,8 +35,18 @@ class Timeline:
         stage1: ``(T, M, N)`` uint8 stage ``1..R`` of slot ``s`` in the window, 0 outside.
         p: transmission probability per slot: a float32 scalar when all stages share it,
             else ``(T, M, N)`` float32.
+        p_window: ``(T, M, N)`` float32 ``p`` inside the window, ``-1`` outside (a uniform in
+            ``[0, 1)`` below it is a transmission: one comparison instead of two operations).
         stage_index: ``(R, M, N)`` flat index into a ``(T, M, N)`` array of the loop's stage
             ``r`` slot in the frame, ``(o + r) mod T``.
+        head: ``(R, M, N)`` stage ``r`` of a spilled loop falls in the frame its period starts
+            (``o + r < T``); its other stages fall in the next frame.
+        period_index: ``(2, R, M, N)`` (built on first use, int32 when the record allows);
+            ``period_index[c]`` is the flat index of the slot of stage ``r`` of the period that
+            closes in a frame recorded in half ``c`` of a ``(2, T, M, N)`` two-frame record (the
+            frame before in half ``1 - c``).
+        period_cnt_index: ``(2, R, M, N)`` the same into a ``(2, T, N)`` record of slot counts.
+        stage_weight: ``(R, 1, 1)`` uint8 ``1 .. R``.
         spilled: the loops whose attempts spill into the next frame (``o + R > T``).
         nonspilled: the others.
         any_spilled: some loop spills.
@@ -59,10 +69,15 @@ class Timeline:
             self.p: np.floating | np.ndarray = np.float32(p_alpha[0])
         else:
             self.p = p_alpha[np.minimum(stage, R - 1)]
+        self.p_window = np.where(self.window, self.p, np.float32(-1)).astype(np.float32)
         M, N = offsets.shape
         stage_slot = (o + np.arange(R)[:, None, None]) % T
         self.stage_index = (stage_slot * (M * N) + np.arange(M * N).reshape(M, N)).astype(np.intp)
         spilled = offsets + R > T
+        self.head = spilled[None] & (o + np.arange(R)[:, None, None] < T)
+        self._stage_slot = stage_slot
+        self._period: tuple[np.ndarray, np.ndarray] | None = None
+        self.stage_weight = np.arange(1, R + 1, dtype=np.uint8)[:, None, None]
         self.spilled = Mask(spilled)
         self.nonspilled = Mask(~spilled)
         self.any_spilled = bool(spilled.any())
@@ -70,6 +85,27 @@ class Timeline:
         self.since_end = (T - offsets).astype(np.int64)
         self.draw_slots = self.window.any(axis=(1, 2))
         self.phase2: int | None = T - R + 1 if T >= 2 * R - 2 else None
+
+    @property
+    def period_index(self) -> np.ndarray:
+        return self._period_indices()[0]
+
+    @property
+    def period_cnt_index(self) -> np.ndarray:
+        return self._period_indices()[1]
+
+    def _period_indices(self) -> tuple[np.ndarray, np.ndarray]:
+        """``period_index`` and ``period_cnt_index`` (computed once, when first needed)."""
+        if self._period is None:
+            T, (M, N) = self.T, self.head.shape[1:]
+            dtype = np.int32 if 2 * T * M * N < 2**31 else np.intp
+            half = np.stack([self.head, ~self.head]).astype(dtype)  # half of stage r when the closing frame is in c
+            row = half * T + self._stage_slot.astype(dtype)  # (2, R, M, N) slot in the two-frame record
+            self._period = (
+                row * (M * N) + np.arange(M * N, dtype=dtype).reshape(M, N),
+                row * N + np.arange(N, dtype=dtype),
+            )
+        return self._period
 
     def frame_window(self, carry: np.ndarray, out: np.ndarray) -> np.ndarray:
         """The window of this frame when only the spilled loops in ``carry`` have a period in
