@@ -231,9 +231,10 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.grid:
         return _cmd_grid(args)
-    extra = [opt for opt, val in (("--workers", args.workers), ("--method", args.method)) if val is not None]
+    given = (("--workers", args.workers), ("--method", args.method), ("--backend", args.backend))
+    extra = [opt for opt, val in (*given, ("--address", args.address)) if val is not None]
     if extra:
-        raise UsageError(f"{' and '.join(extra)} go with --grid, not with --deltas")
+        raise UsageError(f"{' and '.join(extra)} {'goes' if len(extra) == 1 else 'go'} with --grid, not with --deltas")
     from ebenv.sweep import threshold_sweep
 
     config = load_config(args)
@@ -293,6 +294,8 @@ def _cmd_grid(args: argparse.Namespace) -> int:
 
     if args.deltas is not None:
         raise UsageError("--grid and --deltas exclude each other: give the thresholds as --grid delta=...")
+    if args.address is not None and args.backend != "ray":
+        raise UsageError("--address is a Ray cluster's address: it goes with --backend ray")
     axes = _grid_axes(args.grid)
     config = load_config(args)
     out = out_dir(args.out) if args.out else None
@@ -310,7 +313,9 @@ def _cmd_grid(args: argparse.Namespace) -> int:
                 burn_in=args.burn_in,
                 seed=args.seed,
                 out=out,
-                workers=args.workers or 1,
+                workers=args.workers,
+                backend=args.backend,
+                address=args.address,
                 progress=show_progress(args),
             )
             files = res.write(out) if out is not None else []
@@ -454,7 +459,27 @@ def build_parser(plugins: Iterable[Callable[[Any], None]] | None = None) -> argp
         default=None,
         help="with --grid: what to evaluate at every point (default both)",
     )
-    p.add_argument("--workers", type=positive_int, default=None, help="with --grid: local worker processes (default 1)")
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="with --grid: worker processes (default 1; with --backend process one per core, with --backend ray "
+        "the CPUs of the local Ray, default all)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=["serial", "process", "ray"],
+        default=None,
+        help="with --grid: serial (the default: this machine, no extra installs; in this process, or a local "
+        "process pool with --workers > 1), process (a local process pool) or ray (Ray tasks on a local Ray, or on "
+        "the cluster at --address; pip install 'ebenv[ray]'). The same table on every backend",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        metavar="HOST:PORT",
+        help="with --backend ray: a running Ray cluster (ray start --head; default: start a local Ray)",
+    )
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser(

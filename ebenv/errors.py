@@ -28,12 +28,14 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "supersuit": "bench",
     "mpe2": "bench",
     "pygame": "bench",
+    "ray": "ray",
 }
 
 _EXTRA_PURPOSE = {
     "rl": "PyTorch and stable-baselines3, for training and running learned triggers",
     "plot": "matplotlib, for the figures",
     "bench": "SuperSuit and mpe2, for the comparisons of the benchmarks",
+    "ray": "Ray and RLlib, for sweeps and training on a Ray cluster and the RLlib path",
 }
 
 

@@ -26,29 +26,27 @@ Guarantees (``docs/scaling.md``):
   point file; a folder holding another sweep's points is refused, never reused silently.
 
 The evaluation of one point, :func:`evaluate_point`, is a pure top-level function of a
-picklable :class:`PointTask`: the process pool runs it today, a Ray task can run it unchanged.
+picklable :class:`PointTask`, run through :func:`ebenv.backends.map_unordered` in this
+process, on a local process pool or as Ray tasks (``backend="ray"``, the ``ray`` extra).
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import itertools
 import json
 import math
 import os
-import signal
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from dataclasses import replace as dc_replace
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ebenv.backends import AHEAD, check_backend, map_unordered
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import dumps_json, loads_json, result_set, writable_dir, write_json
@@ -89,8 +87,6 @@ METHODS = ("both", "analysis", "simulation")
 MAX_POINTS = 1_000_000
 #: Most analysis-only points in one chunk sent to a worker.
 MAX_CHUNK = 16
-#: Jobs queued per worker of the process pool.
-AHEAD = 4
 
 
 # --------------------------------------------------------------------------- axes
@@ -481,82 +477,61 @@ class _Store:
 # --------------------------------------------------------------------------- running
 
 
-def _chunks(tasks: list[PointTask], workers: int, method: str) -> list[list[PointTask]]:
-    """Jobs for the pool: one point each with simulation; analysis-only points in chunks.
+#: Scheduling cost of one job, measured with no-op jobs on this project's 2-core benchmark
+#: machine (``scripts/bench_grid.py``): the process pool, and Ray tasks (``docs/scaling.md``).
+JOB_OVERHEAD_S: dict[str, float] = {"serial": 0.0, "process": 0.0004, "ray": 0.0015}
+#: The fastest analysis-only point measured (about 30 ms on the benchmark machine), with margin.
+ANALYSIS_POINT_S = 0.01
 
-    Analysis points take milliseconds, so they are grouped into about four chunks per worker
-    (at most :data:`MAX_CHUNK` points each) to keep the pool's per-job overhead small.
+
+def chunk_size(n_points: int, method: str, backend: str, slots: int) -> int:
+    """Points per job: 1 with simulation; analysis-only points grouped so the job overhead stays small.
+
+    A simulated point takes far longer than a job's overhead (and runs the batched engine over
+    all its networks inside the one job), so it is one job. Analysis points take milliseconds:
+    a chunk holds at least enough of them that the backend's per-job overhead
+    (:data:`JOB_OVERHEAD_S`) is under 2% of the chunk's work (:data:`ANALYSIS_POINT_S`), and
+    more, up to :data:`MAX_CHUNK`, while every worker still gets about :data:`AHEAD` chunks.
     """
-    if method != "analysis" or workers <= 1:
-        return [[t] for t in tasks]
-    size = max(1, min(MAX_CHUNK, math.ceil(len(tasks) / (4 * workers))))
+    if method != "analysis" or backend == "serial":
+        return 1
+    floor = max(1, math.ceil(50 * JOB_OVERHEAD_S[backend] / ANALYSIS_POINT_S))
+    balanced = math.ceil(n_points / (AHEAD * max(1, slots)))
+    return max(floor, min(MAX_CHUNK, balanced))
+
+
+def _chunks(tasks: list[PointTask], size: int) -> list[list[PointTask]]:
+    """The tasks in consecutive jobs of ``size`` points."""
     return [tasks[i : i + size] for i in range(0, len(tasks), size)]
 
 
-def _ignore_sigint() -> None:
-    """Pool workers leave Ctrl-C to the main process (which keeps the finished points)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _run_serial(tasks: list[PointTask]) -> Iterator[tuple[str, dict[str, Any]]]:
-    """Evaluate the tasks one by one in this process."""
-    for task in tasks:
-        yield task.key, evaluate_point(task)
-
-
-#: The thread-count variables of the BLAS libraries numpy and scipy may load.
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
-
-
-@contextlib.contextmanager
-def _one_thread_per_worker() -> Iterator[None]:
-    """Spawned workers start with one BLAS thread each (unless the user set a count).
-
-    Otherwise every worker starts one BLAS thread per core: two workers on two cores run four
-    spinning threads and are several times slower than one process. The variables are set
-    in this process only while the workers are spawned, and restored after.
-    """
-    added = [name for name in _THREAD_VARS if name not in os.environ]
-    for name in added:
-        os.environ[name] = "1"
-    try:
-        yield
-    finally:
-        for name in added:
-            os.environ.pop(name, None)
-
-
-def _run_pool(
+def _run(
     tasks: list[PointTask],
-    workers: int,
     method: str,
+    backend: str,
+    workers: int | None,
+    address: str | None,
     job: Callable[[list[PointTask]], list[tuple[str, dict[str, Any]]]] = evaluate_chunk,
 ) -> Iterator[tuple[str, dict[str, Any]]]:
-    """Evaluate the tasks on a local process pool, yielding each point as its job finishes.
+    """Evaluate the tasks on the backend (:func:`ebenv.backends.map_unordered`), each point as its job finishes.
 
-    At most :data:`AHEAD` jobs per worker are queued at a time (bounded memory, a prompt stop);
-    the workers are spawned (not forked), so a script calling this needs the usual
-    ``if __name__ == "__main__":`` guard.
+    The backend is checked (and Ray imported) at once; nothing starts before the first ``next``,
+    and no pool or Ray at all when there are no tasks. Closing the iterator stops the backend
+    at once (queued jobs dropped, running ones stopped).
     """
-    chunks = iter(_chunks(tasks, workers, method))
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_ignore_sigint)
-    finished_ok = False
+    slots = workers or os.cpu_count() or 1
+    jobs = _chunks(tasks, chunk_size(len(tasks), method, backend, slots))
+    results = map_unordered(job, jobs, backend=backend, workers=workers, address=address)
+    return _points(results) if jobs else (pair for pair in ())
+
+
+def _points(results: Iterator[tuple[int, list[tuple[str, dict[str, Any]]]]]) -> Iterator[tuple[str, dict[str, Any]]]:
+    """The ``(key, row)`` pairs of finished jobs; closing this closes the backend's iterator."""
     try:
-        with _one_thread_per_worker():  # the first submissions spawn the workers
-            pending = {pool.submit(job, c) for c in itertools.islice(chunks, AHEAD * workers)}
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            pending |= {pool.submit(job, c) for c in itertools.islice(chunks, len(done))}
-            for fut in done:
-                yield from fut.result()
-        finished_ok = True
+        for _, pairs in results:
+            yield from pairs
     finally:
-        if not finished_ok:  # an interruption or an error: drop the queued jobs, stop the running ones
-            processes = list((getattr(pool, "_processes", None) or {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
-            for proc in processes:
-                proc.terminate()
-        pool.shutdown(wait=True)
+        results.close()
 
 
 def _settings(base: NetworkConfig, method: str, budget: dict[str, int], delta: float, shared: Sequence[str]) -> dict:
@@ -610,7 +585,9 @@ def grid(
     contention: str = "auto",
     shared_random_numbers: Sequence[str] = ("delta",),
     out: str | Path | None = None,
-    workers: int = 1,
+    workers: int | None = 1,
+    backend: str | None = None,
+    address: str | None = None,
     progress: bool = False,
     on_point: Callable[[str, dict[str, Any]], None] | None = None,
 ) -> GridResult:
@@ -627,7 +604,14 @@ def grid(
         shared_random_numbers: axes left out of the seed derivation (common random numbers).
         out: a folder to store every finished point in, and to resume from (``None``: keep
             nothing). The table itself is written by :meth:`GridResult.write`.
-        workers: 1 evaluates here; more use a local process pool (identical rows).
+        workers: with the default backend, 1 evaluates here and more use a local process
+            pool; with ``backend="ray"`` the CPUs of the local Ray (``None``: all of them, or
+            the cluster's with ``address``). The rows are identical for every count.
+        backend: ``"serial"`` (default: this machine, no extra installs; a process pool when
+            ``workers > 1``), ``"process"`` or ``"ray"`` (the ``ray`` extra); see
+            :mod:`ebenv.backends`. Identical rows on every backend.
+        address: with ``backend="ray"``, the address of a running Ray cluster (``HOST:PORT``);
+            without it a local Ray is started for this call and stopped after.
         progress: draw a tqdm bar (points done, points/s, time left).
         on_point: called as ``on_point(key, row)`` after each point this run evaluates and
             stores; an exception it raises stops the sweep, the stored points kept.
@@ -635,11 +619,12 @@ def grid(
     Raises:
         InvalidInputError: a bad axis, value or setting (before any work), or an ``out``
             folder holding another sweep.
+        MissingExtraError: ``backend="ray"`` without Ray installed.
     """
     settings = _checked_settings(
         base, method, n_networks, n_periods, burn_in, seed, delta, contention, shared_random_numbers
     )
-    workers = check_int("workers", workers, minimum=1)
+    backend, workers = check_backend(backend, workers, address)
     canon = _check_axes(axes)
     tasks = _tasks(base, canon, settings)
     store = _Store(Path(out), settings) if out is not None else None
@@ -653,7 +638,9 @@ def grid(
     reused = len(rows)
     params = {t.key: t.params for t in tasks}
     bar = _bar(len(tasks), reused) if progress else None
-    results = _run_pool(todo, workers, method) if workers > 1 and len(todo) > 1 else _run_serial(todo)
+    if backend == "process" and len(todo) <= 1:
+        backend, workers = "serial", 1  # one point: no pool to start
+    results = _run(todo, method, backend, workers, address)
     try:
         for key, row in results:
             if store is not None:
@@ -664,7 +651,7 @@ def grid(
             if on_point is not None:
                 on_point(key, row)
     finally:
-        results.close()  # a pool stops at once (its queued jobs dropped), not when collected
+        results.close()  # a pool or Ray stops at once (its queued jobs dropped), not when collected
         if bar is not None:
             bar.close()
     return GridResult([rows[t.key] for t in tasks], canon, settings, evaluated=len(todo), reused=reused)

@@ -1,0 +1,386 @@
+"""Where independent work runs: in this process, on a local process pool, or as Ray tasks.
+
+One small layer under the design-space sweep (:func:`ebenv.grid.grid`) and any other "the
+same function over many independent items" job (multi-seed training)::
+
+    from ebenv.backends import map_unordered
+
+    for index, result in map_unordered(evaluate, items, backend="ray", workers=2):
+        store(items[index], result)          # in completion order, each as soon as it is done
+
+The backends (:data:`BACKENDS`):
+
+* ``"serial"`` (the default): on this machine with no extra installs. With ``workers`` 1 (or
+  ``None``) the items run one by one in this process; with ``workers > 1`` on a local process
+  pool, exactly as ``"process"``. (The command line's ``--backend serial --workers 2`` is the
+  process pool, as ``--workers 2`` always was.)
+* ``"process"``: a local :class:`~concurrent.futures.ProcessPoolExecutor` of ``workers``
+  *spawned* processes (default: one per core). A script using it needs the usual
+  ``if __name__ == "__main__":`` guard.
+* ``"ray"``: Ray tasks (the ``ray`` extra, imported only here). With ``address`` on a running
+  Ray cluster (``ray start --head`` on one machine, ``ray start --address=HEAD:PORT`` on the
+  others); without, on a local Ray that this call starts with ``num_cpus=workers`` and shuts
+  down when done. A Ray that is already initialised in this process (``ray.init`` by the
+  caller) is used as it is and left running (``address`` is then not used; ``workers``
+  still bounds the tasks in flight).
+
+What every backend guarantees:
+
+* ``fn(item)`` is called exactly once per item that is yielded, in some worker, and the
+  yielded result is what that call returned: with a pure ``fn`` the results are the same on
+  every backend and worker count (only their order differs).
+* Workers get one BLAS thread each (``OMP_NUM_THREADS`` and the like set to 1 unless this
+  process has them set): otherwise every worker spins one BLAS thread per core and two
+  workers on two cores run slower than one.
+* A bounded number of items is in flight (:data:`AHEAD` per worker): memory stays bounded and
+  a stop is prompt. Closing the iterator early (``.close()``, ``break`` out of a ``for`` over
+  it, Ctrl-C, an exception in the loop body) drops the queued items and stops the running
+  ones; whatever was yielded before is the caller's to keep.
+* A worker that dies mid-item (killed, out of memory, ``os._exit``) is replaced and its items
+  run again, up to ``max_retries`` times (Ray: per task, by Ray itself; the process pool:
+  restarts of the pool in one call). An exception raised *by* ``fn`` is not retried: it
+  propagates out of the iterator (from a pool or Ray worker, with the worker's traceback as
+  its cause).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import signal
+import socket
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from multiprocessing import get_context
+from typing import Any
+
+from ebenv.errors import InvalidInputError, MissingExtraError
+from ebenv.validation import check_choice, check_int, describe
+
+__all__ = ["AHEAD", "BACKENDS", "RAY_INSTALL", "check_backend", "map_unordered", "thread_env"]
+
+#: The backends :func:`map_unordered` knows.
+BACKENDS: tuple[str, ...] = ("serial", "process", "ray")
+#: Items in flight per worker (queued in the pool or submitted to Ray) at any time.
+AHEAD = 4
+#: The one-line message when Ray is asked for and not installed.
+RAY_INSTALL = "--backend ray needs Ray: pip install 'ebenv[ray]'"
+#: The thread-count variables of the BLAS libraries numpy and scipy may load.
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
+
+
+def check_backend(
+    backend: str | None, workers: int | None = None, address: str | None = None
+) -> tuple[str, int | None]:
+    """Validate a backend choice; return ``(backend, workers)`` as :func:`map_unordered` runs it.
+
+    ``backend`` ``None`` means ``"serial"``. The returned backend is ``"serial"`` only for one
+    worker in this process; ``"serial"`` with ``workers > 1`` comes back as ``"process"``.
+    ``workers`` comes back ``1`` for serial and unchanged (``None``: the backend's default) for
+    the others.
+
+    Raises:
+        InvalidInputError: an unknown backend, ``workers`` not an integer >= 1, or ``address``
+            with a backend other than ``"ray"`` (or not a non-empty string).
+    """
+    backend = "serial" if backend is None else check_choice("backend", backend, BACKENDS)
+    if workers is not None:
+        workers = check_int("workers", workers, minimum=1)
+    if address is not None:
+        if not isinstance(address, str) or not address.strip():
+            raise InvalidInputError(
+                f"address must be a Ray cluster's HOST:PORT such as 127.0.0.1:6379, got {describe(address)}"
+            )
+        if backend != "ray":
+            raise InvalidInputError(
+                f"address {address!r} is a Ray cluster's: it goes with backend 'ray', not {backend!r}"
+            )
+    if backend == "serial":
+        return ("serial", 1) if workers in (None, 1) else ("process", workers)
+    return backend, workers
+
+
+def map_unordered(
+    fn: Callable[[Any], Any],
+    items: Iterable[Any],
+    *,
+    backend: str | None = "serial",
+    workers: int | None = None,
+    address: str | None = None,
+    max_retries: int = 3,
+    init_worker: Callable[[], None] | None = None,
+) -> Iterator[tuple[int, Any]]:
+    """``(index, fn(item))`` for every item, in completion order, on the chosen backend.
+
+    Args:
+        fn: a picklable top-level function of one item (a pool or Ray worker imports it).
+        items: the items, picklable; consumed lazily, a bounded number ahead of the results.
+        backend: ``"serial"``, ``"process"`` or ``"ray"`` (see the module's documentation).
+        workers: worker processes (``"process"``: default one per core; ``"ray"``: the CPUs of
+            the local Ray it starts, default all, and with ``address`` or a running Ray a
+            bound on the tasks in flight, default from the cluster's CPUs).
+        address: a Ray cluster's address (``"HOST:PORT"``, or ``"auto"``); ``"ray"`` only.
+        max_retries: how often an item whose worker died is run again (>= 0).
+        init_worker: called once in every process that runs items, before its first one
+            (``"serial"``: this process); top-level and picklable.
+
+    Yields:
+        ``(index, result)``: ``index`` the item's position in ``items``.
+
+    Raises:
+        InvalidInputError: a bad backend, worker count, address or ``max_retries``.
+        MissingExtraError: ``"ray"`` without Ray installed (:data:`RAY_INSTALL`).
+        BrokenProcessPool: a process-pool worker died more than ``max_retries`` times.
+
+    The arguments are checked when this is called, before the first item; the work starts at
+    the first ``next``.
+    """
+    backend, workers = check_backend(backend, workers, address)
+    max_retries = check_int("max_retries", max_retries, minimum=0)
+    ray = _import_ray() if backend == "ray" else None
+    if backend == "serial":
+        return _map_serial(fn, items, init_worker)
+    if backend == "process":
+        return _map_process(fn, items, workers or os.cpu_count() or 1, max_retries, init_worker)
+    return _map_ray(ray, fn, items, workers, address, max_retries, init_worker)
+
+
+# --------------------------------------------------------------------------- serial
+
+
+def _map_serial(fn: Callable[[Any], Any], items: Iterable[Any], init_worker: Callable[[], None] | None) -> Iterator:
+    """Each item in turn, in this process."""
+    if init_worker is not None:
+        init_worker()
+    for index, item in enumerate(items):
+        yield index, fn(item)
+
+
+# --------------------------------------------------------------------------- process pool
+
+
+def thread_env() -> dict[str, str]:
+    """The BLAS thread variables a worker starts with: ``"1"`` for each this process has not set."""
+    return {name: os.environ.get(name) or "1" for name in THREAD_VARS}
+
+
+@contextlib.contextmanager
+def _one_thread_per_worker() -> Iterator[None]:
+    """Spawned workers start with one BLAS thread each (unless the user set a count).
+
+    The variables are set in this process only while the workers are spawned, and restored after.
+    """
+    added = [name for name in THREAD_VARS if name not in os.environ]
+    for name in added:
+        os.environ[name] = "1"
+    try:
+        yield
+    finally:
+        for name in added:
+            os.environ.pop(name, None)
+
+
+def _pool_worker_start(init_worker: Callable[[], None] | None) -> None:
+    """A pool worker leaves Ctrl-C to the main process (which keeps what is finished), then
+    runs the caller's initialiser."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if init_worker is not None:
+        init_worker()
+
+
+def _new_pool(workers: int, init_worker: Callable[[], None] | None) -> ProcessPoolExecutor:
+    """A pool of spawned workers (no fork: safe with threads)."""
+    return ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=get_context("spawn"),
+        initializer=_pool_worker_start,
+        initargs=(init_worker,),
+    )
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Drop the queued jobs and terminate the running ones."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        proc.terminate()
+    pool.shutdown(wait=True)
+
+
+def _map_process(
+    fn: Callable[[Any], Any],
+    items: Iterable[Any],
+    workers: int,
+    max_retries: int,
+    init_worker: Callable[[], None] | None,
+) -> Iterator[tuple[int, Any]]:
+    """The items on a local pool of spawned processes, yielding each result as it finishes.
+
+    A worker that dies breaks the whole pool (every job in it fails): the pool is replaced and
+    the unfinished items resubmitted, at most ``max_retries`` times per call.
+    """
+    source = enumerate(items)
+    pending: dict[Future, tuple[int, Any]] = {}
+    retry: list[tuple[int, Any]] = []  # items of a broken pool, to resubmit first
+    restarts = 0
+    pool = _new_pool(workers, init_worker)
+    finished_ok = False
+
+    def submit(count: int) -> None:
+        for index, item in itertools.islice(itertools.chain(_drain(retry), source), count):
+            pending[pool.submit(fn, item)] = (index, item)
+
+    try:
+        with _one_thread_per_worker():  # the first submissions spawn the workers
+            submit(AHEAD * workers)
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            broken = False
+            for fut in done:
+                index, item = pending.pop(fut)
+                try:
+                    result = fut.result()
+                except BrokenProcessPool:
+                    broken = True
+                    retry.append((index, item))
+                    continue
+                yield index, result
+            if broken:
+                restarts += 1
+                if restarts > max_retries:
+                    raise BrokenProcessPool(f"a worker process died {restarts} times (max_retries={max_retries})")
+                retry.extend(pending.values())  # every job of a broken pool fails: run them again
+                pending.clear()
+                pool.shutdown(wait=True, cancel_futures=True)
+                pool = _new_pool(workers, init_worker)
+                retry.sort(key=lambda pair: pair[0])
+                with _one_thread_per_worker():
+                    submit(AHEAD * workers)
+            else:
+                submit(len(done))
+        finished_ok = True
+    finally:
+        if finished_ok:
+            pool.shutdown(wait=True)
+        else:  # an interruption or an error: drop the queued jobs, stop the running ones
+            _stop_pool(pool)
+
+
+def _drain(queue: list[tuple[int, Any]]) -> Iterator[tuple[int, Any]]:
+    """Pop the items of ``queue`` from the front while there are any (it may grow meanwhile)."""
+    while queue:
+        yield queue.pop(0)
+
+
+# --------------------------------------------------------------------------- Ray
+
+
+def _import_ray() -> Any:
+    """The ``ray`` module, or :class:`MissingExtraError` with the one-line install hint."""
+    try:
+        import ray
+    except ImportError:
+        exc = MissingExtraError("ray", "ray")
+        exc.args, exc.msg = (RAY_INSTALL,), RAY_INSTALL  # str() of an ImportError is its msg
+        raise exc from None
+    return ray
+
+
+#: The initialisers already run in this (Ray worker) process, by module and qualified name.
+_INITIALISED: set[tuple[str, str]] = set()
+
+
+def _ray_call(fn: Callable[[Any], Any], init_worker: Callable[[], None] | None, item: Any) -> Any:
+    """One item in a Ray worker, the worker's initialiser run first (once per process)."""
+    if init_worker is not None:
+        name = (getattr(init_worker, "__module__", ""), getattr(init_worker, "__qualname__", repr(init_worker)))
+        if name not in _INITIALISED:
+            init_worker()
+            _INITIALISED.add(name)
+    return fn(item)
+
+
+def _map_ray(
+    ray: Any,
+    fn: Callable[[Any], Any],
+    items: Iterable[Any],
+    workers: int | None,
+    address: str | None,
+    max_retries: int,
+    init_worker: Callable[[], None] | None,
+) -> Iterator[tuple[int, Any]]:
+    """The items as Ray tasks, at most :data:`AHEAD` per worker in flight, in completion order."""
+    started = False
+    finished_ok = False
+    pending: dict[Any, int] = {}
+    try:
+        if not ray.is_initialized():
+            _ray_init(ray, workers, address)
+            started = True
+        slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        options: dict[str, Any] = {"max_retries": max_retries, "num_cpus": 1}
+        if not (started and address is None):  # a local Ray started here has the variables already
+            options["runtime_env"] = {"env_vars": thread_env()}
+        task = ray.remote(_ray_call).options(**options)
+        source = enumerate(items)
+
+        def submit(count: int) -> None:
+            for index, item in itertools.islice(source, count):
+                pending[task.remote(fn, init_worker, item)] = index
+
+        submit(AHEAD * slots)
+        while pending:
+            ready, rest = ray.wait(list(pending), num_returns=1)
+            if rest:  # everything else already finished, in one call
+                ready += ray.wait(rest, num_returns=len(rest), timeout=0)[0]
+            for ref in ready:
+                index = pending.pop(ref)
+                yield index, ray.get(ref)
+            submit(len(ready))
+        finished_ok = True
+    finally:
+        if not finished_ok:  # an interruption or an error: cancel the queued tasks, stop the running ones
+            for ref in pending:
+                with contextlib.suppress(Exception):
+                    ray.cancel(ref, force=True)
+        if started:
+            ray.shutdown()
+
+
+def _ray_init(ray: Any, workers: int | None, address: str | None) -> None:
+    """Connect to the cluster at ``address``, or start a quiet local Ray with ``workers`` CPUs."""
+    import logging
+
+    quiet = {"log_to_driver": False, "logging_level": logging.WARNING, "configure_logging": True}
+    if address is not None:
+        _check_reachable(address)
+        try:
+            ray.init(address=address, **quiet)
+        except ConnectionError as exc:
+            raise InvalidInputError(f"cannot connect to the Ray cluster at {address!r}: {exc}") from None
+        return
+    # "local": a new Ray of its own, even where a `ray start` cluster runs on this machine. Its
+    # processes inherit the one-thread variables (so the workers Ray starts at once are the ones
+    # the tasks use: a task runtime environment would make Ray start others, seconds later).
+    with _one_thread_per_worker():
+        ray.init(address="local", num_cpus=workers, include_dashboard=False, **quiet)
+
+
+def _check_reachable(address: str, timeout: float = 10.0) -> None:
+    """Refuse at once a ``HOST:PORT`` nobody listens on (Ray itself retries for minutes).
+
+    Other forms (``auto``, ``ray://...``) are left to Ray.
+    """
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or "/" in address or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise InvalidInputError(
+            f"cannot reach a Ray cluster at {address!r} ({reason}): start one with `ray start --head`, "
+            "or leave out --address for a local Ray"
+        ) from None
