@@ -37,6 +37,18 @@ __all__ = ["register"]
 _RL_MODULES = ("torch", "stable_baselines3")
 
 
+def _persistence_levels(text: str) -> list[float]:
+    """``--persistence-levels 0.1,0.2,0.4``: increasing numbers in (0, 1]."""
+    from ebenv.envs.base import check_persistence_levels
+    from ebenv.errors import InvalidInputError
+
+    try:
+        return list(check_persistence_levels([float(v) for v in text.split(",")]))
+    except ValueError as exc:  # from float() or from the check (an InvalidInputError)
+        reason = str(exc) if isinstance(exc, InvalidInputError) else "comma-separated numbers, e.g. 0.1,0.2,0.4,0.8"
+        raise argparse.ArgumentTypeError(f"{text!r}: {reason}") from None
+
+
 def _require_rl(*more: str, plots: bool = False) -> None:
     """:class:`~ebenv.errors.MissingExtraError` unless the ``rl`` extra (and, with ``plots``, the
     ``plot`` extra) is installed: checked before any work."""
@@ -73,6 +85,37 @@ def _read_settings(path: Path | None) -> dict[str, Any]:
         raise UsageError(f"settings file {str(path)!r} is not valid TOML: {exc}") from None
 
 
+def _train_many_seeds(args: argparse.Namespace, config: NetworkConfig, settings: Any) -> int:
+    """``ebenv train --seeds``: one run per seed in ``--out/seed-<s>/`` (see :mod:`agents.seeds`)."""
+    from agents.seeds import parse_seeds, train_seeds
+
+    seeds = parse_seeds(args.seeds)
+    if args.resume is not None:
+        raise UsageError("--resume does not apply to --seeds: finished seeds are skipped, the others continue")
+    if args.address is not None and args.backend != "ray":
+        raise UsageError("--address needs --backend ray")
+    out = out_dir(args.out)
+    check_memory(config, settings.n_networks)
+    with user_file(out, "write the training runs to"):
+        paths = train_seeds(
+            config,
+            seeds,
+            out,
+            settings,
+            backend=args.backend,
+            workers=args.workers,
+            address=args.address,
+            overwrite=args.overwrite,
+            progress=show_progress(args),
+            env=args.env,
+        )
+    if args.json:
+        print_json({"models": [str(p) for p in paths], "summary": str(out / "seeds.json")})
+    else:
+        print(f"saved {len(paths)} models ({out}/seed-*/model.zip); compare with: ebenv compare --model PPO={out}")
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     _require_rl("tensorboard")
     from agents.ppo import TrainSettings, train
@@ -87,9 +130,15 @@ def _cmd_train(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "max_cycles": args.max_cycles,
         "checkpoint_every": args.checkpoint_every,
+        "action_mode": args.action_mode,
+        "persistence_levels": args.persistence_levels,
     }
     data |= {k: v for k, v in flags.items() if v is not None}
     settings = TrainSettings.from_mapping(data)
+    if args.seeds is not None:
+        return _train_many_seeds(args, config, settings)
+    if args.workers is not None or args.address is not None or args.backend != "serial":
+        raise UsageError("--backend, --workers and --address go with --seeds")
     if args.resume is not None and not args.resume.is_file():
         raise UsageError(f"--resume: checkpoint {str(args.resume)!r} does not exist")
     if args.resume is not None and args.overwrite:
@@ -124,7 +173,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _parse_models(items: list[str]) -> list[tuple[str, Path]]:
-    """``NAME=PATH`` (or just ``PATH``, named after its stem) for every ``--model``."""
+    """``NAME=PATH`` (or just ``PATH``, named after its stem) for every ``--model``; ``PATH`` may be a
+    folder of ``ebenv train --seeds`` (every finished seed)."""
     models = []
     for item in items:
         name, sep, path = item.partition("=")
@@ -138,13 +188,15 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     _require_rl(plots=True)
     from agents.compare import Budget, compare, markdown_table, write_outputs
     from agents.ppo import load_trigger
+    from agents.seeds import expand_models
 
-    models = _parse_models(args.model)
+    groups = expand_models(_parse_models(args.model))  # a repeated NAME or a --seeds folder: one row over seeds
+    models = [(name, path) for name, paths in groups.items() for path in paths]
     config = _model_network(args, models[0][1])[0] if models else load_config(args)
-    learned = {}
+    learned: dict[str, Any] = {}
     for name, path in models:
         with user_file(path, "read model"):
-            learned[name] = load_trigger(path, config)
+            learned.setdefault(name, []).append(load_trigger(path, config))
     budget = Budget.quick() if args.quick else Budget()
     budget = budget.resized(args.networks, args.periods)
     out = out_dir(args.out)
@@ -222,10 +274,25 @@ def register(sub: Any) -> None:
     p.add_argument("--max-cycles", type=positive_int, help="training episode length (default 500)")
     p.add_argument("--checkpoint-every", type=positive_int, help="agent-steps between checkpoints")
     p.add_argument("--env", choices=["vec", "single"], default="vec", help="all loops learn (vec) or one (single)")
+    p.add_argument(
+        "--action-mode",
+        choices=["event", "persistence"],
+        help="learn when to transmit (event, default) or silence / a persistence level per period (persistence)",
+    )
+    p.add_argument(
+        "--persistence-levels",
+        type=_persistence_levels,
+        metavar="P1,P2,..",
+        help="levels of --action-mode persistence, increasing, in (0, 1] (default 0.1,0.2,0.4,0.8)",
+    )
     p.add_argument("--resume", type=Path, help="checkpoint (.zip) to continue from")
     p.add_argument(
         "--overwrite", action="store_true", help="replace the run already in --out (its model and checkpoints)"
     )
+    p.add_argument("--seeds", metavar="A:B|A,B,..", help="train one model per seed in --out/seed-<s>/ (resumable)")
+    p.add_argument("--backend", choices=["serial", "process", "ray"], default="serial", help="where --seeds run")
+    p.add_argument("--workers", type=positive_int, help="parallel workers for --seeds (default: the backend's)")
+    p.add_argument("--address", help="Ray cluster address for --backend ray (default: a local one)")
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser(
@@ -245,7 +312,13 @@ def register(sub: Any) -> None:
         epilog='Example: ebenv compare --model "PPO team=runs/team/model.zip" --out results/compare',
     )
     network_options(p, out_default="results/compare")
-    p.add_argument("--model", action="append", default=[], metavar="NAME=PATH", help="learned trigger (repeatable)")
+    p.add_argument(
+        "--model",
+        action="append",
+        default=[],
+        metavar="NAME=PATH",
+        help="learned trigger (repeatable); a repeated NAME or an `ebenv train --seeds` folder: one row over seeds",
+    )
     p.add_argument("--quick", action="store_true", help="tiny budget")
     p.add_argument("--networks", type=positive_int, help="networks per evaluation (default 128)")
     p.add_argument("--periods", type=positive_int, help="periods per evaluation (default 2000)")

@@ -2,9 +2,12 @@
 
 Baselines: never, always, periodic (best period), random (best probability), the constant
 threshold with the lowest LQG cost (found with the analytic evaluator, confirmed by
-simulation), thresholds per memory index optimised with the analytic evaluator, and any
-learned PPO triggers. Each row is evaluated by :func:`ebenv.simulate` with the same seed and
-size; where the analysis applies, its prediction is shown next to the simulation.
+simulation), thresholds per memory index optimised with the analytic evaluator, the
+ACK-informed error threshold (constant, and one value per delay with the full budget), the
+tuned error-dependent persistence rule (:mod:`ebenv.baselines`), any learned PPO triggers and,
+last, the centralized scheduler: a lower reference that is *not* a decentralized policy
+(synchronous networks only). Each row is evaluated by :func:`ebenv.simulate` with the same
+seed and size; where the analysis applies, its prediction is shown next to the simulation.
 """
 
 from __future__ import annotations
@@ -22,7 +25,15 @@ from ebenv.outputs import ResultSet, result_set
 from ebenv.plots import threshold_panels
 from ebenv.simulate import SimulationResult, simulate
 from ebenv.sweep import threshold_sweep
-from ebenv.triggers import Always, EventProbability, Never, Periodic, Random, Threshold
+from ebenv.triggers import (
+    Always,
+    CentralizedScheduler,
+    EventProbability,
+    Never,
+    Periodic,
+    Random,
+    Threshold,
+)
 from ebenv.validation import check_float, check_int, check_sequence
 
 __all__ = [
@@ -32,6 +43,7 @@ __all__ = [
     "compare",
     "markdown_table",
     "results_payload",
+    "seed_row",
     "write_outputs",
 ]
 
@@ -103,9 +115,18 @@ class Row:
     sim: SimulationResult
     analytic: Any = None
     note: str = ""
+    #: per-seed statistics of a row over several trained seeds (:func:`seed_row`); empty otherwise
+    seeds: list[dict[str, Any]] = field(default_factory=list)
 
     def record(self) -> dict[str, Any]:
         s, a = self.sim, self.analytic
+        costs = [r["lqg_cost"] for r in self.seeds]
+        spread = {
+            "n_seeds": len(costs) or None,
+            "lqg_cost_std": float(np.std(costs, ddof=1)) if len(costs) > 1 else None,
+            "lqg_cost_min": min(costs) if costs else None,
+            "lqg_cost_max": max(costs) if costs else None,
+        }
         return {
             "policy": self.name,
             "params": self.params,
@@ -118,7 +139,74 @@ class Row:
             "analytic_lqg_cost": None if a is None or a.lqg_cost is None else float(a.lqg_cost),
             "analytic_reliability": None if a is None else float(a.reliability),
             "note": self.note,
+            **spread,
+            **({"per_seed": self.seeds} if self.seeds else {}),
         }
+
+
+#: The statistics of a :class:`SimulationResult` averaged over the seeds of a :func:`seed_row`.
+_AVERAGED = (
+    "reliability",
+    "lqg_cost",
+    "event_rate",
+    "mean_delay",
+    "reliability_per_loop",
+    "busy_prob",
+    "event_prob",
+    "delay_pmf",
+    "lqg_cost_per_loop",
+    "event_rate_per_loop",
+)
+
+
+def _seed_mean(results: Sequence[SimulationResult]) -> SimulationResult:
+    """The mean over seeds of every statistic; ``ci``: the 95% half-width of that mean over the seeds
+    (Student t with ``n - 1`` degrees of freedom), so it measures the spread between training seeds."""
+    from scipy.stats import t as student
+
+    first, n = results[0], len(results)
+    scale = float(student.ppf(0.975, n - 1)) / np.sqrt(n) if n > 1 else float("nan")
+    means = {}
+    for name in _AVERAGED:
+        means[name] = np.mean([np.asarray(getattr(r, name), dtype=float) for r in results], axis=0)
+        if means[name].ndim == 0:
+            means[name] = float(means[name])
+    ci = {}
+    for key in first.ci:
+        values = np.array([np.asarray(getattr(r, key, np.nan), dtype=float) for r in results])
+        half = values.std(axis=0, ddof=1) * scale if n > 1 else np.full(values.shape[1:], np.nan)
+        ci[key] = float(half) if np.ndim(half) == 0 else half
+    return replace(
+        first,
+        **means,
+        diverged=any(r.diverged for r in results),
+        ci=ci,
+        trigger=f"mean of {n} seeds of {first.trigger}",
+    )
+
+
+def seed_row(name: str, triggers: Sequence[Callable], results: Sequence[SimulationResult]) -> Row:
+    """One row for a trigger trained with several seeds: the mean over the seeds (see :func:`_seed_mean`),
+    the spread (min, max and standard deviation of the LQG cost over the seeds) and per-seed statistics."""
+    seeds = []
+    for trigger, res in zip(triggers, results):
+        meta = getattr(trigger, "metadata", None) or {}
+        path = getattr(trigger, "path", None)
+        seeds.append(
+            {
+                "seed": meta.get("settings", {}).get("seed"),
+                "model": None if path is None else str(path),
+                "lqg_cost": res.lqg_cost,
+                "lqg_cost_ci": res.ci["lqg_cost"],
+                "reliability": res.reliability,
+                "reliability_ci": res.ci["reliability"],
+                "event_rate": res.event_rate,
+            }
+        )
+    costs = [r["lqg_cost"] for r in seeds]
+    spread = f"min {min(costs):.3f}, max {max(costs):.3f}, std {np.std(costs, ddof=1):.3f} over seeds"
+    note = f"learned (deterministic policy), mean of {len(seeds)} training seeds; ± is the 95% CI of that mean"
+    return Row(f"{name} ({len(seeds)} seeds)", spread, _seed_mean(results), note=note, seeds=seeds)
 
 
 @dataclass
@@ -191,24 +279,85 @@ def _threshold_sweep(
     return sw.simulation, sw.analysis
 
 
+#: Name of the centralized reference row (the last row; a dashed black line in the plot).
+CENTRALIZED = "centralized (reference, not decentralized)"
+
+
+def _ack_rows(
+    config: NetworkConfig, budget: Budget, seed: int, add: Callable[..., None], tick: Callable[[], None]
+) -> None:
+    """The ACK-informed baselines: the error threshold (constant; per delay with ``per_memory``)
+    and the tuned error persistence rule. They are tuned on seed ``seed + 1`` with the search
+    budget and evaluated, like every row, on ``seed``."""
+    from ebenv.analysis import analyze
+    from ebenv.baselines import tune_error_persistence, tune_error_threshold
+
+    search = {
+        "n_networks": budget.search_networks,
+        "n_periods": budget.search_periods,
+        "burn_in": budget.burn_in,
+        "seed": seed + 1,
+    }
+    # the full budget optimises the constant threshold as the paper's one (analysis, here with
+    # unlimited memory, confirmed by simulation); the quick budget by simulation alone
+    method = "analysis" if budget.per_memory else "simulation"
+    ack = tune_error_threshold(config, method=method, grid=budget.sweep, **search)
+    tick()
+    cfg_inf, thr = ack.trigger.analysis_equivalent(config)
+    add(
+        "ACK-error threshold",
+        f"Delta={ack.trigger.delta:.3f}",
+        ack.trigger,
+        analytic=analyze(cfg_inf, trigger=thr, mc_paths=4000) if method == "analysis" else None,
+        note=f"event when |x - xhat_(k|k-1)|^2 > Delta; {ack.describe()}",
+    )
+    if budget.per_memory:
+        per = tune_error_threshold(config, method="simulation", per_delay=True, grid=(ack.trigger.delta,), **search)
+        tick()
+        add(
+            "ACK-error threshold per delay",
+            "Delta=(" + ", ".join(f"{d:.2f}" for d in np.atleast_1d(per.trigger.delta)) + ") for d = 0, >= 1",
+            per.trigger,
+            note=f"one threshold for d_(k-1) = 0 and one for longer delays; {per.describe()}",
+        )
+    rule = tune_error_persistence(config, **search)
+    tick()
+    t = rule.trigger
+    add(
+        "error persistence (tuned)",
+        f"Delta={t.delta:.2f}, p_max={t.p_max:.2f}, e_sat={t.e_sat:.1f}, busy_gain={t.busy_gain:.2f}",
+        t,
+        note=f"p = p_max min(1, sqrt(e^2/e_sat)) (1 - busy_gain busy) when e^2 > Delta; {rule.describe()}",
+    )
+
+
 def compare(
     config: NetworkConfig,
-    learned: Mapping[str, Callable] | None = None,
+    learned: Mapping[str, Callable | Sequence[Callable]] | None = None,
     *,
     budget: Budget | None = None,
     seed: int = 0,
     progress: bool = False,
 ) -> Comparison:
-    """Evaluate every baseline and the ``learned`` triggers (name -> trigger) on ``config``."""
+    """Evaluate every baseline and the ``learned`` triggers (name -> trigger) on ``config``.
+
+    A ``learned`` value may be a list of triggers (the same method trained with several seeds):
+    each is evaluated with the same seed and budget, and they make one row, ``"NAME (n seeds)"``,
+    with the mean over the seeds, their spread and per-seed statistics (:func:`seed_row`).
+    """
     from ebenv.analysis import analyze, optimize_threshold
 
     budget = budget or Budget()
-    learned = dict(learned or {})
+    groups = {k: list(v) if isinstance(v, list | tuple) else [v] for k, v in dict(learned or {}).items()}
+    for name, members in groups.items():
+        if not members or not all(callable(t) for t in members):
+            raise InvalidInputError(f"learned[{name!r}] must be a trigger or a non-empty list of triggers")
+    learned = {k: v[0] for k, v in groups.items()}  # the first seed of a group is the one plotted
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        total = 9 + len(learned) + len(budget.sweep) + budget.analytic_sweep
+        total = 16 + sum(map(len, groups.values())) + len(budget.sweep) + budget.analytic_sweep
         bar = tqdm(total=total, desc="compare", unit="policy")
 
     def tick() -> None:
@@ -268,8 +417,24 @@ def compare(
             analytic=per.analysis,
             note="analytic optimum, one threshold per m",
         )
-    for name, trigger in learned.items():
-        add(name, "", trigger, note="learned (deterministic policy)")
+    _ack_rows(config, budget, seed, add, tick)
+    for name, members in groups.items():
+        if len(members) == 1:
+            add(name, "", members[0], note="learned (deterministic policy)")
+            continue
+        results = []
+        for trigger in members:
+            results.append(_evaluate(config, trigger, budget, seed))
+            tick()
+        rows.append(seed_row(name, members, results))
+    if config.channel.synchronous:
+        add(
+            CENTRALIZED,
+            f"min(R, M) = {min(config.channel.R, config.M)} dedicated slot(s) a period",
+            CentralizedScheduler(config),
+            note="REFERENCE, not a decentralized policy: each period the loops with the largest eps' G eps "
+            "(G = L'(B'PB + Q2)L) get one collision-free slot each",
+        )
     sweep, curve = _threshold_sweep(config, budget, seed, tick)
     if bar is not None:
         bar.close()
@@ -294,6 +459,14 @@ def markdown_table(comp: Comparison) -> str:
             f"| {r['reliability']:.4f} ± {r['reliability_ci']:.4f} | {r['event_rate']:.3f} "
             f"| {r['mean_delay']:.2f} | {ac} | {ar} |"
         )
+    for row in comp.rows:
+        if row.seeds:
+            each = (f"seed {r['seed']}: {r['lqg_cost']:.3f} ± {r['lqg_cost_ci']:.3f}" for r in row.seeds)
+            lines += ["", f"{row.name}, LQG cost per seed: " + "; ".join(each)]
+    if any(row.name == CENTRALIZED for row in comp.rows):
+        lines += ["", f"*{CENTRALIZED}*: a lower reference line, not a policy the sensors could run on their own."]
+    elif not comp.config.channel.synchronous:
+        lines += ["", "No centralized reference row: its schedule of dedicated slots needs a synchronous network."]
     if comp.budget is not None:
         lines += ["", comp.budget_text()]
     return "\n".join(lines)
@@ -309,9 +482,13 @@ def _plots(comp: Comparison, rs: ResultSet) -> list[Path]:
     written: list[Path] = []
     fig, ax_rel, ax_cost = threshold_panels(comp.sweep, comp.analytic_curve, label="threshold, ", figsize=(11, 5))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"][2:]
-    for row, colour in zip([r for r in comp.rows if r.name not in ("never", "always", "threshold")], colours * 3):
+    lines = [r for r in comp.rows if r.name not in ("never", "always", "threshold", CENTRALIZED)]
+    for row, colour in zip(lines, colours * 3):
         for ax, key in ((ax_cost, "lqg_cost"), (ax_rel, "reliability")):
             ax.axhline(getattr(row.sim, key), color=colour, ls="--", lw=1.2, label=f"{row.name} {row.params}".strip())
+    for row in (r for r in comp.rows if r.name == CENTRALIZED):  # the lower reference line
+        for ax, key in ((ax_cost, "lqg_cost"), (ax_rel, "reliability")):
+            ax.axhline(getattr(row.sim, key), color="black", ls=(0, (6, 3)), lw=1.6, label=row.name)
     ax_cost.set_title(f"LQG cost, M = {comp.config.M}, R = {comp.config.channel.R}")
     ax_rel.set_title("reliability")
     handles, labels = ax_rel.get_legend_handles_labels()

@@ -3,6 +3,10 @@
 A :class:`LearnedTrigger` has the same interface as :class:`ebenv.triggers.Threshold`: it maps
 an :class:`~ebenv.core.observation.Observation` of ``N`` networks x ``M`` loops to ``(N, M)``
 decisions, so it runs in the PettingZoo env, in the VecEnv and in :func:`ebenv.simulate`.
+
+A :class:`LearnedAccess` is the policy of a model trained with ``action_mode="persistence"``:
+a trigger with ``access = "persistence"`` returning ``(N, M)`` transmit probabilities (0:
+silent), so :func:`ebenv.simulate` builds its engine in that mode and evaluates it unchanged.
 """
 
 from __future__ import annotations
@@ -15,16 +19,19 @@ import numpy as np
 
 from ebenv.config import NetworkConfig
 from ebenv.core.observation import Observation, ObservationSpec
+from ebenv.envs.base import ACTION_MODES, check_persistence_levels
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import loads_json
 from ebenv.triggers import Trigger
 
 __all__ = [
     "DamagedModelError",
+    "LearnedAccess",
     "LearnedTrigger",
     "ModelMismatchError",
     "metadata_path",
     "read_metadata",
+    "recorded_action",
     "recorded_config",
     "recorded_spec",
     "same_layout",
@@ -133,6 +140,26 @@ def recorded_config(model_path: str | Path) -> NetworkConfig:
         raise DamagedModelError(metadata_path(model_path), reason, _META) from None
 
 
+def recorded_action(meta: dict[str, Any], path: str | Path = "model") -> tuple[str, tuple[float, ...]]:
+    """The action mode and persistence levels recorded in a model's metadata ``meta``.
+
+    Models saved before the action mode existed record none: they are ``("event", ())``.
+
+    Raises:
+        DamagedModelError: the recorded action is not a valid mode with valid levels.
+    """
+    action = meta.get("action", {"mode": "event", "levels": []})
+    where = metadata_path(path)
+    if not isinstance(action, dict) or action.get("mode") not in ACTION_MODES:
+        raise DamagedModelError(where, f"'action' must record a mode among {ACTION_MODES}, got {action!r}", _META)
+    if action["mode"] == "event":
+        return "event", ()
+    try:
+        return "persistence", check_persistence_levels(action.get("levels"))
+    except InvalidInputError as exc:
+        raise DamagedModelError(where, f"'action.levels' is not valid ({exc})", _META) from None
+
+
 class LearnedTrigger(Trigger):
     """A stable-baselines3 actor-critic policy used as a batched trigger.
 
@@ -188,3 +215,81 @@ class LearnedTrigger(Trigger):
 
     def __repr__(self) -> str:
         return f"LearnedTrigger({self.name!r})"
+
+
+class LearnedAccess(LearnedTrigger):
+    """A stable-baselines3 policy over ``Discrete(1 + K)`` used as a learned-access trigger.
+
+    Action 0 is silence and action ``a >= 1`` contends with persistence ``levels[a - 1]`` in
+    each of the period's ``R`` slots (``action_mode="persistence"`` of the environments), so
+    the trigger returns ``(N, M)`` transmit probabilities and has ``access = "persistence"``.
+
+    Args:
+        policy: the SB3 policy (``model.policy``) with a ``Discrete(1 + K)`` action.
+        spec: the observation layout the policy was trained on.
+        levels: the ``K`` persistence levels it was trained with.
+        deterministic: take the most likely action (default); otherwise draw it from the
+            policy's distribution with the run's generator (so runs stay reproducible).
+        name: shown in tables.
+    """
+
+    access = "persistence"
+
+    def __init__(
+        self,
+        policy: Any,
+        spec: ObservationSpec,
+        levels: Any,
+        *,
+        deterministic: bool = True,
+        name: str = "PPO access",
+    ) -> None:
+        super().__init__(policy, spec, deterministic=deterministic, name=name)
+        self.levels = check_persistence_levels(levels)
+        self.table = np.array([0.0, *self.levels])
+
+    def action_probabilities(self, array: np.ndarray) -> np.ndarray:
+        """The policy's ``(..., 1 + K)`` action probabilities for observation vectors ``(..., d)``."""
+        import torch
+
+        arr = np.asarray(array, dtype=np.float32)
+        if arr.shape[-1] != self.spec.size:
+            raise ModelMismatchError(f"observations must have {self.spec.size} entries, got shape {arr.shape}")
+        flat = torch.as_tensor(arr.reshape(-1, arr.shape[-1]))
+        with torch.no_grad():
+            dist = self.policy.get_distribution(flat.to(self.policy.device))
+            probs = dist.distribution.probs.cpu().numpy()
+        if probs.shape[-1] != self.table.size:
+            raise ModelMismatchError(
+                f"the policy has {probs.shape[-1]} actions, its {len(self.levels)} persistence levels need "
+                f"{self.table.size}"
+            )
+        return probs.reshape(*arr.shape[:-1], self.table.size)
+
+    def transmit_probability(self, array: np.ndarray) -> np.ndarray:
+        """P(event): the probability of any action but silence, for observation vectors ``(..., d)``."""
+        return 1.0 - self.action_probabilities(array)[..., 0]
+
+    def choose(self, obs: Observation) -> np.ndarray:
+        """The ``(N, M)`` actions (0 .. K): the most likely, or drawn from ``obs.rng``."""
+        self.check_spec(obs.spec)
+        probs = self.action_probabilities(obs.array)
+        if self.deterministic:
+            return probs.argmax(axis=-1)
+        u = obs.rng.random(probs.shape[:-1])
+        cdf = np.cumsum(probs, axis=-1)
+        return np.minimum((cdf < u[..., None]).sum(axis=-1), self.table.size - 1)
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        return self.table[self.choose(obs)]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "trigger": self.name,
+            "deterministic": self.deterministic,
+            "access": self.access,
+            "persistence_levels": list(self.levels),
+        }
+
+    def __repr__(self) -> str:
+        return f"LearnedAccess({self.name!r}, levels={list(self.levels)})"

@@ -17,6 +17,11 @@ or mixes finished work:
 
 ``load_trigger`` turns a saved model into a batched trigger, by default for the network
 recorded with it; a damaged file is reported as :class:`~agents.policy.DamagedModelError`.
+
+``action_mode="persistence"`` (:class:`TrainSettings`) trains learned access instead of a
+learned trigger: each loop chooses silence or one of the ``persistence_levels`` for the
+period's ``R`` slots (``Discrete(1 + K)``, :mod:`ebenv.envs.vec`); the mode and levels are
+recorded with the model and ``load_trigger`` returns a :class:`~agents.policy.LearnedAccess`.
 """
 
 from __future__ import annotations
@@ -38,16 +43,19 @@ import numpy as np
 from agents.policy import (
     FORMAT,
     DamagedModelError,
+    LearnedAccess,
     LearnedTrigger,
     ModelMismatchError,
     metadata_path,
     read_metadata,
+    recorded_action,
     recorded_config,
     recorded_spec,
     same_layout,
 )
 from ebenv.config import NetworkConfig, preset
 from ebenv.core.observation import ObservationSpec
+from ebenv.envs.base import DEFAULT_PERSISTENCE_LEVELS, check_action_mode, check_persistence_levels
 from ebenv.errors import InvalidInputError, UserFileError
 from ebenv.outputs import atomic_path, hold_interrupts, writable_dir, write_json
 
@@ -223,6 +231,11 @@ class TrainSettings:
 
     Every field is checked on construction (one ``InvalidInputError`` naming the bad setting and its
     allowed values); ``ppo`` is checked by :func:`check_ppo_settings`.
+
+    ``action_mode``: ``"event"`` (default: learn when a sample is an event, ``Discrete(2)``) or
+    ``"persistence"`` (learned access: silence or one of the ``persistence_levels``,
+    ``Discrete(1 + K)``; levels strictly increasing in ``(0, 1]``, default
+    :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`; ignored in event mode).
     """
 
     total_steps: int = 2_000_000
@@ -233,8 +246,12 @@ class TrainSettings:
     max_cycles: int | None = 500
     checkpoint_every: int = 1_000_000
     ppo: dict[str, Any] = field(default_factory=dict)
+    action_mode: str = "event"
+    persistence_levels: list[float] = field(default_factory=lambda: list(DEFAULT_PERSISTENCE_LEVELS))
 
     def __post_init__(self) -> None:
+        check_action_mode(self.action_mode)
+        self.persistence_levels = list(check_persistence_levels(self.persistence_levels))
         for name in ("total_steps", "n_networks", "checkpoint_every"):
             _check_integer(name, getattr(self, name), 1)
         _check_integer("seed", self.seed, 0)
@@ -255,6 +272,15 @@ class TrainSettings:
         if bad:
             raise InvalidInputError(f"unknown training setting(s) {sorted(bad)}; allowed: {sorted(allowed)}")
         return cls(**dict(data))
+
+    def action(self) -> dict[str, Any]:
+        """The action recorded with a model: ``{"mode": ..., "levels": [...]}`` (no levels in event mode)."""
+        levels = self.persistence_levels if self.action_mode == "persistence" else []
+        return {"mode": self.action_mode, "levels": list(levels)}
+
+    def env_options(self) -> dict[str, Any]:
+        """The action options of the training environment."""
+        return {"action_mode": self.action_mode, "persistence_levels": tuple(self.persistence_levels)}
 
     def hyperparameters(self) -> dict[str, Any]:
         """The PPO keyword arguments: :data:`DEFAULT_PPO` overridden by :attr:`ppo`."""
@@ -420,8 +446,9 @@ def _load_reason(exc: BaseException) -> str:
     return f"it cannot be loaded as a PPO model ({type(exc).__name__}{': ' + first if first else ''})"
 
 
-def _load_ppo(path: Path, spec: ObservationSpec, **kwargs: Any) -> Any:
-    """``PPO.load`` with a damaged file reported as :class:`DamagedModelError`."""
+def _load_ppo(path: Path, spec: ObservationSpec, n_actions: int = 2, **kwargs: Any) -> Any:
+    """``PPO.load`` with a damaged file reported as :class:`DamagedModelError` (``n_actions``:
+    the recorded action space, ``Discrete(n_actions)``)."""
     from gymnasium import spaces
     from stable_baselines3 import PPO
 
@@ -431,11 +458,11 @@ def _load_ppo(path: Path, spec: ObservationSpec, **kwargs: Any) -> Any:
     except _LOAD_ERRORS as exc:
         raise DamagedModelError(path, _load_reason(exc)) from None
     shape = getattr(model.observation_space, "shape", None)
-    if shape != (spec.size,) or model.action_space != spaces.Discrete(2):
+    if shape != (spec.size,) or model.action_space != spaces.Discrete(n_actions):
         raise DamagedModelError(
             path,
             f"its policy takes observations of shape {shape} and actions {model.action_space}, "
-            f"its metadata records {spec.size} entries and 2 actions",
+            f"its metadata records {spec.size} entries and {n_actions} actions",
         )
     return model
 
@@ -523,7 +550,13 @@ def _make_env(config: NetworkConfig, settings: TrainSettings, env: str) -> tuple
     s = settings
     if env == "vec":
         vec = NetworkVecEnv(
-            config, s.n_networks, seed=s.seed, reward=s.reward, tx_cost=s.tx_cost, max_cycles=s.max_cycles
+            config,
+            s.n_networks,
+            seed=s.seed,
+            reward=s.reward,
+            tx_cost=s.tx_cost,
+            max_cycles=s.max_cycles,
+            **s.env_options(),
         )
         return vec, _network_spec(config)
     from stable_baselines3.common.env_util import make_vec_env
@@ -531,6 +564,7 @@ def _make_env(config: NetworkConfig, settings: TrainSettings, env: str) -> tuple
     from ebenv.envs.single import SingleLoopEnv
 
     kwargs = {"config": config, "reward": s.reward, "tx_cost": s.tx_cost, "max_cycles": s.max_cycles}
+    kwargs |= s.env_options()
     vec = make_vec_env(SingleLoopEnv, n_envs=s.n_networks, seed=s.seed, env_kwargs=kwargs)
     return vec, _network_spec(config)
 
@@ -548,8 +582,9 @@ def _one_source(given: TrainSettings, settings: TrainSettings | None) -> TrainSe
     return settings
 
 
-def _resume_metadata(resume: Path, spec: ObservationSpec) -> None:
-    """Check that checkpoint ``resume`` exists and was trained on observations ``spec``."""
+def _resume_metadata(resume: Path, spec: ObservationSpec, settings: TrainSettings) -> int:
+    """Check that checkpoint ``resume`` exists and was trained on observations ``spec`` and the
+    action of ``settings``; return its number of actions."""
     if not resume.is_file():
         raise InvalidInputError(f"checkpoint {str(resume)!r} does not exist")
     old = recorded_spec(resume)
@@ -558,6 +593,16 @@ def _resume_metadata(resume: Path, spec: ObservationSpec) -> None:
             f"checkpoint {str(resume)!r} was trained on observations {old.to_dict()}, "
             f"this network produces {spec.to_dict()}"
         )
+    mode, levels = recorded_action(read_metadata(resume), resume)
+    wanted = settings.action()
+    if (mode, list(levels)) != (wanted["mode"], wanted["levels"]):
+        raise ModelMismatchError(
+            f"checkpoint {str(resume)!r} was trained with action_mode {mode!r}"
+            + (f" and persistence_levels {list(levels)}" if levels else "")
+            + f", these settings ask for {wanted['mode']!r}"
+            + (f" and {wanted['levels']}" if wanted["levels"] else "")
+        )
+    return 1 + len(levels) if levels else 2
 
 
 def train(
@@ -580,6 +625,8 @@ def train(
     device: str = "cpu",
     env: str = "vec",
     torch_threads: int | None = 1,
+    action_mode: str = "event",
+    persistence_levels: Any = DEFAULT_PERSISTENCE_LEVELS,
 ) -> Path:
     """Train a PPO trigger shared by all loops; return the path of the saved model (.zip).
 
@@ -613,6 +660,10 @@ def train(
         torch_threads: torch's intra-op threads (``None``: leave torch's default). One is
             fastest for this small network on 2 cores: the simulator runs on the same core
             and extra threads only contend (measured in ``BENCHMARKS.md``).
+        action_mode: ``"event"`` (learn when to transmit) or ``"persistence"`` (learned
+            access: silence or one of ``persistence_levels`` per period, see
+            :class:`TrainSettings`); part of the settings, recorded with the model.
+        persistence_levels: the levels of the persistence mode.
 
     Raises:
         InvalidInputError: a bad setting, a folder holding another run, a damaged checkpoint
@@ -635,6 +686,8 @@ def train(
         max_cycles=max_cycles,
         checkpoint_every=checkpoint_every,
         ppo=dict(ppo or {}),
+        action_mode=action_mode,
+        persistence_levels=persistence_levels,  # checked and stored as a list by TrainSettings
     )
     settings = _one_source(given, settings)
     hyper = settings.hyperparameters()
@@ -657,15 +710,16 @@ def train(
         "config": config.to_dict(),
         "spec": spec.to_dict(),
         "settings": asdict(settings) | {"env": env},
+        "action": settings.action(),
     }
     tb_log = str(out / "tb") if tensorboard else None
     if resume is not None:
-        _resume_metadata(resume, spec)
-        model = _load_ppo(resume, spec, env=vec, device=device, tensorboard_log=tb_log)
+        n_actions = _resume_metadata(resume, spec, settings)
+        model = _load_ppo(resume, spec, n_actions, env=vec, device=device, tensorboard_log=tb_log)
     else:
         from stable_baselines3 import PPO
 
-        model = PPO("MlpPolicy", vec, seed=seed, device=device, verbose=0, tensorboard_log=tb_log, **hyper)
+        model = PPO("MlpPolicy", vec, seed=settings.seed, device=device, verbose=0, tensorboard_log=tb_log, **hyper)
     _remove_run(out, old_run)
     return _learn(model, settings, meta, out, progress, reset=resume is None)
 
@@ -693,6 +747,11 @@ def load_trigger(
     path: str | Path, config: NetworkConfig | None = None, *, deterministic: bool = True, device: str = "cpu"
 ) -> LearnedTrigger:
     """Load a model saved by :func:`train` as a batched trigger.
+
+    A model trained with ``action_mode="event"`` gives a :class:`~agents.policy.LearnedTrigger`
+    (``(N, M)`` events), one trained with ``"persistence"`` a :class:`~agents.policy.LearnedAccess`
+    (``access = "persistence"``: ``(N, M)`` transmit probabilities, the most likely level unless
+    ``deterministic=False``); :func:`ebenv.simulate` and :mod:`agents.compare` run either.
 
     Args:
         path: the ``.zip`` model.
@@ -727,7 +786,12 @@ def load_trigger(
             f"model {str(path)!r} was trained on observations {spec.to_dict()} "
             f"but this network produces {produced.to_dict()}; leave the network out to use the one recorded with it"
         )
-    model = _load_ppo(path, spec, device=device)
-    trigger = LearnedTrigger(model.policy, spec, deterministic=deterministic, name=f"PPO ({path.stem})")
+    mode, levels = recorded_action(meta, path)
+    model = _load_ppo(path, spec, 1 + len(levels) if levels else 2, device=device)
+    name = f"PPO ({path.stem})"
+    if mode == "persistence":
+        trigger: LearnedTrigger = LearnedAccess(model.policy, spec, levels, deterministic=deterministic, name=name)
+    else:
+        trigger = LearnedTrigger(model.policy, spec, deterministic=deterministic, name=name)
     trigger.path, trigger.metadata, trigger.config = path, meta, network
     return trigger

@@ -615,6 +615,22 @@ def _async_five_loops() -> NetworkConfig:
     return NetworkConfig(_scalar_loops(5), ChannelConfig(R=2, p_alpha=0.4, T=3), memory=PAPER_MEMORY, horizon=1000)
 
 
+def _mixed_plants() -> NetworkConfig:
+    """Three double integrators and five scalar integrators, synchronous, R = 5, p_alpha = 0.2."""
+    # A double integrator sampled with period 1: position and velocity, the input an
+    # acceleration held over the period; a small input weight keeps its LQR gain moderate.
+    double = LoopConfig(
+        A=[[1.0, 1.0], [0.0, 1.0]],
+        B=[[0.5], [1.0]],
+        W=[[0.25, 0.0], [0.0, 0.25]],
+        X0=[[1.0, 0.0], [0.0, 1.0]],
+        Q1=[[1.0, 0.0], [0.0, 1.0]],
+        Q2=0.1,
+    )
+    loops = (double,) * 3 + _scalar_loops(5)
+    return NetworkConfig(loops, ChannelConfig(R=5, p_alpha=0.2), memory=PAPER_MEMORY, horizon=1000)
+
+
 #: The built-in networks: name -> (builder, one-line description for ``ebenv presets``).
 _PRESETS: dict[str, tuple[Callable[[], NetworkConfig], str]] = {
     "paper_network": (
@@ -635,6 +651,12 @@ _PRESETS: dict[str, tuple[Callable[[], NetworkConfig], str]] = {
         _async_five_loops,
         "the paper's Example 6.5: five scalar loops, asynchronous with a frame of T = 3 "
         "slots, R = 2, p_alpha = 0.4, offsets drawn uniformly at every reset",
+    ),
+    "mixed_plants": (
+        _mixed_plants,
+        "the paper's Example 6.3 channel with two plant types (a heterogeneous network, not one of the "
+        "paper's): three double integrators (A = [[1, 1], [0, 1]], B = [0.5, 1]', w ~ N(0, I/4), Q1 = I, "
+        "Q2 = 0.1) and five of the paper's scalar loops, synchronous, R = 5 slots, p_alpha = 0.2, F = 3",
     ),
 }
 

@@ -95,7 +95,10 @@ def simulate(
 
     Args:
         config: the network.
-        trigger: a batched trigger (``ebenv.triggers`` or a learned one).
+        trigger: a batched trigger (``ebenv.triggers`` or a learned one). Its ``access``
+            attribute (default ``"event"``, e.g. for a plain function) says what it returns:
+            ``"event"`` booleans or ``"persistence"`` transmit probabilities (see
+            :attr:`ebenv.triggers.Trigger.access` and :class:`~ebenv.core.engine.NetworkEngine`).
         n_networks: independent networks simulated together (``>= 1``).
         n_periods: recorded sampling periods per network (``>= 1``), after ``burn_in``.
         seed: seed of the run's generator; the same seed gives the same result.
@@ -125,7 +128,8 @@ def simulate(
             "n_periods must be >= 2 (or burn_in >= 1) on an asynchronous network: "
             "a loop whose attempts spill over closes its first period in frame 1"
         )
-    engine = NetworkEngine(config, n_networks, seed=seed, divergence_bound=divergence_bound)
+    access = getattr(trigger, "access", "event")
+    engine = NetworkEngine(config, n_networks, seed=seed, divergence_bound=divergence_bound, access=access)
     stats = RunningStats(config.M, n_networks, config.channel.R, n_periods, memory_bins, max_delay)
     steps = range(burn_in + n_periods)
     if progress:

@@ -15,7 +15,24 @@ trigger                           decides an event when
 ``Periodic(period, phase)``       ``(k - phase) % period == 0``
 ``Always()`` / ``Never()``        always / never
 ``Random(p)``                     a coin with probability ``p`` says so (memoryless)
+``ErrorThreshold(delta)``         ``|x_k - xhat_{k|k-1}|^2 > delta[min(d_{k-1}, len - 1)]``
+                                  (the ACK-informed estimation error)
 ================================  =========================================================
+
+Access rules (``access = "persistence"``: they return per-attempt transmit probabilities
+instead of events, see :class:`~ebenv.core.engine.NetworkEngine`'s ``access``):
+
+==================================  =======================================================
+rule                                transmits, in every attempt of the period, with
+==================================  =======================================================
+``ErrorPersistence(delta, ..)``     ``p_max min(1, sqrt(e^2 / e_sat)) (1 - busy_gain b)``
+                                    when ``e^2 = |x_k - xhat_{k|k-1}|^2 > delta`` (0
+                                    otherwise), ``b`` the sensed busy fraction
+``CentralizedScheduler(config)``    probability 1 in attempt ``r`` for the loop with the
+                                    ``r``-th largest error cost: a collision-free schedule of
+                                    the ``min(R, M)`` worst loops. *Not* a decentralized
+                                    policy (it needs every loop's error): a lower reference
+==================================  =======================================================
 
 Randomness. Randomised triggers (``EventProbability``, ``Random``) draw from
 ``Observation.rng``: inside the engine (``simulate``, the single-loop env's other loops) that
@@ -30,16 +47,23 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.errors import InvalidInputError
+from ebenv.validation import check_float
+
+if TYPE_CHECKING:
+    from ebenv.config import NetworkConfig
 
 __all__ = [
     "AnalysisModel",
     "Always",
+    "CentralizedScheduler",
+    "ErrorPersistence",
+    "ErrorThreshold",
     "EventProbability",
     "Never",
     "Periodic",
@@ -100,10 +124,20 @@ class Trigger:
     Attributes:
         needs_rng: the trigger draws from ``Observation.rng`` (``decide_array`` requires ``rng=``).
         needs_step: the trigger depends on the period index (``decide_array`` requires ``step=``).
+        access: what the trigger returns, one of :data:`ebenv.core.engine.ACCESS_MODES`:
+            ``"event"`` (default) an ``(N, M)`` boolean array of events, contending with the
+            configured ``p_alpha``; ``"persistence"`` transmit probabilities in ``[0, 1]``,
+            ``(N, M)`` or ``(N, M, R)`` (all zero: no event), see
+            :class:`~ebenv.core.engine.NetworkEngine`'s ``access``. :func:`ebenv.simulate`
+            builds its engine with this mode.
+        decentralized: each loop decides from its own observation only (False for
+            :class:`CentralizedScheduler`, a reference that is not a realisable policy).
     """
 
     needs_rng: bool = False
     needs_step: bool = False
+    access: str = "event"
+    decentralized: bool = True
 
     def __call__(self, obs: Observation) -> np.ndarray:
         raise NotImplementedError
@@ -112,9 +146,10 @@ class Trigger:
     def offset_batchable(self) -> bool:
         """Whether an asynchronous engine may decide several sampling offsets in one call.
 
-        True exactly for the deterministic loop-by-loop triggers (``Threshold``, ``Periodic``,
-        ``Always``, ``Never``, not their subclasses): each loop's decision depends on its own
-        observation and the period only, so batching gives the same trajectory bit for bit.
+        True exactly for the deterministic loop-by-loop triggers (``Threshold``,
+        ``ErrorThreshold``, ``Periodic``, ``Always``, ``Never``, not their subclasses): each
+        loop's decision depends on its own observation and the period only, so batching gives
+        the same trajectory bit for bit.
         """
         return type(self) in _OFFSET_BATCHABLE
 
@@ -279,5 +314,197 @@ class Never(Trigger):
         return AnalysisModel("never", (0.0,))
 
 
+def _sq_norm(e: np.ndarray) -> np.ndarray:
+    """``(N, M)`` squared norms of ``(N, M, n)`` vectors."""
+    if e.shape[-1] == 1:
+        e0 = e[..., 0]
+        return e0 * e0
+    return np.einsum("...i,...i->...", e, e)
+
+
+def _per_delay_index(delay: np.ndarray, size: int) -> np.ndarray:
+    return np.minimum(delay, size - 1)
+
+
+class ErrorThreshold(Trigger):
+    """Event when the squared ACK-informed estimation error exceeds a threshold.
+
+    The sensor knows ``x_k - xhat_{k|k-1}`` (:attr:`Observation.est_error`) because every
+    transmission is acknowledged; this trigger uses it instead of the paper's memory-limited
+    prediction error. The convention is :class:`Threshold`'s: an event when
+    ``|x_k - xhat_{k|k-1}|^2 > delta[i]`` (squared Euclidean norm), ``i = min(d_{k-1}, len - 1)``.
+
+    With unlimited memory the paper's predictor *is* ``xhat_{k|k-1}``, so on a network ``cfg``
+    this trigger is ``Threshold(delta)`` on ``cfg.replace(memory=None)``: that is how the
+    analysis evaluates it (:meth:`analysis_equivalent`). :meth:`analysis_model` refuses, because
+    the analysis reads the memory from the network it is given.
+
+    Args:
+        delta: a threshold ``>= 0``, or one per delay ``d_{k-1} = 0, 1, ..`` (the last value
+            is used for longer delays).
+    """
+
+    def __init__(self, delta: float | Sequence[float]) -> None:
+        values = _per_memory("ErrorThreshold.delta", delta, 0.0, None)
+        self.delta: float | tuple[float, ...] = values[0] if np.ndim(delta) == 0 else values
+        self._values = values
+        self._table = np.asarray(values)
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        e2 = _sq_norm(obs.est_error)
+        if len(self._values) == 1:
+            return e2 > self._values[0]
+        return e2 > self._table[_per_delay_index(obs.delay, len(self._values))]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"trigger": "ErrorThreshold", "delta": self.delta}
+
+    def analysis_equivalent(self, config: NetworkConfig) -> tuple[NetworkConfig, Threshold]:
+        """``(config with unlimited memory, Threshold(delta))``: the same policy as the analysis
+        models it: ``cfg2, thr = trigger.analysis_equivalent(cfg); analyze(cfg2, trigger=thr)``."""
+        return config.replace(memory=None), Threshold(self.delta)
+
+    def analysis_model(self) -> AnalysisModel:
+        raise InvalidInputError(
+            f"{self!r} thresholds the ACK-informed error x_k - xhat_(k|k-1), which the analysis models as a "
+            "Threshold on the same network with unlimited memory: cfg2, thr = trigger.analysis_equivalent(config); "
+            "analyze(cfg2, trigger=thr)"
+        )
+
+
+class ErrorPersistence(Trigger):
+    """Error-dependent persistence: contend harder the larger the ACK-informed error.
+
+    An access rule (``access = "persistence"``): with ``e^2 = |x_k - xhat_{k|k-1}|^2`` a loop
+    has an event when ``e^2 > delta`` and then transmits in each of its attempts (until
+    delivered) with probability
+
+        ``p = min(1, p_max * min(1, sqrt(e^2 / e_sat)) * (1 - busy_gain * b) * (1 + delay_gain * d_{k-1}))``
+
+    (``b`` the fraction of the last period's slots sensed busy, :attr:`Observation.busy`), so a
+    loop with a small error leaves the channel to the loops whose error costs more; with
+    ``busy_gain > 0`` every loop backs off when the channel was congested (which keeps the
+    network away from the collision collapse that a high persistence invites), and with
+    ``delay_gain > 0`` a loop that has waited long presses harder. Loops with ``e^2 <= delta``
+    stay silent (probability 0). Tune the parameters per network with
+    :func:`ebenv.baselines.tune_error_persistence`.
+
+    Args:
+        delta: event threshold on ``e^2``, ``>= 0``.
+        p_max: largest persistence, in ``(0, 1]``.
+        e_sat: ``e^2`` at which the persistence reaches ``p_max``, ``> 0``.
+        busy_gain: relative back-off at a fully busy channel, in ``[0, 1)``.
+        delay_gain: relative increase of the persistence per period of delay, ``>= 0``.
+    """
+
+    access = "persistence"
+
+    def __init__(
+        self,
+        delta: float = 2.0,
+        p_max: float = 0.5,
+        e_sat: float = 20.0,
+        busy_gain: float = 0.0,
+        delay_gain: float = 0.0,
+    ) -> None:
+        self.delta = check_float("ErrorPersistence.delta", delta, low=0.0)
+        self.p_max = check_float("ErrorPersistence.p_max", p_max, low=0.0, high=1.0, low_open=True)
+        self.e_sat = check_float("ErrorPersistence.e_sat", e_sat, low=0.0, low_open=True)
+        self.busy_gain = check_float("ErrorPersistence.busy_gain", busy_gain, low=0.0, high=1.0, high_open=True)
+        self.delay_gain = check_float("ErrorPersistence.delay_gain", delay_gain, low=0.0)
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        e2 = _sq_norm(obs.est_error).astype(np.float64)
+        p = self.p_max * np.sqrt(np.minimum(e2 * (1.0 / self.e_sat), 1.0))
+        if self.busy_gain:
+            p = p * (1.0 - self.busy_gain * obs.busy)
+        if self.delay_gain:
+            p = np.minimum(p * (1.0 + self.delay_gain * obs.delay), 1.0)
+        return np.where(e2 > self.delta, p, 0.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "trigger": "ErrorPersistence",
+            "delta": self.delta,
+            "p_max": self.p_max,
+            "e_sat": self.e_sat,
+            "busy_gain": self.busy_gain,
+            "delay_gain": self.delay_gain,
+        }
+
+
+class CentralizedScheduler(Trigger):
+    """A centralized reference: each period the ``min(R, M)`` loops whose errors cost most
+    get one dedicated, collision-free attempt each.
+
+    **Not a decentralized policy** (:attr:`decentralized` is False): it ranks every loop's
+    ACK-informed error ``eps = x_k - xhat_{k|k-1}``, which no sensor knows about the others.
+    It is the lower reference line of the comparisons: what a perfect scheduler with the same
+    channel (``R`` attempts a period) achieves.
+
+    Ranking. Loop ``j`` is ranked by ``eps' G_j eps`` with ``G_j = L_j' (B_j' P_j B_j + Q2_j) L_j``
+    (``P_j`` the DARE solution, ``L_j`` the LQR gain): in the LQG cost decomposition
+    ``J = tr(P W) + E[e' G e]`` (``e`` the controller's estimation error) it is the cost the
+    error adds in this period if it is not corrected, so the scheduler greedily removes the
+    largest cost. For the paper's scalar loops (``A = B = Q1 = 1, Q2 = 0``) ``G = 1``: the
+    ``R`` largest ``|eps|^2``. The loop ranked ``i`` (``i = 0, 1, ..``) transmits with
+    probability 1 in attempt ``i`` and (``R > M``, useful with packet losses) in the
+    attempts ``i + M, i + 2M, ..``; all other probabilities are 0.
+
+    Args:
+        config: the network (synchronous only).
+
+    Raises:
+        InvalidInputError: an asynchronous network: its loops' attempts fall in different
+            slots of the frame, so "one dedicated attempt each" has no single meaning there.
+    """
+
+    access = "persistence"
+    decentralized = False
+
+    def __init__(self, config: NetworkConfig) -> None:
+        from ebenv.config import NetworkConfig
+        from ebenv.control import lqr
+
+        if not isinstance(config, NetworkConfig):
+            raise InvalidInputError(f"CentralizedScheduler.config must be a NetworkConfig, got {type(config).__name__}")
+        if not config.channel.synchronous:
+            raise InvalidInputError(
+                "CentralizedScheduler needs a synchronous network (channel.T unset): in an asynchronous frame the "
+                "loops' attempts fall in different slots, so a schedule of one attempt per loop is not defined"
+            )
+        self.M, self.R, n = config.M, config.channel.R, config.n_max
+        weights = np.zeros((self.M, n, n))
+        for j, loop in enumerate(config.loops):
+            P, L = lqr(loop)
+            weights[j, : loop.n, : loop.n] = L.T @ (loop.B.T @ P @ loop.B + loop.Q2) @ L
+        self.weights = weights
+        self._scalar = n == 1
+        self._slot_rank = np.arange(self.R) % min(self.R, self.M)  # rank served in each attempt
+
+    def error_cost(self, obs: Observation) -> np.ndarray:
+        """``(N, M)`` ranking score ``eps' G_j eps`` of every loop."""
+        e = obs.est_error.astype(np.float64)
+        if self._scalar:
+            return e[..., 0] * e[..., 0] * self.weights[:, 0, 0]
+        return np.einsum("nmi,mij,nmj->nm", e, self.weights, e)
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        N, M = obs.shape
+        if M != self.M or obs.spec.R != self.R:
+            raise InvalidInputError(
+                f"CentralizedScheduler was built for M = {self.M} loops and R = {self.R} attempts, "
+                f"got observations of M = {M}, R = {obs.spec.R}"
+            )
+        order = np.argsort(-self.error_cost(obs), axis=1, kind="stable")  # (N, M) loops by decreasing cost
+        p = np.zeros((N, M, self.R))
+        rows = np.arange(N)[:, None]
+        p[rows, order[:, self._slot_rank], np.arange(self.R)[None, :]] = 1.0
+        return p
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"trigger": "CentralizedScheduler", "M": self.M, "R": self.R, "decentralized": False}
+
+
 #: Triggers whose decisions an asynchronous engine may batch over sampling offsets.
-_OFFSET_BATCHABLE = (Threshold, Periodic, Always, Never)
+_OFFSET_BATCHABLE = (Threshold, ErrorThreshold, Periodic, Always, Never)

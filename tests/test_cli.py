@@ -33,6 +33,7 @@ def test_presets_json():
         "two_loops_no_retx",
         "two_loops_unsaturated",
         "async_five_loops",
+        "mixed_plants",
     ]
 
 
@@ -102,7 +103,8 @@ def test_train_evaluate_compare(tmp_path):
     code, out, err = ebenv("compare", "--quick", "--model", f"tiny={model}", "--out", tmp_path / "cmp", "--json")
     assert code == 0, err
     rows = json.loads(out)["rows"]
-    assert rows[-1]["policy"] == "tiny" and (tmp_path / "cmp" / "results.csv").is_file()
+    assert rows[-2]["policy"] == "tiny" and (tmp_path / "cmp" / "results.csv").is_file()
+    assert rows[-1]["policy"].startswith("centralized (reference")  # the reference row comes last
 
 
 def test_demo_runs_the_tour(tmp_path):

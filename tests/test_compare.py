@@ -46,7 +46,8 @@ def test_compare_baselines_quick(tmp_path):
     assert "| policy |" in proc.stdout and "PPO tiny" in proc.stdout
     rows = list(csv.DictReader((out / "results.csv").open()))
     names = [r["policy"] for r in rows]
-    assert names[:5] == ["never", "always", "periodic", "random", "threshold"] and names[-1] == "PPO tiny"
+    assert names[:5] == ["never", "always", "periodic", "random", "threshold"] and names[-2] == "PPO tiny"
+    assert names[-1] == "centralized (reference, not decentralized)"  # the reference row comes last
     data = json.loads((out / "results.json").read_text())
     assert len(data["sweep"]) == 3 and data["best_delta"] > 0
     threshold = next(r for r in data["rows"] if r["policy"] == "threshold")

@@ -70,7 +70,8 @@ def test_scalars_become_matrices_and_arrays_are_read_only():
 
 
 def test_presets_match_the_paper():
-    assert set(ebenv.presets()) == {"paper_network", "two_loops_no_retx", "two_loops_unsaturated", "async_five_loops"}
+    paper = {"paper_network", "two_loops_no_retx", "two_loops_unsaturated", "async_five_loops"}
+    assert set(ebenv.presets()) == paper | {"mixed_plants"}  # mixed_plants: a heterogeneous network, not the paper's
     p = ebenv.preset("paper_network")
     assert (p.M, p.channel.R, p.channel.p_alpha, p.channel.T) == (10, 5, (0.2,) * 5, None)
     assert float(p.loops[0].A[0, 0]) == 1.0 and float(p.loops[0].W[0, 0]) == 1.0

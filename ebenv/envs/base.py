@@ -8,6 +8,8 @@ no ``__init__``, listed before the framework's base class) and calls
 
 * :func:`resolve_options`: the constructor options (``config``, ``reward``, ``tx_cost``,
   ``max_cycles``), :func:`check_render_mode`, :func:`check_loop`, :func:`check_others`;
+* :func:`check_action_mode`, :func:`check_persistence_levels`, :class:`ActionMap`: the action
+  modes (:data:`ACTION_MODES`), what an action means and the single-agent action space;
 * :func:`observation_space` (one agent) and :func:`state_space` (the PettingZoo global state);
 * :func:`rewards_from`: the reward formula;
 * :func:`info_columns`, :func:`loop_infos`, :func:`loop_info`, :func:`divergence_flags`: the
@@ -19,6 +21,7 @@ no ``__init__``, listed before the framework's base class) and calls
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium
@@ -28,20 +31,25 @@ from gymnasium import spaces
 from ebenv.config import NetworkConfig, preset
 from ebenv.core.engine import DIVERGENCE_BOUND, NetworkEngine, StepResult
 from ebenv.core.observation import Observation, ObservationSpec
-from ebenv.envs.checks import INFO_KEYS
+from ebenv.envs.checks import INFO_KEYS, binary_action, binary_actions, level_action, level_actions
 from ebenv.envs.render import SlotLog, ansi_line, timeline_image
 from ebenv.errors import InvalidInputError
 from ebenv.triggers import Threshold
 
 __all__ = [
+    "ACTION_MODES",
+    "DEFAULT_PERSISTENCE_LEVELS",
     "RENDER_MODES",
     "REWARD_MODES",
+    "ActionMap",
     "EngineAdapter",
     "Episode",
     "OneLearner",
     "Renderer",
+    "check_action_mode",
     "check_loop",
     "check_others",
+    "check_persistence_levels",
     "check_render_mode",
     "divergence_flags",
     "info_column",
@@ -56,6 +64,19 @@ __all__ = [
 
 REWARD_MODES = ("individual", "team")
 RENDER_MODES = ("human", "ansi", "rgb_array")
+
+#: What an agent's action decides: ``"event"`` (default, the paper's model: ``Discrete(2)``, 1 =
+#: this sample is an event, contending with the configured ``p_alpha``) or ``"persistence"``
+#: (learned access: ``Discrete(1 + K)``, 0 = silent, ``a >= 1`` = contend in this period's ``R``
+#: slots with persistence ``persistence_levels[a - 1]`` in each of them).
+ACTION_MODES = ("event", "persistence")
+
+#: The default persistence levels of ``action_mode="persistence"``. Doublings from 0.1 to 0.8:
+#: ``1 / p`` (the number of contenders a persistence ``p`` suits best) spans 1.25 to 10, the
+#: loop count of ``paper_network``; 0.2 is the presets' ``p_alpha``, so every event-mode policy
+#: is one persistence-mode policy (event -> level 2) and learning can only add to it; 1.0 is left
+#: out because two loops at 1.0 collide in every slot of the period.
+DEFAULT_PERSISTENCE_LEVELS = (0.1, 0.2, 0.4, 0.8)
 
 
 def resolve_options(
@@ -84,6 +105,90 @@ def resolve_options(
     return config
 
 
+def check_action_mode(action_mode: Any) -> str:
+    """``action_mode`` if it is one of :data:`ACTION_MODES`, else ``InvalidInputError``."""
+    if not isinstance(action_mode, str) or action_mode not in ACTION_MODES:
+        raise InvalidInputError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+    return action_mode
+
+
+def check_persistence_levels(levels: Any) -> tuple[float, ...]:
+    """``levels`` as a tuple of floats: at least one, strictly increasing, each in ``(0, 1]``.
+
+    Raises:
+        InvalidInputError: naming ``persistence_levels`` and the offending value.
+    """
+    if isinstance(levels, str | bytes) or not isinstance(levels, Sequence | np.ndarray):
+        raise InvalidInputError(
+            f"persistence_levels must be a sequence of numbers in (0, 1], e.g. (0.1, 0.2, 0.4, 0.8), got {levels!r}"
+        )
+    out: list[float] = []
+    for i, v in enumerate(levels):
+        if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating) or not 0 < v <= 1:
+            raise InvalidInputError(f"persistence_levels[{i}] must be a number in (0, 1], got {v!r}")
+        if out and not v > out[-1]:
+            raise InvalidInputError(
+                f"persistence_levels must be strictly increasing, got {v!r} after {out[-1]!r} at index {i}"
+            )
+        out.append(float(v))
+    if not out:
+        raise InvalidInputError("persistence_levels must hold at least one level in (0, 1], got an empty sequence")
+    return tuple(out)
+
+
+class ActionMap:
+    """What an agent's action means in one action mode, and how it reaches the engine.
+
+    ``"event"``: ``Discrete(2)``, an action is 0 or 1 (:func:`~ebenv.envs.checks.binary_action`)
+    and the engine takes booleans. ``"persistence"``: ``Discrete(1 + K)``, an action is an
+    integer in ``[0, K]`` (:func:`~ebenv.envs.checks.level_action`) and the engine
+    (``access="persistence"``) takes the transmit probability ``table[a]``: 0 (silent) for
+    ``a = 0``, ``levels[a - 1]`` otherwise, the same in each of the period's ``R`` slots.
+
+    Attributes: ``mode``, ``levels`` (``()`` in event mode), ``n`` (actions per agent),
+    ``table`` (float32 ``(n,)``; event mode ``[0, 1]``), ``access`` (the engine's mode).
+    """
+
+    __slots__ = ("_chosen", "levels", "mode", "n", "table")
+
+    def __init__(self, mode: Any = "event", levels: Any = DEFAULT_PERSISTENCE_LEVELS) -> None:
+        self.mode = check_action_mode(mode)
+        checked = check_persistence_levels(levels)
+        self.levels: tuple[float, ...] = checked if self.mode == "persistence" else ()
+        self.n = 1 + len(self.levels) if self.levels else 2
+        self.table = np.array([0.0, *self.levels] if self.levels else [0.0, 1.0], dtype=np.float32)
+        self._chosen = np.array([0.0, *self.levels])  # float64: infos report the levels as given
+
+    @property
+    def access(self) -> str:
+        """The engine's ``access``: ``"event"`` or ``"persistence"``."""
+        return self.mode
+
+    def space(self) -> spaces.Discrete:
+        """One agent's action space: ``Discrete(2)`` or ``Discrete(1 + K)``."""
+        return spaces.Discrete(self.n)
+
+    def check(self, value: Any, name: str) -> int:
+        """One action as an int (0/1 or a level index), else ``InvalidInputError`` naming ``name``."""
+        if self.levels:
+            return level_action(value, len(self.levels), name)
+        return int(binary_action(value, name))
+
+    def checks(self, actions: Any, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:
+        """A batch of actions of exactly ``shape``: bools (event) or int64 level indices (persistence)."""
+        if self.levels:
+            return level_actions(actions, shape, len(self.levels), name)
+        return binary_actions(actions, shape, name)
+
+    def decisions(self, actions: np.ndarray) -> np.ndarray:
+        """The engine decisions of checked ``actions``: themselves (event) or ``table[actions]``."""
+        return self.table[actions] if self.levels else actions
+
+    def persistence(self, actions: np.ndarray) -> np.ndarray:
+        """The per-slot transmit probability each checked action chose (float64; persistence mode)."""
+        return self._chosen[np.asarray(actions, dtype=np.int64)]
+
+
 def check_render_mode(render_mode: str | None, modes: tuple[str, ...] = RENDER_MODES) -> str | None:
     """``render_mode`` if it is ``None`` or one of ``modes``, else ``ValueError``."""
     if render_mode is not None and render_mode not in modes:
@@ -98,11 +203,24 @@ def check_loop(loop: Any, M: int) -> int:
     return int(loop)
 
 
-def check_others(others: Any) -> Any:
-    """The other loops' trigger (default ``Threshold(1.0)``); it must be callable on observations."""
+def check_others(others: Any, action_mode: str = "event") -> Any:
+    """The other loops' trigger (default ``Threshold(1.0)``); it must be callable on observations.
+
+    In ``action_mode="event"`` it must be an event trigger (``access`` ``"event"``, the default
+    of every trigger); in ``"persistence"`` mode it may be either (an event trigger's events
+    contend with the configured ``p_alpha``).
+    """
     others = Threshold(1.0) if others is None else others
     if not callable(others):
         raise InvalidInputError(f"others must be a trigger (callable on observations), got {type(others).__name__}")
+    access = getattr(others, "access", "event")
+    if access not in ACTION_MODES:
+        raise InvalidInputError(f"others.access must be one of {ACTION_MODES}, got {access!r}")
+    if access == "persistence" and action_mode != "persistence":
+        raise InvalidInputError(
+            f"others {others!r} returns transmit probabilities (access='persistence'); "
+            "it needs action_mode='persistence'"
+        )
     return others
 
 
@@ -262,7 +380,8 @@ class EngineAdapter:
 
     Attributes set by :meth:`_setup`: ``config`` (the network, horizon resolved),
     ``reward_mode``, ``tx_cost``, ``engine``, ``spec`` (the observation layout),
-    ``render_mode``.
+    ``render_mode``, ``actions`` (the :class:`ActionMap`), ``action_mode`` and
+    ``persistence_levels`` (``()`` in event mode).
 
     ``np_random`` *is* the engine's generator (one object, reseeded in place by
     ``reset(seed=...)``); ``_np_random`` maps to it as well, so that the frameworks' own
@@ -272,6 +391,7 @@ class EngineAdapter:
     config: NetworkConfig
     engine: NetworkEngine
     spec: Any
+    actions: ActionMap
     reward_mode: str
     tx_cost: float
     render_mode: str | None
@@ -287,12 +407,27 @@ class EngineAdapter:
         n_networks: int = 1,
         seed: int | None = None,
         divergence_bound: float = DIVERGENCE_BOUND,
+        action_mode: str = "event",
+        persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
     ) -> None:
         """Validate the shared options and build the engine (``n_networks`` networks)."""
         self.config = resolve_options(config, reward, tx_cost, max_cycles)
+        self.actions = ActionMap(action_mode, persistence_levels)
         self.reward_mode = reward
         self.tx_cost = float(tx_cost)
-        self.engine = NetworkEngine(self.config, n_networks, seed=seed, divergence_bound=divergence_bound)
+        self.engine = NetworkEngine(
+            self.config, n_networks, seed=seed, divergence_bound=divergence_bound, access=self.actions.access
+        )
+
+    @property
+    def action_mode(self) -> str:
+        """``"event"`` or ``"persistence"`` (see :data:`ACTION_MODES`)."""
+        return self.actions.mode
+
+    @property
+    def persistence_levels(self) -> tuple[float, ...]:
+        """The persistence of each action ``a >= 1`` (``levels[a - 1]``); ``()`` in event mode."""
+        return self.actions.levels
 
     @property
     def np_random(self) -> np.random.Generator:
@@ -357,18 +492,37 @@ class OneLearner:
     :meth:`NetworkEngine.step`: the ``others`` trigger's decisions for every loop, with the
     learner's column replaced by ``_action`` (a bool, or one per network). Being a callable,
     the other loops decide with the exact per-offset state in asynchronous mode.
+
+    In ``action_mode="persistence"`` the decisions are ``(N, M, R)`` per-slot transmit
+    probabilities: an event trigger's events become ``event * p_alpha`` (the engine then runs
+    exactly as in event mode for those loops), a persistence trigger's probabilities are taken
+    as they are, and the learner's column is its chosen level in every slot.
     """
 
     loop: int
     others: Any
+    actions: ActionMap
+    engine: NetworkEngine
     _action: bool | np.ndarray
 
     def _setup_learner(self, loop: Any, others: Any, M: int) -> None:
         self.loop = check_loop(loop, M)
-        self.others = check_others(others)
+        self.others = check_others(others, self.actions.mode)
         self._action = False
+        ch = self.engine.config.channel
+        self._p_alpha = np.broadcast_to(np.asarray(ch.p_alpha, dtype=np.float32), (ch.R,))
 
     def _decide(self, obs: Observation) -> np.ndarray:
-        dec = np.array(self.others(obs), dtype=bool, copy=True)
-        dec[:, self.loop] = self._action
-        return dec
+        if self.actions.mode == "event":
+            dec = np.array(self.others(obs), dtype=bool, copy=True)
+            dec[:, self.loop] = self._action
+            return dec
+        value = self.others(obs)
+        if getattr(self.others, "access", "event") == "persistence":
+            p = np.array(value, dtype=np.float32, copy=True)
+            if p.ndim == 2:
+                p = np.repeat(p[..., None], self._p_alpha.size, axis=2)
+        else:
+            p = np.asarray(value, dtype=bool)[..., None] * self._p_alpha
+        p[:, self.loop] = np.asarray(self.actions.decisions(self._action), dtype=np.float32).reshape(-1, 1)
+        return p

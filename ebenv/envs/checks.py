@@ -3,7 +3,9 @@
 One rule for actions everywhere: an action is ``0`` or ``1`` given as an integer or a bool
 (Python ``int``/``bool``, numpy integer/bool scalars or 0-d arrays). Floats (also ``1.0``),
 ``nan``, strings and other objects are rejected with a :class:`ValueError` that names the
-agent or environment index and the value.
+agent or environment index and the value. In ``action_mode="persistence"`` the same rule
+admits the integers ``0 .. K`` (``K`` persistence levels; :func:`level_action`,
+:func:`level_actions`).
 """
 
 from __future__ import annotations
@@ -21,9 +23,12 @@ from ebenv.errors import InvalidInputError
 __all__ = [
     "DIVERGENCE_KEYS",
     "INFO_KEYS",
+    "PERSISTENCE_KEY",
     "RESET_OPTIONS",
     "binary_action",
     "binary_actions",
+    "level_action",
+    "level_actions",
     "neutral_info",
     "reset_offsets",
 ]
@@ -36,13 +41,20 @@ INFO_KEYS = ("closed", "event", "delivered", "attempts", "delivery_slot", "colli
 #: ``diverged`` (True) and ``loop_diverged`` (this agent's own loop diverged).
 DIVERGENCE_KEYS = ("diverged", "loop_diverged")
 
+#: Added to every agent's info in ``action_mode="persistence"`` (steps and reset): the per-slot
+#: transmit probability the agent's action chose (0.0 silent; 0.0 at reset).
+PERSISTENCE_KEY = "persistence"
+
 #: The reset options the environments understand.
 RESET_OPTIONS = ("offsets",)
 
 
-def neutral_info() -> dict[str, Any]:
-    """The info of an agent at reset: every step key, with "nothing happened yet" values."""
-    return {
+def neutral_info(persistence: bool = False) -> dict[str, Any]:
+    """The info of an agent at reset: every step key, with "nothing happened yet" values.
+
+    ``persistence``: add :data:`PERSISTENCE_KEY` (0.0), as ``action_mode="persistence"`` does.
+    """
+    info: dict[str, Any] = {
         "closed": False,
         "event": False,
         "delivered": False,
@@ -51,6 +63,9 @@ def neutral_info() -> dict[str, Any]:
         "collisions": 0,
         "cost": 0.0,
     }
+    if persistence:
+        info[PERSISTENCE_KEY] = 0.0
+    return info
 
 
 def _describe(value: Any) -> str:
@@ -95,6 +110,53 @@ def binary_actions(actions: Any, shape: tuple[int, ...], name: str = "actions") 
             where = i[0] if len(i) == 1 else i
             raise InvalidInputError(f"{name} must be 0 or 1, got {arr[i]!r} at index {where}")
     return arr.astype(bool)
+
+
+def level_action(value: Any, K: int, name: str) -> int:
+    """One persistence-mode action as an int in ``[0, K]`` (0: silent, ``a``: level ``a``).
+
+    Integers and bools (numpy scalars and 0-d or one-element integer arrays too) are accepted;
+    ``name`` (e.g. ``"action of loop_3"``) is used in the error.
+
+    Raises:
+        ValueError: ``value`` is not an integer in ``[0, K]``.
+    """
+    if isinstance(value, bool | np.bool_):
+        return int(value)
+    if isinstance(value, int | np.integer):
+        if 0 <= value <= K:
+            return int(value)
+        raise InvalidInputError(
+            f"{name} must be an integer in [0, {K}] (0 silent, a: persistence level a), got {_describe(value)}"
+        )
+    if isinstance(value, np.ndarray) and value.size == 1 and value.dtype.kind in "biu":
+        return level_action(value.reshape(-1)[0], K, name)
+    raise InvalidInputError(
+        f"{name} must be an integer in [0, {K}] (0 silent, a: persistence level a), got {_describe(value)}"
+    )
+
+
+def level_actions(actions: Any, shape: tuple[int, ...], K: int, name: str = "actions") -> np.ndarray:
+    """A batch of persistence-mode actions of exactly ``shape`` as an int64 array in ``[0, K]`` (a new array).
+
+    Raises:
+        ValueError: wrong shape, a non-integer dtype, or a value outside ``[0, K]``, naming the
+            first offending index.
+    """
+    arr = np.asarray(actions)
+    if arr.dtype.kind not in "biu":
+        raise InvalidInputError(
+            f"{name} must be integers in [0, {K}] (or bools), got dtype {arr.dtype} in {_describe(actions)}"
+        )
+    if arr.shape != shape:
+        raise InvalidInputError(f"{name} must have shape {shape}, got shape {arr.shape}")
+    out = arr.astype(np.int64)
+    bad = arr > K if arr.dtype.kind == "u" else (out < 0) | (out > K)  # (huge unsigned values wrap in int64)
+    if bad.any():
+        i = tuple(int(v) for v in np.argwhere(bad)[0])
+        where = i[0] if len(i) == 1 else i
+        raise InvalidInputError(f"{name} must be integers in [0, {K}], got {arr[i].item()!r} at index {where}")
+    return out
 
 
 def reset_offsets(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -13,6 +14,7 @@ from pettingzoo.utils import parallel_to_aec
 from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND
 from ebenv.envs.base import (
+    DEFAULT_PERSISTENCE_LEVELS,
     RENDER_MODES,
     REWARD_MODES,
     EngineAdapter,
@@ -26,7 +28,7 @@ from ebenv.envs.base import (
     rewards_from,
     state_space,
 )
-from ebenv.envs.checks import binary_action, neutral_info, reset_offsets
+from ebenv.envs.checks import PERSISTENCE_KEY, neutral_info, reset_offsets
 from ebenv.errors import InvalidInputError
 
 # observation_space, resolve_options, rewards_from and the mode tuples live in ebenv.envs.base;
@@ -61,9 +63,18 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
     | 2n + 2     | fraction of the last period's R slots in which another loop transmitted   |
 
     ## Action
-    ``Discrete(2)``: 1 = this sample is an event (contend for the channel), 0 = stay silent.
-    An integer or bool equal to 0 or 1 (floats, strings, ... raise ``ValueError``); an agent
-    missing from the dict (or ``None``) stays silent.
+    ``action_mode="event"`` (default): ``Discrete(2)``, 1 = this sample is an event (contend
+    for the channel with the configured ``p_alpha``), 0 = stay silent. An integer or bool
+    equal to 0 or 1 (floats, strings, ... raise ``ValueError``); an agent missing from the dict
+    (or ``None``) stays silent.
+
+    ``action_mode="persistence"`` (learned access): ``Discrete(1 + K)`` for the ``K``
+    ``persistence_levels`` (default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`,
+    ``(0.1, 0.2, 0.4, 0.8)``; strictly increasing, in ``(0, 1]``): 0 = stay silent, ``a >= 1``
+    = this sample is an event that transmits in each of the period's ``R`` slots with
+    probability ``persistence_levels[a - 1]`` until delivered (the engine's
+    ``access="persistence"``). An integer in ``[0, K]``; anything else raises ``ValueError``.
+    Every info then also holds ``persistence``, the probability chosen (0.0 silent / at reset).
 
     ## Reward
     ``-(x'Q1x + u'Q2u) - tx_cost * event`` of the agent's loop (``reward="individual"``), or
@@ -103,6 +114,8 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
     * ``reward``: ``"individual"`` or ``"team"``; ``tx_cost >= 0``;
     * ``max_cycles``: episode length overriding ``config.horizon``;
     * ``divergence_bound``: squared-norm bound of the divergence check (default 1e10);
+    * ``action_mode``: ``"event"`` (default) or ``"persistence"``; ``persistence_levels``: the
+      levels of the persistence mode (see "Action");
     * ``render_mode``: ``"human"`` (prints), ``"ansi"`` (one line per period), ``"rgb_array"``
       (slot timeline image, one row per loop).
 
@@ -136,16 +149,27 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
         max_cycles: int | None = None,
         render_mode: str | None = None,
         divergence_bound: float = DIVERGENCE_BOUND,
+        action_mode: str = "event",
+        persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
     ) -> None:
         self.render_mode = check_render_mode(render_mode)
-        self._setup(config, reward=reward, tx_cost=tx_cost, max_cycles=max_cycles, divergence_bound=divergence_bound)
+        self._setup(
+            config,
+            reward=reward,
+            tx_cost=tx_cost,
+            max_cycles=max_cycles,
+            divergence_bound=divergence_bound,
+            action_mode=action_mode,
+            persistence_levels=persistence_levels,
+        )
         self.horizon = self.config.horizon
         self.possible_agents = [f"loop_{j}" for j in range(self.config.M)]
         self.agent_name_mapping = {a: j for j, a in enumerate(self.possible_agents)}
         self.spec = self.engine.spec
         self.state_space = state_space(self.config)
         self._obs_space = observation_space(self.spec)
-        self._act_space = spaces.Discrete(2)
+        self._act_space = self.actions.space()
+        self._persistence = self.action_mode == "persistence"
         self._renderer = Renderer(self.engine, render_mode)
         self._episode = Episode()
         self.agents: list[str] = []
@@ -171,14 +195,17 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
         self._t = 0
         self._episode.state = "running"
         self._renderer.clear()
-        return self._observations(), {a: neutral_info() for a in self.agents}
+        return self._observations(), {a: neutral_info(self._persistence) for a in self.agents}
 
     def _decisions(self, actions: dict[str, Any]) -> np.ndarray:
-        """The ``(1, M)`` decisions of an action dict (missing agents and ``None``: 0)."""
+        """The ``(1, M)`` actions of an action dict (missing agents and ``None``: 0): bools, or
+        level indices in persistence mode."""
         if not isinstance(actions, dict):
-            raise InvalidInputError(f"actions must be a dict from agent name to 0 or 1, got {type(actions).__name__}")
-        dec = np.zeros((1, self.config.M), dtype=bool)
+            what = "0 or 1" if not self._persistence else f"an integer in [0, {len(self.persistence_levels)}]"
+            raise InvalidInputError(f"actions must be a dict from agent name to {what}, got {type(actions).__name__}")
+        dec = np.zeros((1, self.config.M), dtype=np.int64 if self._persistence else bool)
         row = dec[0]
+        check = self.actions.check
         mapping = self.agent_name_mapping
         for a, act in actions.items():
             j = mapping.get(a)
@@ -187,18 +214,22 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
                     f"unknown agent {a!r}; agents are {self.possible_agents[0]} .. {self.possible_agents[-1]}"
                 )
             if act is not None:
-                row[j] = binary_action(act, f"action of {a}")
+                row[j] = check(act, f"action of {a}")
         return dec
 
     def step(self, actions: dict[str, Any]):
         """One sampling period of every loop; see the class docstring for what it returns."""
         self._episode.check_step()
-        res = self.engine.step(self._decisions(actions))
+        chosen = self._decisions(actions)
+        res = self.engine.step(self.actions.decisions(chosen))
         self._t += 1
         agents = self.possible_agents
         rewards = dict(zip(agents, self.rewards(res)[0].tolist()))
         obs = self._observations()
         infos = dict(zip(agents, loop_infos(res)))
+        if self._persistence:
+            for a, p in zip(agents, self.actions.persistence(chosen[0]).tolist()):
+                infos[a][PERSISTENCE_KEY] = p
         diverged = divergence_flags(res)
         terminated = diverged is not None and bool(diverged[0])
         if terminated:

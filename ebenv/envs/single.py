@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND
 from ebenv.envs.base import (
+    DEFAULT_PERSISTENCE_LEVELS,
     RENDER_MODES,
     EngineAdapter,
     Episode,
@@ -21,7 +22,7 @@ from ebenv.envs.base import (
     loop_info,
     observation_space,
 )
-from ebenv.envs.checks import binary_action, neutral_info, reset_offsets
+from ebenv.envs.checks import PERSISTENCE_KEY, binary_action, neutral_info, reset_offsets
 
 __all__ = ["ENV_ID", "SingleLoopEnv"]
 
@@ -32,7 +33,10 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
     """One loop of the network learns when to transmit; the other M-1 run a baseline trigger.
 
     Observation, action and reward are those of one agent of
-    :class:`~ebenv.envs.parallel.EventNetworkParallelEnv` (same table). The episode is
+    :class:`~ebenv.envs.parallel.EventNetworkParallelEnv` (same table), also in
+    ``action_mode="persistence"`` (``Discrete(1 + K)``: 0 silent, ``a`` persistence
+    ``persistence_levels[a - 1]``; the info then holds ``persistence``; the other loops' events
+    contend with the configured ``p_alpha``, or ``others`` may be a persistence trigger). The episode is
     truncated by the env itself after ``config.horizon`` periods (``max_cycles`` overrides
     it), and terminated (``terminated=True``, ``info["diverged"] = True``;
     ``info["loop_diverged"]``: the learning loop itself) when any loop of the network diverges
@@ -60,6 +64,9 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
         max_cycles: episode length overriding ``config.horizon``.
         render_mode: ``"human"``, ``"ansi"`` or ``"rgb_array"``.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
+        action_mode: ``"event"`` (default, ``Discrete(2)``) or ``"persistence"`` (``Discrete(1 + K)``).
+        persistence_levels: the ``K`` levels of the persistence mode (strictly increasing, in
+            ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`).
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
@@ -75,13 +82,24 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
         max_cycles: int | None = None,
         render_mode: str | None = None,
         divergence_bound: float = DIVERGENCE_BOUND,
+        action_mode: str = "event",
+        persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
     ) -> None:
         self.render_mode = check_render_mode(render_mode)
-        self._setup(config, reward=reward, tx_cost=tx_cost, max_cycles=max_cycles, divergence_bound=divergence_bound)
+        self._setup(
+            config,
+            reward=reward,
+            tx_cost=tx_cost,
+            max_cycles=max_cycles,
+            divergence_bound=divergence_bound,
+            action_mode=action_mode,
+            persistence_levels=persistence_levels,
+        )
         self._setup_learner(loop, others, self.config.M)
         self.spec = self.engine.spec
         self.observation_space = observation_space(self.engine.spec)
-        self.action_space = spaces.Discrete(2)
+        self.action_space = self.actions.space()
+        self._persistence = self.action_mode == "persistence"
         self._renderer = Renderer(self.engine, render_mode)
         self._episode = Episode()
         self._t = 0
@@ -97,17 +115,20 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
         self._t = 0
         self._episode.state = "running"
         self._renderer.clear()
-        return self._obs(), neutral_info()
+        return self._obs(), neutral_info(self._persistence)
 
     def step(self, action: Any):
-        """One sampling period; ``action`` 0 or 1 (an int or bool) for the learning loop."""
+        """One sampling period; ``action`` 0 or 1 (an int or bool) for the learning loop, or in
+        persistence mode an integer in ``[0, K]``."""
         self._episode.check_step()
-        self._action = binary_action(action, "action")
+        self._action = self.actions.check(action, "action") if self._persistence else binary_action(action, "action")
         res = self.engine.step(self._decide)
         self._t += 1
         j = self.loop
         reward = float(self.rewards(res)[0, j])
         info = loop_info(res, 0, j)
+        if self._persistence:
+            info[PERSISTENCE_KEY] = float(self.actions.persistence(self._action))
         diverged = divergence_flags(res)
         terminated = diverged is not None and bool(diverged[0])
         if terminated:

@@ -14,7 +14,11 @@ of that network are done in that step (terminated, not truncated): their infos c
 networks go on. Each network counts its own episode length.
 
 Actions must be integers 0/1 (or bools) of shape ``(num_envs,)``; anything else raises
-``ValueError`` (the same rule as the PettingZoo env, :mod:`ebenv.envs.checks`).
+``ValueError`` (the same rule as the PettingZoo env, :mod:`ebenv.envs.checks`). With
+``action_mode="persistence"`` the action space is ``Discrete(1 + K)`` and an action is an
+integer in ``[0, K]``: 0 silent, ``a`` contends with persistence ``persistence_levels[a - 1]``
+in each of the period's ``R`` slots; :attr:`NetworkVecEnv.last_persistence` holds the
+``(N, M)`` probabilities of the last step and ``info_keys`` may name ``"persistence"``.
 
 Attributes. The ``num_envs`` environments are views of one object (one engine, one set of
 options), so :meth:`NetworkVecEnv.get_attr` returns that object's attribute once per index,
@@ -33,13 +37,19 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND, StepResult
-from ebenv.envs.base import EngineAdapter, Episode, divergence_flags, info_column, observation_space
-from ebenv.envs.checks import INFO_KEYS, binary_actions, reset_offsets
+from ebenv.envs.base import (
+    DEFAULT_PERSISTENCE_LEVELS,
+    EngineAdapter,
+    Episode,
+    divergence_flags,
+    info_column,
+    observation_space,
+)
+from ebenv.envs.checks import INFO_KEYS, PERSISTENCE_KEY, reset_offsets
 from ebenv.errors import InvalidInputError
 
 __all__ = ["NetworkVecEnv"]
@@ -59,6 +69,9 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
             the slowest part of a VecEnv; the batched arrays of the last step are always in
             :attr:`last_result`.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
+        action_mode: ``"event"`` (default, ``Discrete(2)``) or ``"persistence"`` (``Discrete(1 + K)``).
+        persistence_levels: the ``K`` levels of the persistence mode (strictly increasing, in
+            ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`).
 
     ``np_random`` is the engine's generator; ``spec_obs`` (also ``obs_spec``) the observation
     layout; ``period`` the engine's frame counter (for ``Periodic`` triggers:
@@ -81,6 +94,8 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         max_cycles: int | None = None,
         info_keys: Sequence[str] = (),
         divergence_bound: float = DIVERGENCE_BOUND,
+        action_mode: str = "event",
+        persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
     ) -> None:
         self._setup(
             config,
@@ -90,17 +105,22 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
             n_networks=n_networks,
             seed=seed,
             divergence_bound=divergence_bound,
+            action_mode=action_mode,
+            persistence_levels=persistence_levels,
         )
         self.n_networks = self.engine.N
         self.M = self.config.M
-        allowed = tuple(k for k in INFO_KEYS if k != "closed")
+        self._persistence = self.action_mode == "persistence"
+        allowed = tuple(k for k in INFO_KEYS if k != "closed") + ((PERSISTENCE_KEY,) if self._persistence else ())
         for key in info_keys:
             if key not in allowed:
                 raise InvalidInputError(f"info_keys entries must be among {allowed}, got {key!r}")
         self.info_keys = tuple(info_keys)
         self.spec_obs = self.engine.spec
-        super().__init__(self.n_networks * self.M, observation_space(self.engine.spec), spaces.Discrete(2))
-        self._actions = np.zeros(self.num_envs, dtype=bool)
+        super().__init__(self.n_networks * self.M, observation_space(self.engine.spec), self.actions.space())
+        self._actions = np.zeros(self.num_envs, dtype=np.int64 if self._persistence else bool)
+        #: persistence mode: the ``(N, M)`` per-slot transmit probabilities chosen in the last step
+        self.last_persistence: np.ndarray | None = None
         self._k = 0  # steps since the last full reset
         self._start = np.zeros(self.n_networks, dtype=np.int64)  # step at which each network's episode began
         self._oldest = 0  # min(self._start): the horizon is checked on it (a python int: cheap)
@@ -125,17 +145,24 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
 
     def step_async(self, actions: np.ndarray) -> None:
         self._episode.check_step()
-        self._actions = binary_actions(actions, (self.num_envs,))
+        self._actions = self.actions.checks(actions, (self.num_envs,))
+
+    def _column(self, res: StepResult, key: str) -> list[Any]:
+        if key == PERSISTENCE_KEY:
+            return self.actions.persistence(self._actions).tolist()
+        return info_column(res, key).reshape(-1).tolist()
 
     def _infos(self, res: StepResult) -> list[dict[str, Any]]:
         if not self.info_keys:
             return [{} for _ in range(self.num_envs)]
-        cols = [info_column(res, key).reshape(-1).tolist() for key in self.info_keys]
+        cols = [self._column(res, key) for key in self.info_keys]
         return [dict(zip(self.info_keys, vals)) for vals in zip(*cols)]
 
     def step_wait(self) -> VecEnvStepReturn:
-        res = self.engine.step(self._actions.reshape(self.n_networks, self.M))
+        res = self.engine.step(self.actions.decisions(self._actions.reshape(self.n_networks, self.M)))
         self.last_result = res
+        if self._persistence:
+            self.last_persistence = self.actions.persistence(self._actions).reshape(self.n_networks, self.M)
         self._k += 1
         rewards = self.rewards(res).reshape(-1).astype(np.float32)
         obs = self._obs()

@@ -10,7 +10,9 @@ keys, divergence rule), stepped in one batch instead of ``N`` Python objects.
 
 Batches. Observations ``(N, 2n + 3)`` float32 (``observation_space`` is
 ``batch_space(single_observation_space, N)``); actions ``(N,)`` integers 0/1 or bools
-(``action_space`` ``MultiDiscrete([2] * N)``; anything else raises ``ValueError``); rewards
+(``action_space`` ``MultiDiscrete([2] * N)``; anything else raises ``ValueError``; with
+``action_mode="persistence"`` integers in ``[0, K]``, ``MultiDiscrete([1 + K] * N)``, and the
+infos add ``persistence``, the probability each sub-environment chose); rewards
 ``(N,)`` float64; terminations and truncations ``(N,)`` bool. Infos are Gymnasium's dict of
 arrays: every key of :data:`~ebenv.envs.checks.INFO_KEYS` (bool, int64 or float64 arrays) with
 its ``_key`` mask (all True), and, where an episode ends by divergence, ``diverged`` and
@@ -42,16 +44,17 @@ Rendering is not supported (``render_mode`` must be ``None``): make one
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND
 from ebenv.envs.base import (
+    DEFAULT_PERSISTENCE_LEVELS,
     EngineAdapter,
     Episode,
     OneLearner,
@@ -60,13 +63,13 @@ from ebenv.envs.base import (
     info_columns,
     observation_space,
 )
-from ebenv.envs.checks import binary_actions, neutral_info, reset_offsets
+from ebenv.envs.checks import PERSISTENCE_KEY, neutral_info, reset_offsets
 from ebenv.errors import InvalidInputError
 
 __all__ = ["EventLoopVectorEnv"]
 
 #: The dtype of each info array: what ``SyncVectorEnv`` makes of the single env's Python values.
-_INFO_DTYPES = {key: np.dtype(type(value)) for key, value in neutral_info().items()}
+_INFO_DTYPES = {key: np.dtype(type(value)) for key, value in neutral_info(persistence=True).items()}
 
 
 def _episode_length(horizon: int, max_episode_steps: int | None) -> int:
@@ -93,6 +96,9 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         max_episode_steps: a further limit (``gym.make``'s ``TimeLimit``); ``None`` or ``-1``: none.
         render_mode: must be ``None``.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
+        action_mode: ``"event"`` (default, ``Discrete(2)``) or ``"persistence"`` (``Discrete(1 + K)``).
+        persistence_levels: the ``K`` levels of the persistence mode (strictly increasing, in
+            ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`).
 
     Attributes: ``horizon`` (the episode length), ``loop``, ``others``, ``obs_spec`` (the
     observation layout for triggers: ``trigger.decide_array(obs, env.obs_spec,
@@ -114,6 +120,8 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
         divergence_bound: float = DIVERGENCE_BOUND,
+        action_mode: str = "event",
+        persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
     ) -> None:
         self.render_mode = check_render_mode(render_mode, ())
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
@@ -125,18 +133,21 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
             max_cycles=max_cycles,
             n_networks=int(num_envs),
             divergence_bound=divergence_bound,
+            action_mode=action_mode,
+            persistence_levels=persistence_levels,
         )
+        self._persistence = self.action_mode == "persistence"
         self.horizon = _episode_length(self.config.horizon, max_episode_steps)
         self._setup_learner(loop, others, self.config.M)
         self.num_envs = N = self.engine.N
         self.single_observation_space = observation_space(self.engine.spec)
-        self.single_action_space = spaces.Discrete(2)
+        self.single_action_space = self.actions.space()
         self.observation_space = batch_space(self.single_observation_space, N)
         self.action_space = batch_space(self.single_action_space, N)
         self._episode = Episode()
         self._steps = np.zeros(N, dtype=np.int64)  # steps since each sub-environment's reset
         self._ended = np.zeros(N, dtype=bool)  # ended in the last step: restarts in the next
-        self._action = np.zeros(N, dtype=bool)
+        self._action = np.zeros(N, dtype=np.int64 if self._persistence else bool)
 
     def _obs(self) -> np.ndarray:
         return np.array(self.engine.observation().array[:, self.loop], dtype=np.float32)
@@ -144,7 +155,7 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
     def _neutral_infos(self) -> dict[str, np.ndarray]:
         N = self.num_envs
         infos: dict[str, np.ndarray] = {}
-        for key, value in neutral_info().items():
+        for key, value in neutral_info(self._persistence).items():
             infos[key] = np.full(N, value, dtype=_INFO_DTYPES[key])
             infos[f"_{key}"] = np.ones(N, dtype=bool)
         return infos
@@ -171,7 +182,7 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """One sampling period of every sub-environment (next-step autoreset; see the module)."""
         self._episode.check_step()
-        self._action = binary_actions(actions, (self.num_envs,))
+        self._action = self.actions.checks(actions, (self.num_envs,))
         ended = self._ended
         N = self.num_envs
         if ended.all():  # every sub-environment restarts: a plain reset, as SingleLoopEnv.reset()
@@ -191,6 +202,9 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         for key, col in info_columns(res).items():
             infos[key] = np.array(col[:, j], dtype=_INFO_DTYPES[key])
             infos[f"_{key}"] = np.ones(N, dtype=bool)
+        if self._persistence:
+            infos[PERSISTENCE_KEY] = self.actions.persistence(self._action)
+            infos[f"_{PERSISTENCE_KEY}"] = np.ones(N, dtype=bool)
         if terminated.any():
             infos["diverged"], infos["_diverged"] = terminated.copy(), terminated.copy()
             infos["loop_diverged"] = res.diverged[:, j] & terminated
@@ -199,7 +213,7 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
             self.engine.reset_networks(ended)
             self._steps[ended] = 0
             rewards[ended] = 0.0
-            for key, value in neutral_info().items():
+            for key, value in neutral_info(self._persistence).items():
                 infos[key][ended] = value
         self._ended = terminated | truncated
         return self._obs(), rewards, terminated, truncated, infos

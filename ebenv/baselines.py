@@ -1,0 +1,290 @@
+"""Tuning the strongest hand-made baselines of a network: the ACK-error threshold and the
+error-dependent persistence rule.
+
+* :func:`tune_error_threshold` -- the :class:`~ebenv.triggers.ErrorThreshold` with the lowest
+  LQG cost: by the analysis (the trigger is the paper's threshold on the same network with
+  unlimited memory, which the analysis models) or by simulation; constant or one value per
+  delay.
+* :func:`tune_error_persistence` -- the :class:`~ebenv.triggers.ErrorPersistence` with the
+  lowest LQG cost, by a coordinate search over simulations with common random numbers.
+
+Both return a :class:`Tuned`: the trigger, its search cost and how it was found. The search
+cost is measured on the search budget (``n_networks`` x ``n_periods`` with ``seed``); evaluate
+the result on held-out seeds (another ``seed``) before reporting it, as ``ebenv compare`` does.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ebenv.config import NetworkConfig
+from ebenv.errors import InvalidInputError
+from ebenv.simulate import simulate
+from ebenv.triggers import ErrorPersistence, ErrorThreshold, Trigger
+from ebenv.validation import check_choice, check_float, check_int
+
+__all__ = ["PERSISTENCE_STARTS", "Tuned", "tune_error_persistence", "tune_error_threshold"]
+
+#: Where :func:`tune_error_persistence` starts: the hand-made rule (transmit when ``e^2 > 2``
+#: with persistence ``0.5 min(1, sqrt(e^2 / 20))``) and a more persistent rule that backs off
+#: by half on a fully busy channel.
+PERSISTENCE_STARTS = (
+    ErrorPersistence(2.0, 0.5, 20.0),
+    ErrorPersistence(2.0, 0.8, 20.0, busy_gain=0.5),
+)
+
+
+@dataclass
+class Tuned:
+    """A tuned baseline.
+
+    Attributes:
+        trigger: the best trigger found.
+        cost: its LQG cost on the search budget (simulated; analytic for ``method="analysis"``).
+        method: ``"analysis"`` or ``"simulation"``.
+        evaluations: how many candidate triggers were evaluated.
+        history: ``(parameters, cost)`` of every simulated candidate, in order.
+    """
+
+    trigger: Trigger
+    cost: float
+    method: str
+    evaluations: int
+    history: list[tuple[dict[str, Any], float]] = field(default_factory=list)
+
+    def describe(self) -> str:
+        """One line: how the trigger was tuned."""
+        return f"tuned by {self.method} ({self.evaluations} evaluations), search cost {self.cost:.3f}"
+
+
+def _search_cost(
+    config: NetworkConfig, trigger: Trigger, n_networks: int, n_periods: int, burn_in: int, seed: int
+) -> float:
+    """Simulated LQG cost with a fixed seed (common random numbers across candidates); a
+    diverged run counts as infinitely costly."""
+    import warnings
+
+    from ebenv.core.engine import DivergenceWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DivergenceWarning)
+        res = simulate(config, trigger, n_networks=n_networks, n_periods=n_periods, seed=seed, burn_in=burn_in)
+    cost = float(res.lqg_cost)
+    return cost if math.isfinite(cost) else math.inf
+
+
+def _check_search(n_networks: int, n_periods: int, burn_in: int, seed: int) -> tuple[int, int, int, int]:
+    return (
+        check_int("n_networks", n_networks, minimum=1),
+        check_int("n_periods", n_periods, minimum=1),
+        check_int("burn_in", burn_in, minimum=0),
+        check_int("seed", seed, minimum=0),
+    )
+
+
+def tune_error_threshold(
+    config: NetworkConfig,
+    *,
+    method: str = "auto",
+    per_delay: bool = False,
+    grid: Sequence[float] = tuple(np.arange(0.0, 8.01, 0.5)),
+    n_networks: int = 64,
+    n_periods: int = 1000,
+    burn_in: int = 100,
+    seed: int = 0,
+    analysis_grid: int = 9,
+    mc_paths: int = 4000,
+) -> Tuned:
+    """The :class:`~ebenv.triggers.ErrorThreshold` with the lowest LQG cost on ``config``.
+
+    Args:
+        config: the network.
+        method: ``"analysis"``: :func:`ebenv.analysis.optimize_threshold` on ``config`` with
+            unlimited memory (where the paper's predictor is ``xhat_{k|k-1}``; the analysis is
+            the paper's Bianchi approximation, within a few percent of simulation), then
+            the best of that optimum and its neighbours ``+-0.25`` by simulation, as the
+            paper's threshold row of ``ebenv compare``. ``"simulation"``: the best point of
+            ``grid`` by simulation with common random numbers, refined by a golden-section
+            search between its neighbours. ``"auto"``: ``"simulation"`` (the analysis of
+            an unlimited memory needs its Monte-Carlo event model: slower than a small grid).
+        per_delay: after the constant threshold, tune one threshold for ``d_{k-1} = 0`` and
+            one for ``d_{k-1} >= 1`` (coordinate search by simulation).
+        grid: constant thresholds to scan (``method="simulation"``), each ``>= 0``.
+        n_networks, n_periods, burn_in, seed: the simulation budget of the search.
+        analysis_grid, mc_paths: ``optimize_threshold``'s scan size and the event model's
+            Monte-Carlo paths (``method="analysis"``).
+
+    Returns:
+        :class:`Tuned` with the trigger and its search cost.
+    """
+    method = check_choice("method", method, ("auto", "analysis", "simulation"))
+    n_networks, n_periods, burn_in, seed = _check_search(n_networks, n_periods, burn_in, seed)
+    values = [check_float(f"grid[{i}]", g, low=0.0) for i, g in enumerate(grid)]
+    if not values:
+        raise InvalidInputError("grid must hold at least one threshold >= 0")
+    history: list[tuple[dict[str, Any], float]] = []
+    cache: dict[Any, float] = {}
+
+    def cost(delta: float | tuple[float, ...]) -> float:
+        key = round(delta, 6) if np.ndim(delta) == 0 else tuple(round(d, 6) for d in delta)
+        if key not in cache:
+            cache[key] = _search_cost(config, ErrorThreshold(delta), n_networks, n_periods, burn_in, seed)
+            history.append(({"delta": delta}, cache[key]))
+        return cache[key]
+
+    if method == "analysis":
+        from ebenv.analysis import optimize_threshold
+
+        opt = optimize_threshold(config.replace(memory=None), "lqg_cost", grid=analysis_grid, mc_paths=mc_paths)
+        center = float(opt.delta)
+        candidates = [max(0.0, center - 0.25), center, center + 0.25]
+        best = min(candidates, key=cost)
+        analytic_evaluations = opt.evaluations
+    else:
+        method = "simulation"
+        values = sorted(set(values))
+        costs = [cost(v) for v in values]
+        i = int(np.argmin(costs))
+        best = _golden(cost, values[max(i - 1, 0)], values[min(i + 1, len(values) - 1)], values[i], iterations=6)
+        analytic_evaluations = 0
+    best_delta: float | tuple[float, ...] = best
+    if per_delay:
+        best_delta = _coordinate_search(
+            lambda v: cost(tuple(v)), [best, best], [(0.0, None)] * 2, steps=(1.0, 0.5, 0.25), relative=False
+        )
+        best_delta = tuple(best_delta)
+        if cost(best_delta) >= cost(best):
+            best_delta = best
+    evaluations = analytic_evaluations + len(cache)
+    return Tuned(ErrorThreshold(best_delta), cost(best_delta), method, evaluations, history)
+
+
+def _golden(f: Callable[[float], float], lo: float, hi: float, x0: float, iterations: int) -> float:
+    """Golden-section refinement of ``f`` on ``[lo, hi]``; never returns worse than ``x0``."""
+    if hi <= lo:
+        return x0
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo, hi
+    c, d = b - g * (b - a), a + g * (b - a)
+    for _ in range(iterations):
+        if f(c) <= f(d):
+            b, d = d, c
+            c = b - g * (b - a)
+        else:
+            a, c = c, d
+            d = a + g * (b - a)
+    cand = c if f(c) <= f(d) else d
+    return cand if f(cand) < f(x0) else x0
+
+
+def _coordinate_search(
+    f: Callable[[list[float]], float],
+    x0: Sequence[float],
+    bounds: Sequence[tuple[float, float | None]],
+    *,
+    steps: Sequence[float],
+    relative: bool | Sequence[bool],
+    rounds: int = 2,
+) -> list[float]:
+    """Minimise ``f`` by moving one coordinate at a time by ``+-step`` (a factor ``1 + step``
+    for the ``relative`` coordinates), with decreasing steps, until no move improves."""
+    x = list(map(float, x0))
+    rel = [relative] * len(x) if isinstance(relative, bool) else list(relative)
+    best = f(x)
+    for step in steps:
+        for _ in range(rounds):
+            improved = False
+            for i in range(len(x)):
+                lo, hi = bounds[i]
+                for sign in (1.0, -1.0):
+                    y = list(x)
+                    if rel[i]:
+                        y[i] = x[i] * (1.0 + step) if sign > 0 else x[i] / (1.0 + step)
+                        if x[i] == 0.0:
+                            y[i] = step if sign > 0 else 0.0
+                    else:
+                        y[i] = x[i] + sign * step
+                    y[i] = max(lo, y[i]) if hi is None else min(hi, max(lo, y[i]))
+                    if y[i] == x[i]:
+                        continue
+                    v = f(y)
+                    if v < best:
+                        x, best, improved = y, v, True
+                        break
+            if not improved:
+                break
+    return x
+
+
+def tune_error_persistence(
+    config: NetworkConfig,
+    *,
+    starts: Sequence[ErrorPersistence] | None = None,
+    tune: Sequence[str] = ("delta", "p_max", "e_sat", "busy_gain"),
+    steps: Sequence[float] = (0.5, 0.2),
+    n_networks: int = 64,
+    n_periods: int = 1000,
+    burn_in: int = 100,
+    seed: int = 0,
+) -> Tuned:
+    """The :class:`~ebenv.triggers.ErrorPersistence` with the lowest simulated LQG cost on ``config``.
+
+    A coordinate search over the parameters ``tune`` from the best of ``starts`` (default
+    :data:`PERSISTENCE_STARTS`: the rule without back-off, and a more persistent one that
+    backs off on a busy channel -- the landscape has a cliff, collision collapse, that a
+    search moving one coordinate at a time does not cross): each is multiplied and divided by ``1 + step`` (set
+    to ``step`` when it is 0; ``p_max`` capped at 1, ``busy_gain`` at 0.95) for each ``step``
+    in turn, keeping a move when it lowers the cost. Every
+    candidate is simulated with the same ``seed`` (common random numbers), so the comparisons
+    between candidates are much sharper than the confidence interval of each.
+
+    Args:
+        config: the network.
+        starts: starting points; the search starts from the cheapest.
+        tune: the parameters searched, a subset of ``delta``, ``p_max``, ``e_sat``,
+            ``busy_gain``, ``delay_gain`` (the others keep the start's values). ``delay_gain``
+            is left out by default: on the paper's network every positive value we tried
+            pushed the channel into collision collapse.
+        steps: relative step sizes, each in ``(0, 10]``, used in this order.
+        n_networks, n_periods, burn_in, seed: the simulation budget of the search.
+    """
+    n_networks, n_periods, burn_in, seed = _check_search(n_networks, n_periods, burn_in, seed)
+    starts = list(PERSISTENCE_STARTS if starts is None else starts)
+    if not starts or not all(isinstance(s, ErrorPersistence) for s in starts):
+        raise InvalidInputError(f"starts must be a non-empty list of ErrorPersistence, got {starts!r}")
+    steps = [check_float(f"steps[{i}]", s, low=0.0, high=10.0, low_open=True) for i, s in enumerate(steps)]
+    if not steps:
+        raise InvalidInputError("steps must hold at least one step in (0, 10]")
+    allowed = ("delta", "p_max", "e_sat", "busy_gain", "delay_gain")
+    names = [check_choice(f"tune[{i}]", n, allowed) for i, n in enumerate(tune)]
+    if not names or len(set(names)) != len(names):
+        raise InvalidInputError(f"tune must name distinct parameters among {', '.join(allowed)}, got {tune!r}")
+    start = min(starts, key=lambda t: _search_cost(config, t, n_networks, n_periods, burn_in, seed))
+    fixed = {n: getattr(start, n) for n in allowed if n not in names}
+    bounds = {
+        "delta": (0.0, None),
+        "p_max": (1e-3, 1.0),
+        "e_sat": (1e-3, None),
+        "busy_gain": (0.0, 0.95),
+        "delay_gain": (0.0, None),
+    }
+    history: list[tuple[dict[str, Any], float]] = []
+    cache: dict[tuple[float, ...], float] = {}
+
+    def cost(x: Sequence[float]) -> float:
+        key = tuple(round(v, 6) for v in x)
+        if key not in cache:
+            params = dict(zip(names, key)) | fixed
+            cache[key] = _search_cost(config, ErrorPersistence(**params), n_networks, n_periods, burn_in, seed)
+            history.append((params, cache[key]))
+        return cache[key]
+
+    x0 = [getattr(start, n) for n in names]
+    best = _coordinate_search(cost, x0, [bounds[n] for n in names], steps=steps, relative=True)
+    params = dict(zip(names, (round(v, 6) for v in best))) | fixed
+    return Tuned(ErrorPersistence(**params), cost(best), "simulation", len(cache) + len(starts), history)
