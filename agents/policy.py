@@ -190,8 +190,9 @@ class LearnedTrigger(Trigger):
                 f"but this environment produces {spec.to_dict()}"
             )
 
-    def transmit_probability(self, array: np.ndarray) -> np.ndarray:
-        """P(event) for observation vectors ``(..., d)``."""
+    def _policy_probabilities(self, array: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
+        """The policy's ``(B, n_actions)`` action probabilities for observation vectors
+        ``(..., d)``, and the leading shape ``...`` they were flattened from."""
         import torch
 
         arr = np.asarray(array, dtype=np.float32)
@@ -200,8 +201,13 @@ class LearnedTrigger(Trigger):
         flat = torch.as_tensor(arr.reshape(-1, arr.shape[-1]))
         with torch.no_grad():
             dist = self.policy.get_distribution(flat.to(self.policy.device))
-            probs = dist.distribution.probs[:, 1].cpu().numpy()
-        return probs.reshape(arr.shape[:-1])
+            probs = dist.distribution.probs.cpu().numpy()
+        return probs, arr.shape[:-1]
+
+    def transmit_probability(self, array: np.ndarray) -> np.ndarray:
+        """P(event) for observation vectors ``(..., d)``."""
+        probs, lead = self._policy_probabilities(array)
+        return probs[:, 1].reshape(lead)
 
     def __call__(self, obs: Observation) -> np.ndarray:
         self.check_spec(obs.spec)
@@ -250,21 +256,13 @@ class LearnedAccess(LearnedTrigger):
 
     def action_probabilities(self, array: np.ndarray) -> np.ndarray:
         """The policy's ``(..., 1 + K)`` action probabilities for observation vectors ``(..., d)``."""
-        import torch
-
-        arr = np.asarray(array, dtype=np.float32)
-        if arr.shape[-1] != self.spec.size:
-            raise ModelMismatchError(f"observations must have {self.spec.size} entries, got shape {arr.shape}")
-        flat = torch.as_tensor(arr.reshape(-1, arr.shape[-1]))
-        with torch.no_grad():
-            dist = self.policy.get_distribution(flat.to(self.policy.device))
-            probs = dist.distribution.probs.cpu().numpy()
+        probs, lead = self._policy_probabilities(array)
         if probs.shape[-1] != self.table.size:
             raise ModelMismatchError(
                 f"the policy has {probs.shape[-1]} actions, its {len(self.levels)} persistence levels need "
                 f"{self.table.size}"
             )
-        return probs.reshape(*arr.shape[:-1], self.table.size)
+        return probs.reshape(*lead, self.table.size)
 
     def transmit_probability(self, array: np.ndarray) -> np.ndarray:
         """P(event): the probability of any action but silence, for observation vectors ``(..., d)``."""
