@@ -232,7 +232,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.grid:
         return _cmd_grid(args)
     given = (("--workers", args.workers), ("--method", args.method), ("--backend", args.backend))
-    extra = [opt for opt, val in (*given, ("--address", args.address)) if val is not None]
+    plotting = (("--plot", args.plot or None), ("--x", args.x), ("--facet", args.facet), ("--hue", args.hue))
+    extra = [opt for opt, val in (*given, ("--address", args.address), *plotting) if val is not None]
     if extra:
         raise UsageError(f"{' and '.join(extra)} {'goes' if len(extra) == 1 else 'go'} with --grid, not with --deltas")
     from ebenv.sweep import threshold_sweep
@@ -287,6 +288,36 @@ def _grid_axes(texts: Sequence[str]) -> dict[str, list[Any]]:
     return axes
 
 
+def _grid_plots(args: argparse.Namespace, axes: dict[str, list[Any]], config: Any) -> list[dict[str, Any]]:
+    """The figures ``--plot``, ``--x``, ``--facet``, ``--hue`` ask for, checked before any work.
+
+    Each is the keyword arguments of :meth:`ebenv.grid.GridResult.plot`. Bad names are a
+    :class:`UsageError` naming the option; without matplotlib a :class:`MissingExtraError`.
+    """
+    if not args.plot:
+        given = [opt for opt, val in (("--x", args.x), ("--facet", args.facet), ("--hue", args.hue)) if val]
+        if given:
+            raise UsageError(f"{', '.join(given)} {'goes' if len(given) == 1 else 'go'} with --plot METRIC")
+        return []
+    from ebenv.cli_common import require_extra
+    from ebenv.errors import InvalidInputError
+    from ebenv.plots import grid_columns, grid_layout, grid_metrics
+
+    if args.out is None:
+        raise UsageError("--plot writes its figures beside sweep.csv: it needs --out DIR")
+    require_extra("plot", "matplotlib")
+    try:
+        x, facet, hue = grid_layout(axes, args.x, args.facet, args.hue)
+    except InvalidInputError as exc:
+        raise UsageError(f"--plot: {exc}") from None
+    stages = max([r for r in axes.get("R", []) if isinstance(r, int)] or [config.channel.R])
+    metrics = grid_metrics(grid_columns(args.method or "both", stages), list(axes))
+    for metric in args.plot:
+        if metric not in metrics:
+            raise UsageError(f"--plot {metric!r}: not a metric of this sweep; choose one of {', '.join(metrics)}")
+    return [{"metric": m, "x": x, "facet": facet, "hue": hue} for m in dict.fromkeys(args.plot)]
+
+
 def _cmd_grid(args: argparse.Namespace) -> int:
     """``ebenv sweep --grid ...``: the design-space sweep of :func:`ebenv.grid.grid`."""
     from ebenv.errors import InvalidInputError
@@ -298,6 +329,7 @@ def _cmd_grid(args: argparse.Namespace) -> int:
         raise UsageError("--address is a Ray cluster's address: it goes with --backend ray")
     axes = _grid_axes(args.grid)
     config = load_config(args)
+    plots = _grid_plots(args, axes, config)
     out = out_dir(args.out) if args.out else None
     largest = max((m for m in axes.get("M", []) if isinstance(m, int) and 1 <= m <= 100_000), default=None)
     if args.method != "analysis":
@@ -318,7 +350,7 @@ def _cmd_grid(args: argparse.Namespace) -> int:
                 address=args.address,
                 progress=show_progress(args),
             )
-            files = res.write(out) if out is not None else []
+            files = res.write(out, plots=plots) if out is not None else []
     except InvalidInputError as exc:
         if str(exc).startswith("grid axis"):
             raise UsageError(f"--grid: {exc}") from None
@@ -479,6 +511,28 @@ def build_parser(plugins: Iterable[Callable[[Any], None]] | None = None) -> argp
         default=None,
         metavar="HOST:PORT",
         help="with --backend ray: a running Ray cluster (ray start --head; default: start a local Ray)",
+    )
+    p.add_argument(
+        "--plot",
+        action="append",
+        default=[],
+        metavar="METRIC",
+        help="with --grid and --out: also write DIR/sweep-METRIC.png and .svg (repeatable; the plot extra). "
+        "METRIC: reliability, lqg_cost (analysis lines and simulation points), event_rate, or a column such as "
+        "analysis_reliability, simulation_busy_prob_1",
+    )
+    p.add_argument(
+        "--x",
+        default=None,
+        metavar="AXIS",
+        help="with --plot: the x axis (default: the first axis with several values)",
+    )
+    p.add_argument("--facet", default=None, metavar="AXIS", help="with --plot: one panel per value of this axis")
+    p.add_argument(
+        "--hue",
+        default=None,
+        metavar="AXIS",
+        help="with --plot: one line per value of this axis (default: the one other axis with several values)",
     )
     p.set_defaults(func=_cmd_sweep)
 

@@ -9,6 +9,7 @@ and every metric::
     res = grid(ebenv.preset("paper_network"), {"M": [5, 10], "delta": [0, 1, 2]},
                n_networks=64, n_periods=1000, out="results/grid", workers=2)
     res.rows[0]["simulation_reliability"]
+    res.write("results/grid", plots=[{"metric": "reliability", "x": "delta", "hue": "M"}])
 
 Guarantees (``docs/scaling.md``):
 
@@ -380,11 +381,59 @@ class GridResult:
             lines.append(f"\n... {len(self.rows) - limit} more rows (see sweep.csv)")
         return "\n".join(lines)
 
-    def write(self, out: str | Path, stem: str = "sweep") -> list[Path]:
-        """Write ``stem.csv`` and ``stem.json`` (settings, axes and rows) as one result set."""
+    def plot(
+        self,
+        metric: str,
+        x: str | None = None,
+        *,
+        facet: str | None = None,
+        hue: str | None = None,
+        ax: Any = None,
+    ) -> Any:
+        """A metric against one swept axis, in small multiples (the ``plot`` extra, matplotlib).
+
+        Args:
+            metric: a metric column (``analysis_reliability``, ``simulation_busy_prob_2``) or a
+                name without the method (``reliability``, ``lqg_cost``, ``event_rate``): in a
+                sweep with both methods it draws the analysis as lines and the simulation as
+                points.
+            x: the swept axis on the x axis (default: the first axis with several values that
+                ``facet`` and ``hue`` leave).
+            facet: a swept axis: one panel per value, in a grid of small multiples sharing
+                both axes.
+            hue: a swept axis: one line per value (default: the one other axis with several
+                values, if there is exactly one).
+            ax: draw into this matplotlib axes (one panel; not with a multi-valued ``facet``).
+
+        Simulated metrics carry their 95% confidence bars (the ``*_ci`` columns). Points whose
+        value is missing or infinite (an unstable loop's cost) are left out, not drawn.
+
+        Returns:
+            The matplotlib figure; save it with :meth:`ebenv.outputs.ResultSet.save_figure`, or
+            give ``plots=`` to :meth:`write`.
+
+        Raises:
+            InvalidInputError: an unknown metric or axis (the message lists the choices), or an
+                axis with several values that none of ``x``, ``facet``, ``hue`` shows.
+            MissingExtraError: matplotlib is not installed (``pip install "ebenv[plot]"``).
+        """
+        from ebenv.plots import grid_figure
+
+        return grid_figure(self.table(), self.axes, metric, x, facet=facet, hue=hue, ax=ax)
+
+    def write(self, out: str | Path, stem: str = "sweep", plots: Sequence[Mapping[str, Any]] = ()) -> list[Path]:
+        """Write ``stem.csv`` and ``stem.json`` (settings, axes and rows) as one result set.
+
+        ``plots``: figures for the same set, each the keyword arguments of :meth:`plot`
+        (``{"metric": "reliability", "facet": "M"}``), saved as ``stem-<metric>.png`` and
+        ``.svg``. A figure that fails leaves the folder's previous result whole.
+        """
         doc = {"settings": self.settings, "axes": self.axes, "rows": self.table()}
         with result_set(out) as rs:
-            return [rs.write_csv(f"{stem}.csv", self.table(), self.columns), rs.write_json(f"{stem}.json", doc)]
+            files = [rs.write_csv(f"{stem}.csv", self.table(), self.columns), rs.write_json(f"{stem}.json", doc)]
+            for spec in plots:
+                files += rs.save_figure(self.plot(**spec), f"{stem}-{spec['metric']}", dpi=100)
+            return files
 
 
 _METRIC_ORDER = [
