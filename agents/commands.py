@@ -37,15 +37,45 @@ __all__ = ["register"]
 _RL_MODULES = ("torch", "stable_baselines3")
 
 
-def _persistence_levels(text: str) -> list[float]:
-    """``--persistence-levels 0.1,0.2,0.4``: increasing numbers in (0, 1]."""
+class _StartSlots:
+    """``--persistence-levels P1,..@from[=S1,..]``: levels times start attempts, expanded by
+    :func:`~ebenv.envs.base.start_slot_profiles` once the network's ``R`` is known."""
+
+    def __init__(self, levels: list[float], starts: list[int] | None) -> None:
+        self.levels, self.starts = levels, starts
+
+    def profiles(self, R: int) -> list[list[float]]:
+        from ebenv.envs.base import levels_to_json, start_slot_profiles
+
+        return levels_to_json(start_slot_profiles(self.levels, R, self.starts))
+
+
+def _persistence_levels(text: str) -> list[float] | _StartSlots:
+    """``--persistence-levels 0.1,0.2,0.4``: increasing numbers in (0, 1]; with ``@from`` (every
+    start attempt 1..R) or ``@from=1,3`` (those start attempts) the per-attempt profiles
+    "level p from attempt s on" of each level and start."""
     from ebenv.envs.base import check_persistence_levels
     from ebenv.errors import InvalidInputError
 
+    head, at, tail = text.partition("@")
     try:
-        return list(check_persistence_levels([float(v) for v in text.split(",")]))
-    except ValueError as exc:  # from float() or from the check (an InvalidInputError)
-        reason = str(exc) if isinstance(exc, InvalidInputError) else "comma-separated numbers, e.g. 0.1,0.2,0.4,0.8"
+        levels = list(check_persistence_levels([float(v) for v in head.split(",")]))
+        if not at:
+            return levels
+        if tail == "from":
+            return _StartSlots(levels, None)
+        if tail.startswith("from="):
+            starts = [int(v) for v in tail[len("from=") :].split(",")]
+            if any(s < 1 for s in starts) or starts != sorted(set(starts)):
+                raise InvalidInputError(f"start attempts must be increasing integers >= 1, got {tail[5:]!r}")
+            return _StartSlots(levels, starts)
+        raise InvalidInputError(f"after '@' expected 'from' or 'from=S1,S2,..' (start attempts), got {tail!r}")
+    except ValueError as exc:  # from float()/int() or from the checks (an InvalidInputError)
+        reason = (
+            str(exc)
+            if isinstance(exc, InvalidInputError)
+            else "comma-separated numbers, e.g. 0.1,0.2,0.4,0.8 (or 0.2,0.4@from=1,3)"
+        )
         raise argparse.ArgumentTypeError(f"{text!r}: {reason}") from None
 
 
@@ -133,6 +163,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         "action_mode": args.action_mode,
         "persistence_levels": args.persistence_levels,
     }
+    if isinstance(args.persistence_levels, _StartSlots):
+        flags["persistence_levels"] = args.persistence_levels.profiles(config.channel.R)
     data |= {k: v for k, v in flags.items() if v is not None}
     settings = TrainSettings.from_mapping(data)
     if args.seeds is not None:
@@ -282,8 +314,9 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--persistence-levels",
         type=_persistence_levels,
-        metavar="P1,P2,..",
-        help="levels of --action-mode persistence, increasing, in (0, 1] (default 0.1,0.2,0.4,0.8)",
+        metavar="P1,P2,..[@from[=S1,..]]",
+        help="levels of --action-mode persistence, increasing, in (0, 1] (default 0.1,0.2,0.4,0.8); "
+        "with @from each level from each start attempt on (@from=1,3: starts 1 and 3), zero before",
     )
     p.add_argument("--resume", type=Path, help="checkpoint (.zip) to continue from")
     p.add_argument(

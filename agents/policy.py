@@ -19,7 +19,7 @@ import numpy as np
 
 from ebenv.config import NetworkConfig
 from ebenv.core.observation import Observation, ObservationSpec
-from ebenv.envs.base import ACTION_MODES, check_persistence_levels
+from ebenv.envs.base import ACTION_MODES, check_persistence_levels, is_profile_set, levels_to_json
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import loads_json
 from ebenv.triggers import Trigger
@@ -140,8 +140,9 @@ def recorded_config(model_path: str | Path) -> NetworkConfig:
         raise DamagedModelError(metadata_path(model_path), reason, _META) from None
 
 
-def recorded_action(meta: dict[str, Any], path: str | Path = "model") -> tuple[str, tuple[float, ...]]:
-    """The action mode and persistence levels recorded in a model's metadata ``meta``.
+def recorded_action(meta: dict[str, Any], path: str | Path = "model") -> tuple[str, tuple[Any, ...]]:
+    """The action mode and persistence levels (floats, or per-attempt profiles as tuples) recorded
+    in a model's metadata ``meta``.
 
     Models saved before the action mode existed record none: they are ``("event", ())``.
 
@@ -229,11 +230,15 @@ class LearnedAccess(LearnedTrigger):
     Action 0 is silence and action ``a >= 1`` contends with persistence ``levels[a - 1]`` in
     each of the period's ``R`` slots (``action_mode="persistence"`` of the environments), so
     the trigger returns ``(N, M)`` transmit probabilities and has ``access = "persistence"``.
+    With per-attempt profiles (:func:`~ebenv.envs.base.check_persistence_levels`) action ``a``
+    contends with ``levels[a - 1][r]`` in attempt ``r`` and the trigger returns ``(N, M, R)``.
+    ``table`` is the ``(1 + K,)`` or ``(1 + K, R)`` transmit probabilities of the actions.
 
     Args:
         policy: the SB3 policy (``model.policy``) with a ``Discrete(1 + K)`` action.
         spec: the observation layout the policy was trained on.
-        levels: the ``K`` persistence levels it was trained with.
+        levels: the ``K`` persistence levels (or profiles) it was trained with.
+        R: the network's attempts per period, which profiles are checked against (``None``: not checked).
         deterministic: take the most likely action (default); otherwise draw it from the
             policy's distribution with the run's generator (so runs stay reproducible).
         name: shown in tables.
@@ -249,20 +254,25 @@ class LearnedAccess(LearnedTrigger):
         *,
         deterministic: bool = True,
         name: str = "PPO access",
+        R: int | None = None,
     ) -> None:
         super().__init__(policy, spec, deterministic=deterministic, name=name)
-        self.levels = check_persistence_levels(levels)
-        self.table = np.array([0.0, *self.levels])
+        self.levels = check_persistence_levels(levels, R)
+        if is_profile_set(self.levels):
+            rows = np.array(self.levels, dtype=np.float64)
+            self.table = np.vstack([np.zeros_like(rows[:1]), rows])
+        else:
+            self.table = np.array([0.0, *self.levels])
 
     def action_probabilities(self, array: np.ndarray) -> np.ndarray:
         """The policy's ``(..., 1 + K)`` action probabilities for observation vectors ``(..., d)``."""
         probs, lead = self._policy_probabilities(array)
-        if probs.shape[-1] != self.table.size:
+        n = self.table.shape[0]
+        if probs.shape[-1] != n:
             raise ModelMismatchError(
-                f"the policy has {probs.shape[-1]} actions, its {len(self.levels)} persistence levels need "
-                f"{self.table.size}"
+                f"the policy has {probs.shape[-1]} actions, its {len(self.levels)} persistence levels need {n}"
             )
-        return probs.reshape(*lead, self.table.size)
+        return probs.reshape(*lead, n)
 
     def transmit_probability(self, array: np.ndarray) -> np.ndarray:
         """P(event): the probability of any action but silence, for observation vectors ``(..., d)``."""
@@ -276,7 +286,7 @@ class LearnedAccess(LearnedTrigger):
             return probs.argmax(axis=-1)
         u = obs.rng.random(probs.shape[:-1])
         cdf = np.cumsum(probs, axis=-1)
-        return np.minimum((cdf < u[..., None]).sum(axis=-1), self.table.size - 1)
+        return np.minimum((cdf < u[..., None]).sum(axis=-1), self.table.shape[0] - 1)
 
     def __call__(self, obs: Observation) -> np.ndarray:
         return self.table[self.choose(obs)]
@@ -286,8 +296,8 @@ class LearnedAccess(LearnedTrigger):
             "trigger": self.name,
             "deterministic": self.deterministic,
             "access": self.access,
-            "persistence_levels": list(self.levels),
+            "persistence_levels": levels_to_json(self.levels),
         }
 
     def __repr__(self) -> str:
-        return f"LearnedAccess({self.name!r}, levels={list(self.levels)})"
+        return f"LearnedAccess({self.name!r}, levels={levels_to_json(self.levels)})"

@@ -55,7 +55,12 @@ from agents.policy import (
 )
 from ebenv.config import NetworkConfig, preset
 from ebenv.core.observation import ObservationSpec
-from ebenv.envs.base import DEFAULT_PERSISTENCE_LEVELS, check_action_mode, check_persistence_levels
+from ebenv.envs.base import (
+    DEFAULT_PERSISTENCE_LEVELS,
+    check_action_mode,
+    check_persistence_levels,
+    levels_to_json,
+)
 from ebenv.errors import InvalidInputError, UserFileError
 from ebenv.outputs import atomic_path, hold_interrupts, writable_dir, write_json
 
@@ -235,7 +240,11 @@ class TrainSettings:
     ``action_mode``: ``"event"`` (default: learn when a sample is an event, ``Discrete(2)``) or
     ``"persistence"`` (learned access: silence or one of the ``persistence_levels``,
     ``Discrete(1 + K)``; levels strictly increasing in ``(0, 1]``, default
-    :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`; ignored in event mode).
+    :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`; ignored in event mode). Instead of
+    levels, ``persistence_levels`` may list per-attempt profiles (lists of ``R`` probabilities,
+    a number meaning the constant profile, see :func:`~ebenv.envs.base.check_persistence_levels`;
+    checked against the network's ``R`` when the environment is built), e.g. from
+    :func:`~ebenv.envs.base.start_slot_profiles`; they are recorded with the model as lists.
     """
 
     total_steps: int = 2_000_000
@@ -247,11 +256,11 @@ class TrainSettings:
     checkpoint_every: int = 1_000_000
     ppo: dict[str, Any] = field(default_factory=dict)
     action_mode: str = "event"
-    persistence_levels: list[float] = field(default_factory=lambda: list(DEFAULT_PERSISTENCE_LEVELS))
+    persistence_levels: list[Any] = field(default_factory=lambda: list(DEFAULT_PERSISTENCE_LEVELS))
 
     def __post_init__(self) -> None:
         check_action_mode(self.action_mode)
-        self.persistence_levels = list(check_persistence_levels(self.persistence_levels))
+        self.persistence_levels = levels_to_json(check_persistence_levels(self.persistence_levels))
         for name in ("total_steps", "n_networks", "checkpoint_every"):
             _check_integer(name, getattr(self, name), 1)
         _check_integer("seed", self.seed, 0)
@@ -276,11 +285,12 @@ class TrainSettings:
     def action(self) -> dict[str, Any]:
         """The action recorded with a model: ``{"mode": ..., "levels": [...]}`` (no levels in event mode)."""
         levels = self.persistence_levels if self.action_mode == "persistence" else []
-        return {"mode": self.action_mode, "levels": list(levels)}
+        return {"mode": self.action_mode, "levels": levels_to_json(levels)}
 
     def env_options(self) -> dict[str, Any]:
         """The action options of the training environment."""
-        return {"action_mode": self.action_mode, "persistence_levels": tuple(self.persistence_levels)}
+        levels = tuple(tuple(v) if isinstance(v, list) else v for v in self.persistence_levels)
+        return {"action_mode": self.action_mode, "persistence_levels": levels}
 
     def hyperparameters(self) -> dict[str, Any]:
         """The PPO keyword arguments: :data:`DEFAULT_PPO` overridden by :attr:`ppo`."""
@@ -595,10 +605,10 @@ def _resume_metadata(resume: Path, spec: ObservationSpec, settings: TrainSetting
         )
     mode, levels = recorded_action(read_metadata(resume), resume)
     wanted = settings.action()
-    if (mode, list(levels)) != (wanted["mode"], wanted["levels"]):
+    if (mode, levels_to_json(levels)) != (wanted["mode"], wanted["levels"]):
         raise ModelMismatchError(
             f"checkpoint {str(resume)!r} was trained with action_mode {mode!r}"
-            + (f" and persistence_levels {list(levels)}" if levels else "")
+            + (f" and persistence_levels {levels_to_json(levels)}" if levels else "")
             + f", these settings ask for {wanted['mode']!r}"
             + (f" and {wanted['levels']}" if wanted["levels"] else "")
         )
@@ -790,7 +800,9 @@ def load_trigger(
     model = _load_ppo(path, spec, 1 + len(levels) if levels else 2, device=device)
     name = f"PPO ({path.stem})"
     if mode == "persistence":
-        trigger: LearnedTrigger = LearnedAccess(model.policy, spec, levels, deterministic=deterministic, name=name)
+        trigger: LearnedTrigger = LearnedAccess(
+            model.policy, spec, levels, deterministic=deterministic, name=name, R=network.channel.R
+        )
     else:
         trigger = LearnedTrigger(model.policy, spec, deterministic=deterministic, name=name)
     trigger.path, trigger.metadata, trigger.config = path, meta, network

@@ -9,7 +9,8 @@ no ``__init__``, listed before the framework's base class) and calls
 * :func:`resolve_options`: the constructor options (``config``, ``reward``, ``tx_cost``,
   ``max_cycles``), :func:`check_render_mode`, :func:`check_loop`, :func:`check_others`;
 * :func:`check_action_mode`, :func:`check_persistence_levels`, :class:`ActionMap`: the action
-  modes (:data:`ACTION_MODES`), what an action means and the single-agent action space;
+  modes (:data:`ACTION_MODES`), what an action means and the single-agent action space
+  (:func:`start_slot_profiles` builds per-attempt profiles);
 * :func:`observation_space` (one agent) and :func:`state_space` (the PettingZoo global state);
 * :func:`rewards_from`: the reward formula;
 * :func:`info_columns`, :func:`loop_infos`, :func:`loop_info`, :func:`divergence_flags`: the
@@ -35,6 +36,7 @@ from ebenv.envs.checks import INFO_KEYS, binary_action, binary_actions, level_ac
 from ebenv.envs.render import SlotLog, ansi_line, timeline_image
 from ebenv.errors import InvalidInputError
 from ebenv.triggers import Threshold
+from ebenv.validation import check_int, check_probability, check_sequence
 
 __all__ = [
     "ACTION_MODES",
@@ -54,11 +56,14 @@ __all__ = [
     "divergence_flags",
     "info_column",
     "info_columns",
+    "is_profile_set",
+    "levels_to_json",
     "loop_info",
     "loop_infos",
     "observation_space",
     "resolve_options",
     "rewards_from",
+    "start_slot_profiles",
     "state_space",
 ]
 
@@ -112,16 +117,47 @@ def check_action_mode(action_mode: Any) -> str:
     return action_mode
 
 
-def check_persistence_levels(levels: Any) -> tuple[float, ...]:
-    """``levels`` as a tuple of floats: at least one, strictly increasing, each in ``(0, 1]``.
+def _is_profile(value: Any) -> bool:
+    """Whether one entry of ``persistence_levels`` is a per-attempt profile (a sequence), not a scalar."""
+    if isinstance(value, str | bytes):
+        return False
+    return isinstance(value, Sequence) or (isinstance(value, np.ndarray) and value.ndim >= 1)
+
+
+def is_profile_set(levels: Sequence[Any]) -> bool:
+    """Whether checked ``levels`` (:func:`check_persistence_levels`) are per-attempt profiles."""
+    return bool(levels) and isinstance(levels[0], tuple)
+
+
+def levels_to_json(levels: Sequence[Any]) -> list[Any]:
+    """Checked ``levels`` as JSON lists: ``[p, ...]`` (scalars) or ``[[p_1, ..., p_R], ...]`` (profiles)."""
+    return [list(v) if isinstance(v, tuple) else v for v in levels]
+
+
+def check_persistence_levels(levels: Any, R: int | None = None) -> tuple[Any, ...]:
+    """``levels`` checked: scalar persistence levels, or per-attempt persistence profiles.
+
+    * Only numbers (today's form, e.g. ``(0.1, 0.2, 0.4, 0.8)``): a tuple of floats, at least
+      one, strictly increasing, each in ``(0, 1]``; action ``a`` contends with ``levels[a - 1]``
+      in each of the period's ``R`` attempts. ``R`` is not needed.
+    * At least one sequence (a *profile*, e.g. ``((0, 0, 1, 0, 0), 0.2)``): a tuple of ``K``
+      tuples of ``R`` floats, action ``a`` contends in attempt ``r`` with ``levels[a - 1][r]``.
+      Each profile holds ``R`` probabilities in ``[0, 1]``, not all 0 (that is silence, action
+      0); a number among them means the constant profile ``(p,) * R`` and must be in ``(0, 1]``;
+      no two profiles may be equal (their order is free). ``R`` is the network's number of
+      attempts per period; ``None``: the length of the first profile (all must agree).
 
     Raises:
-        InvalidInputError: naming ``persistence_levels`` and the offending value.
+        InvalidInputError: naming ``persistence_levels`` (with the offending index) and the
+            allowed values.
     """
     if isinstance(levels, str | bytes) or not isinstance(levels, Sequence | np.ndarray):
         raise InvalidInputError(
-            f"persistence_levels must be a sequence of numbers in (0, 1], e.g. (0.1, 0.2, 0.4, 0.8), got {levels!r}"
+            "persistence_levels must be a sequence of numbers in (0, 1] (e.g. (0.1, 0.2, 0.4, 0.8)) or of "
+            f"per-attempt profiles (e.g. ((0, 0, 1, 0, 0), (0.2, 0.2, 0.2, 0.2, 0.2))), got {levels!r}"
         )
+    if any(_is_profile(v) for v in levels):
+        return _check_profiles(list(levels), R)
     out: list[float] = []
     for i, v in enumerate(levels):
         if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating) or not 0 < v <= 1:
@@ -136,28 +172,109 @@ def check_persistence_levels(levels: Any) -> tuple[float, ...]:
     return tuple(out)
 
 
+def _check_profiles(items: list[Any], R: int | None) -> tuple[tuple[float, ...], ...]:
+    """The profile form of :func:`check_persistence_levels` (``items`` holds at least one sequence)."""
+    R = len(next(v for v in items if _is_profile(v))) if R is None else check_int("R", R, minimum=1)
+    out: list[tuple[float, ...]] = []
+    for i, v in enumerate(items):
+        if _is_profile(v):
+            values = list(v)
+            if len(values) != R:
+                raise InvalidInputError(
+                    f"persistence_levels[{i}] must be a profile of R = {R} transmit probabilities "
+                    f"(one per attempt), got {len(values)} in {v!r}"
+                )
+            profile = tuple(check_probability(f"persistence_levels[{i}][{r}]", q) for r, q in enumerate(values))
+            if not any(q > 0 for q in profile):
+                raise InvalidInputError(
+                    f"persistence_levels[{i}] must have a probability > 0 in some attempt "
+                    f"(all 0 is silence, action 0), got {v!r}"
+                )
+        else:
+            if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating) or not 0 < v <= 1:
+                raise InvalidInputError(
+                    f"persistence_levels[{i}] must be a number in (0, 1] or a profile of R = {R} "
+                    f"probabilities in [0, 1], got {v!r}"
+                )
+            profile = (float(v),) * R
+        if profile in out:
+            raise InvalidInputError(
+                f"persistence_levels[{i}] repeats persistence_levels[{out.index(profile)}] ({list(profile)})"
+            )
+        out.append(profile)
+    return tuple(out)
+
+
+def start_slot_profiles(
+    levels: Sequence[float], R: int, starts: Sequence[int] | None = None
+) -> tuple[tuple[float, ...], ...]:
+    """The profiles "persistence ``p`` from attempt ``s`` on" for each level ``p`` and start ``s``.
+
+    Profile ``(p, s)`` is 0 in attempts ``1 .. s - 1`` and ``p`` in attempts ``s .. R``
+    (1-based), so loops of different urgency can pick different slots of the period: urgent
+    ones early, patient ones late. Ordered by level, then by start: ``K * len(starts)``
+    profiles for :func:`check_persistence_levels` (``persistence_levels``).
+
+    Args:
+        levels: strictly increasing persistence levels in ``(0, 1]``.
+        R: the network's attempts per period (``config.channel.R``).
+        starts: the 1-based start attempts, strictly increasing in ``[1, R]``; ``None``
+            (default): every attempt ``1 .. R``.
+
+    Raises:
+        InvalidInputError: naming the bad argument.
+    """
+    checked = check_persistence_levels(levels)
+    if is_profile_set(checked):
+        raise InvalidInputError(f"start_slot_profiles: levels must be numbers in (0, 1], got {levels!r}")
+    R = check_int("R", R, minimum=1)
+    if starts is None:
+        first: list[int] = list(range(1, R + 1))
+    else:
+        first = []
+        for i, s in enumerate(check_sequence("starts", starts, what="start attempts")):
+            s = check_int(f"starts[{i}]", s, minimum=1, maximum=R)
+            if first and s <= first[-1]:
+                raise InvalidInputError(f"starts must be strictly increasing, got {s} after {first[-1]} at index {i}")
+            first.append(s)
+        if not first:
+            raise InvalidInputError("starts must hold at least one start attempt in [1, R], got an empty sequence")
+    return tuple(tuple(0.0 if r < s - 1 else p for r in range(R)) for p in checked for s in first)
+
+
 class ActionMap:
     """What an agent's action means in one action mode, and how it reaches the engine.
 
     ``"event"``: ``Discrete(2)``, an action is 0 or 1 (:func:`~ebenv.envs.checks.binary_action`)
     and the engine takes booleans. ``"persistence"``: ``Discrete(1 + K)``, an action is an
     integer in ``[0, K]`` (:func:`~ebenv.envs.checks.level_action`) and the engine
-    (``access="persistence"``) takes the transmit probability ``table[a]``: 0 (silent) for
-    ``a = 0``, ``levels[a - 1]`` otherwise, the same in each of the period's ``R`` slots.
+    (``access="persistence"``) takes the transmit probabilities ``table[a]``: with scalar
+    levels ``table`` is ``(1 + K,)``, 0 (silent) for ``a = 0`` and ``levels[a - 1]`` otherwise,
+    the same in each of the period's ``R`` slots (``(N, M)`` decisions); with per-attempt
+    profiles (see :func:`check_persistence_levels`) it is ``(1 + K, R)``, row 0 all zeros and
+    row ``a`` the profile ``levels[a - 1]`` (``(N, M, R)`` decisions).
 
-    Attributes: ``mode``, ``levels`` (``()`` in event mode), ``n`` (actions per agent),
-    ``table`` (float32 ``(n,)``; event mode ``[0, 1]``), ``access`` (the engine's mode).
+    Attributes: ``mode``, ``levels`` (``()`` in event mode), ``profiled`` (whether the levels
+    are profiles), ``n`` (actions per agent), ``table`` (float32; event mode ``[0, 1]``),
+    ``access`` (the engine's mode).
     """
 
-    __slots__ = ("_chosen", "levels", "mode", "n", "table")
+    __slots__ = ("_chosen", "levels", "mode", "n", "profiled", "table")
 
-    def __init__(self, mode: Any = "event", levels: Any = DEFAULT_PERSISTENCE_LEVELS) -> None:
+    def __init__(self, mode: Any = "event", levels: Any = DEFAULT_PERSISTENCE_LEVELS, R: int | None = None) -> None:
+        """``R``: the network's attempts per period, which profiles are checked against (``None``: not checked)."""
         self.mode = check_action_mode(mode)
-        checked = check_persistence_levels(levels)
-        self.levels: tuple[float, ...] = checked if self.mode == "persistence" else ()
+        checked = check_persistence_levels(levels, R)
+        self.levels: tuple[Any, ...] = checked if self.mode == "persistence" else ()
+        self.profiled = is_profile_set(self.levels)
         self.n = 1 + len(self.levels) if self.levels else 2
-        self.table = np.array([0.0, *self.levels] if self.levels else [0.0, 1.0], dtype=np.float32)
-        self._chosen = np.array([0.0, *self.levels])  # float64: infos report the levels as given
+        if self.profiled:
+            rows = np.array(self.levels, dtype=np.float64)
+            self.table = np.vstack([np.zeros_like(rows[:1]), rows]).astype(np.float32)
+            self._chosen = np.concatenate([[0.0], rows.mean(axis=1)])
+        else:
+            self.table = np.array([0.0, *self.levels] if self.levels else [0.0, 1.0], dtype=np.float32)
+            self._chosen = np.array([0.0, *self.levels])  # float64: infos report the levels as given
 
     @property
     def access(self) -> str:
@@ -181,11 +298,16 @@ class ActionMap:
         return binary_actions(actions, shape, name)
 
     def decisions(self, actions: np.ndarray) -> np.ndarray:
-        """The engine decisions of checked ``actions``: themselves (event) or ``table[actions]``."""
+        """The engine decisions of checked ``actions``: themselves (event) or ``table[actions]``
+        (shape ``actions.shape``, or ``actions.shape + (R,)`` with profiles)."""
         return self.table[actions] if self.levels else actions
 
     def persistence(self, actions: np.ndarray) -> np.ndarray:
-        """The per-slot transmit probability each checked action chose (float64; persistence mode)."""
+        """The per-slot transmit probability each checked action chose (float64; persistence mode).
+
+        With profiles: the profile's mean over the ``R`` attempts (0 for silence), so that the
+        infos keep one number per agent.
+        """
         return self._chosen[np.asarray(actions, dtype=np.int64)]
 
 
@@ -412,7 +534,7 @@ class EngineAdapter:
     ) -> None:
         """Validate the shared options and build the engine (``n_networks`` networks)."""
         self.config = resolve_options(config, reward, tx_cost, max_cycles)
-        self.actions = ActionMap(action_mode, persistence_levels)
+        self.actions = ActionMap(action_mode, persistence_levels, self.config.channel.R)
         self.reward_mode = reward
         self.tx_cost = float(tx_cost)
         self.engine = NetworkEngine(
@@ -425,8 +547,9 @@ class EngineAdapter:
         return self.actions.mode
 
     @property
-    def persistence_levels(self) -> tuple[float, ...]:
-        """The persistence of each action ``a >= 1`` (``levels[a - 1]``); ``()`` in event mode."""
+    def persistence_levels(self) -> tuple[Any, ...]:
+        """The persistence (a float, or a per-attempt profile) of each action ``a >= 1``
+        (``levels[a - 1]``); ``()`` in event mode."""
         return self.actions.levels
 
     @property
@@ -496,7 +619,7 @@ class OneLearner:
     In ``action_mode="persistence"`` the decisions are ``(N, M, R)`` per-slot transmit
     probabilities: an event trigger's events become ``event * p_alpha`` (the engine then runs
     exactly as in event mode for those loops), a persistence trigger's probabilities are taken
-    as they are, and the learner's column is its chosen level in every slot.
+    as they are, and the learner's column is its chosen level in every slot (or its chosen profile).
     """
 
     loop: int
@@ -524,5 +647,6 @@ class OneLearner:
                 p = np.repeat(p[..., None], self._p_alpha.size, axis=2)
         else:
             p = np.asarray(value, dtype=bool)[..., None] * self._p_alpha
-        p[:, self.loop] = np.asarray(self.actions.decisions(self._action), dtype=np.float32).reshape(-1, 1)
+        chosen = np.asarray(self.actions.decisions(self._action), dtype=np.float32)
+        p[:, self.loop] = chosen.reshape(-1, self._p_alpha.size) if self.actions.profiled else chosen.reshape(-1, 1)
         return p

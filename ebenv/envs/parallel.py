@@ -73,8 +73,11 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
     ``(0.1, 0.2, 0.4, 0.8)``; strictly increasing, in ``(0, 1]``): 0 = stay silent, ``a >= 1``
     = this sample is an event that transmits in each of the period's ``R`` slots with
     probability ``persistence_levels[a - 1]`` until delivered (the engine's
-    ``access="persistence"``). An integer in ``[0, K]``; anything else raises ``ValueError``.
-    Every info then also holds ``persistence``, the probability chosen (0.0 silent / at reset).
+    ``access="persistence"``). A level may also be a per-attempt profile of ``R``
+    probabilities (``ebenv.envs.base.start_slot_profiles`` builds "level p from attempt s on").
+    An integer in ``[0, K]``; anything else raises ``ValueError``. Every info then also holds
+    ``persistence``, the probability chosen (a profile's mean over the attempts; 0.0 silent /
+    at reset).
 
     ## Reward
     ``-(x'Q1x + u'Q2u) - tx_cost * event`` of the agent's loop (``reward="individual"``), or

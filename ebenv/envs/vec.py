@@ -70,8 +70,11 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
             :attr:`last_result`.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
         action_mode: ``"event"`` (default, ``Discrete(2)``) or ``"persistence"`` (``Discrete(1 + K)``).
-        persistence_levels: the ``K`` levels of the persistence mode (strictly increasing, in
-            ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`).
+        persistence_levels: the ``K`` levels of the persistence mode: numbers (strictly
+            increasing, in ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`)
+            or per-attempt profiles of ``R`` probabilities each
+            (:func:`~ebenv.envs.base.check_persistence_levels`, e.g.
+            :func:`~ebenv.envs.base.start_slot_profiles`).
 
     ``np_random`` is the engine's generator; ``spec_obs`` (also ``obs_spec``) the observation
     layout; ``period`` the engine's frame counter (for ``Periodic`` triggers:

@@ -97,8 +97,11 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         render_mode: must be ``None``.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
         action_mode: ``"event"`` (default, ``Discrete(2)``) or ``"persistence"`` (``Discrete(1 + K)``).
-        persistence_levels: the ``K`` levels of the persistence mode (strictly increasing, in
-            ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`).
+        persistence_levels: the ``K`` levels of the persistence mode: numbers (strictly
+            increasing, in ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`)
+            or per-attempt profiles of ``R`` probabilities each
+            (:func:`~ebenv.envs.base.check_persistence_levels`, e.g.
+            :func:`~ebenv.envs.base.start_slot_profiles`).
 
     Attributes: ``horizon`` (the episode length), ``loop``, ``others``, ``obs_spec`` (the
     observation layout for triggers: ``trigger.decide_array(obs, env.obs_spec,
