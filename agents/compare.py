@@ -12,6 +12,7 @@ seed and size; where the analysis applies, its prediction is shown next to the s
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -444,6 +445,16 @@ def compare(
 # --------------------------------------------------------------------------- outputs
 
 
+def _with_ci(value: float, half: float, digits: int) -> str:
+    """A table cell ``value ± half``; an infinite cost (a diverged loop) reads ``inf (diverged)``
+    and an undefined half-width is left out, so no cell shows a bare ``nan``."""
+    if not math.isfinite(value):
+        return "inf (diverged)" if value == math.inf else "undefined"
+    if not math.isfinite(half):
+        return f"{value:.{digits}f}"
+    return f"{value:.{digits}f} ± {half:.{digits}f}"
+
+
 def markdown_table(comp: Comparison) -> str:
     lines = [
         "| policy | parameters | LQG cost ± 95% CI | reliability ± 95% CI | event rate | mean delay "
@@ -455,13 +466,13 @@ def markdown_table(comp: Comparison) -> str:
         ac = "" if r["analytic_lqg_cost"] is None else f"{r['analytic_lqg_cost']:.3f}"
         ar = "" if r["analytic_reliability"] is None else f"{r['analytic_reliability']:.4f}"
         lines.append(
-            f"| {r['policy']} | {r['params']} | {r['lqg_cost']:.3f} ± {r['lqg_cost_ci']:.3f} "
-            f"| {r['reliability']:.4f} ± {r['reliability_ci']:.4f} | {r['event_rate']:.3f} "
+            f"| {r['policy']} | {r['params']} | {_with_ci(r['lqg_cost'], r['lqg_cost_ci'], 3)} "
+            f"| {_with_ci(r['reliability'], r['reliability_ci'], 4)} | {r['event_rate']:.3f} "
             f"| {r['mean_delay']:.2f} | {ac} | {ar} |"
         )
     for row in comp.rows:
         if row.seeds:
-            each = (f"seed {r['seed']}: {r['lqg_cost']:.3f} ± {r['lqg_cost_ci']:.3f}" for r in row.seeds)
+            each = (f"seed {r['seed']}: {_with_ci(r['lqg_cost'], r['lqg_cost_ci'], 3)}" for r in row.seeds)
             lines += ["", f"{row.name}, LQG cost per seed: " + "; ".join(each)]
     if any(row.name == CENTRALIZED for row in comp.rows):
         lines += ["", f"*{CENTRALIZED}*: a lower reference line, not a policy the sensors could run on their own."]

@@ -15,6 +15,7 @@ from ebenv.core.observation import Observation
 from ebenv.core.stats import RunningStats
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import dumps_json, plain
+from ebenv.triggers import access_of
 from ebenv.validation import check_int
 
 __all__ = ["SimulationResult", "simulate"]
@@ -128,8 +129,7 @@ def simulate(
             "n_periods must be >= 2 (or burn_in >= 1) on an asynchronous network: "
             "a loop whose attempts spill over closes its first period in frame 1"
         )
-    access = getattr(trigger, "access", "event")
-    engine = NetworkEngine(config, n_networks, seed=seed, divergence_bound=divergence_bound, access=access)
+    engine = NetworkEngine(config, n_networks, seed=seed, divergence_bound=divergence_bound, access=access_of(trigger))
     stats = RunningStats(config.M, n_networks, config.channel.R, n_periods, memory_bins, max_delay)
     steps = range(burn_in + n_periods)
     if progress:

@@ -45,12 +45,13 @@ generator. ``Periodic`` needs ``step`` (the period index) the same way.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from ebenv.core.engine import ACCESS_MODES
 from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.errors import InvalidInputError
 from ebenv.validation import check_float
@@ -70,6 +71,7 @@ __all__ = [
     "Random",
     "Threshold",
     "Trigger",
+    "access_of",
 ]
 
 #: the triggers :meth:`Trigger.analysis_model` describes
@@ -116,6 +118,19 @@ def _lookup(values: tuple[float, ...], memory_index: np.ndarray) -> np.ndarray |
         return values[0]
     table = np.asarray(values)
     return table[np.minimum(memory_index, len(values) - 1)]
+
+
+def access_of(policy: Callable[..., Any]) -> str:
+    """What ``policy`` returns: its :attr:`Trigger.access` for a :class:`Trigger`, and
+    ``"event"`` (booleans) for any other callable, such as a plain function of the observation.
+
+    Raises:
+        InvalidInputError: a trigger whose ``access`` is not one of the engine's access modes.
+    """
+    access = policy.access if isinstance(policy, Trigger) else "event"
+    if access not in ACCESS_MODES:
+        raise InvalidInputError(f"{policy!r}.access must be one of {', '.join(ACCESS_MODES)}, got {access!r}")
+    return access
 
 
 class Trigger:

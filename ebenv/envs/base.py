@@ -30,12 +30,12 @@ import numpy as np
 from gymnasium import spaces
 
 from ebenv.config import NetworkConfig, preset
-from ebenv.core.engine import DIVERGENCE_BOUND, NetworkEngine, StepResult
+from ebenv.core.engine import ACCESS_MODES, DIVERGENCE_BOUND, NetworkEngine, StepResult
 from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.envs.checks import INFO_KEYS, binary_action, binary_actions, level_action, level_actions
 from ebenv.envs.render import SlotLog, ansi_line, timeline_image
 from ebenv.errors import InvalidInputError
-from ebenv.triggers import Threshold
+from ebenv.triggers import Threshold, access_of
 from ebenv.validation import check_int, check_probability, check_sequence
 
 __all__ = [
@@ -73,8 +73,9 @@ RENDER_MODES = ("human", "ansi", "rgb_array")
 #: What an agent's action decides: ``"event"`` (default, the paper's model: ``Discrete(2)``, 1 =
 #: this sample is an event, contending with the configured ``p_alpha``) or ``"persistence"``
 #: (learned access: ``Discrete(1 + K)``, 0 = silent, ``a >= 1`` = contend in this period's ``R``
-#: slots with persistence ``persistence_levels[a - 1]`` in each of them).
-ACTION_MODES = ("event", "persistence")
+#: slots with persistence ``persistence_levels[a - 1]`` in each of them). They are the engine's
+#: access modes, one for one.
+ACTION_MODES = ACCESS_MODES
 
 #: The default persistence levels of ``action_mode="persistence"``. Doublings from 0.1 to 0.8:
 #: ``1 / p`` (the number of contenders a persistence ``p`` suits best) spans 1.25 to 10, the
@@ -335,9 +336,7 @@ def check_others(others: Any, action_mode: str = "event") -> Any:
     others = Threshold(1.0) if others is None else others
     if not callable(others):
         raise InvalidInputError(f"others must be a trigger (callable on observations), got {type(others).__name__}")
-    access = getattr(others, "access", "event")
-    if access not in ACTION_MODES:
-        raise InvalidInputError(f"others.access must be one of {ACTION_MODES}, got {access!r}")
+    access = access_of(others)
     if access == "persistence" and action_mode != "persistence":
         raise InvalidInputError(
             f"others {others!r} returns transmit probabilities (access='persistence'); "
