@@ -31,10 +31,11 @@ from typing import Any
 
 from agents.policy import DamagedModelError, read_metadata
 from agents.ppo import TrainingInterrupted, TrainSettings, run_files, train
+from ebenv.backends import check_backend
 from ebenv.config import NetworkConfig, preset
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import loads_json, writable_dir, write_json
-from ebenv.validation import check_choice, check_int
+from ebenv.validation import check_int
 
 __all__ = [
     "SEEDS_FILE",
@@ -49,7 +50,6 @@ __all__ = [
 #: The summary of a many-seed run, in its output folder.
 SEEDS_FILE = "seeds.json"
 SEEDS_FORMAT = 1
-BACKENDS = ("serial", "process", "ray")
 #: Settings that may change between reruns of the same seeds: a rerun with more steps continues.
 _MAY_DIFFER = ("total_steps", "checkpoint_every", "seed")
 
@@ -360,13 +360,7 @@ def train_seeds(
     settings = TrainSettings() if settings is None else settings
     if not isinstance(settings, TrainSettings):
         raise InvalidInputError(f"settings must be a TrainSettings, got {settings!r}")
-    backend = check_choice("backend", backend, BACKENDS)
-    if workers is not None:
-        workers = check_int("workers", workers, minimum=1)
-    if backend == "serial" and (workers or 1) > 1:  # as in ebenv.backends: serial with workers is the pool
-        backend = "process"
-    if address is not None and backend != "ray":
-        raise InvalidInputError(f"address is only used with backend='ray', got backend={backend!r}")
+    backend, workers = check_backend(backend, workers, address)  # serial with workers > 1 is the pool
     if env not in ("vec", "single"):
         raise InvalidInputError(f"env must be 'vec' or 'single', got {env!r}")
     for flag, value in (("resume", resume), ("overwrite", overwrite), ("progress", progress)):
