@@ -9,6 +9,7 @@ in one line how to install it (exit code 2).
 from __future__ import annotations
 
 import argparse
+import re
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +78,24 @@ def _persistence_levels(text: str) -> list[float] | _StartSlots:
             else "comma-separated numbers, e.g. 0.1,0.2,0.4,0.8 (or 0.2,0.4@from=1,3)"
         )
         raise argparse.ArgumentTypeError(f"{text!r}: {reason}") from None
+
+
+def _priority_levels(text: str) -> list[float]:
+    """``--priority-levels -4,-3,-2,-1,0,1,2,3``: finite, strictly increasing numbers."""
+    from ebenv.envs.base import check_priority_levels
+    from ebenv.errors import InvalidInputError
+
+    try:
+        return list(check_priority_levels([float(v) for v in text.split(",")]))
+    except ValueError as exc:  # from float() or from the check (an InvalidInputError)
+        reason = str(exc) if isinstance(exc, InvalidInputError) else "comma-separated numbers, e.g. -4,-3,-2,-1,0,1,2,3"
+        raise argparse.ArgumentTypeError(f"{text!r}: {reason}") from None
+
+
+#: What argparse takes for a negative number rather than an option: its own rule (``-4``,
+#: ``-.5``) and comma-separated lists of numbers starting with a minus (``-4,-3,0``), so that
+#: ``--priority-levels -4,-3,...`` needs no ``=``.
+_NEGATIVE_NUMBERS = re.compile(r"^-\d+$|^-\d*\.\d+$|^-\d*\.?\d+(,-?\d*\.?\d+)+$")
 
 
 def _require_rl(*more: str, plots: bool = False) -> None:
@@ -162,6 +181,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         "checkpoint_every": args.checkpoint_every,
         "action_mode": args.action_mode,
         "persistence_levels": args.persistence_levels,
+        "priority_levels": args.priority_levels,
     }
     if isinstance(args.persistence_levels, _StartSlots):
         flags["persistence_levels"] = args.persistence_levels.profiles(config.channel.R)
@@ -308,8 +328,9 @@ def register(sub: Any) -> None:
     p.add_argument("--env", choices=["vec", "single"], default="vec", help="all loops learn (vec) or one (single)")
     p.add_argument(
         "--action-mode",
-        choices=["event", "persistence"],
-        help="learn when to transmit (event, default) or silence / a persistence level per period (persistence)",
+        choices=["event", "persistence", "priority"],
+        help="learn when to transmit (event, default), silence / a persistence level per period (persistence) "
+        "or silence / a priority class per period (priority: window splitting, synchronous networks)",
     )
     p.add_argument(
         "--persistence-levels",
@@ -318,6 +339,15 @@ def register(sub: Any) -> None:
         help="levels of --action-mode persistence, increasing, in (0, 1] (default 0.1,0.2,0.4,0.8); "
         "with @from each level from each start attempt on (@from=1,3: starts 1 and 3), zero before",
     )
+    p.add_argument(
+        "--priority-levels",
+        type=_priority_levels,
+        metavar="L1,L2,..",
+        help="classes of --action-mode priority, increasing (default -4,-3,-2,-1,0,1,2,3): class L sends "
+        "priority L + U[0, 1); classes >= 0 contend in the first slot, each lower one waits one more quiet slot",
+    )
+    if hasattr(p, "_negative_number_matcher"):  # argparse's rule, widened to lists (see _NEGATIVE_NUMBERS)
+        p._negative_number_matcher = _NEGATIVE_NUMBERS
     p.add_argument("--resume", type=Path, help="checkpoint (.zip) to continue from")
     p.add_argument(
         "--overwrite", action="store_true", help="replace the run already in --out (its model and checkpoints)"

@@ -4,7 +4,8 @@ Baselines: never, always, periodic (best period), random (best probability), the
 threshold with the lowest LQG cost (found with the analytic evaluator, confirmed by
 simulation), thresholds per memory index optimised with the analytic evaluator, the
 ACK-informed error threshold (constant, and one value per delay with the full budget), the
-tuned error-dependent persistence rule (:mod:`ebenv.baselines`), any learned PPO triggers and,
+tuned error-dependent persistence rule and, on synchronous networks, the tuned error splitting
+rule (priority access; both :mod:`ebenv.baselines`), any learned PPO triggers and,
 last, the centralized scheduler: a lower reference that is *not* a decentralized policy
 (synchronous networks only). Each row is evaluated by :func:`ebenv.simulate` with the same
 seed and size; where the analysis applies, its prediction is shown next to the simulation.
@@ -283,15 +284,29 @@ def _threshold_sweep(
 #: Name of the centralized reference row (the last row; a dashed black line in the plot).
 CENTRALIZED = "centralized (reference, not decentralized)"
 
+#: Name of the error splitting row (synchronous networks only) and what the rule does.
+SPLITTING = "error splitting (tuned)"
+SPLITTING_NOTE = (
+    "priority log(c/first)/log(ratio) for the error cost c = eps' G eps > Delta, served by window splitting "
+    "(highest first, no scheduler); after a failure a loop contends with probability retry"
+)
+
+
+def splitting_params(rule: Any) -> str:
+    """The parameters column of an :class:`~ebenv.triggers.ErrorSplitting` row."""
+    text = f"first={rule.first:.2f}, ratio={rule.ratio:.3f}, retry={rule.retry:.2f}"
+    return text + (f", Delta={rule.delta:.2f}" if rule.delta else "")
+
 
 def _ack_rows(
     config: NetworkConfig, budget: Budget, seed: int, add: Callable[..., None], tick: Callable[[], None]
 ) -> None:
-    """The ACK-informed baselines: the error threshold (constant; per delay with ``per_memory``)
-    and the tuned error persistence rule. They are tuned on seed ``seed + 1`` with the search
-    budget and evaluated, like every row, on ``seed``."""
+    """The ACK-informed baselines: the error threshold (constant; per delay with ``per_memory``),
+    the tuned error persistence rule and (synchronous networks) the tuned error splitting rule.
+    They are tuned on seed ``seed + 1`` with the search budget and evaluated, like every row,
+    on ``seed``."""
     from ebenv.analysis import analyze
-    from ebenv.baselines import tune_error_persistence, tune_error_threshold
+    from ebenv.baselines import tune_error_persistence, tune_error_splitting, tune_error_threshold
 
     search = {
         "n_networks": budget.search_networks,
@@ -330,6 +345,10 @@ def _ack_rows(
         t,
         note=f"p = p_max min(1, sqrt(e^2/e_sat)) (1 - busy_gain busy) when e^2 > Delta; {rule.describe()}",
     )
+    if config.channel.synchronous:  # priority access needs a common slot grid
+        split = tune_error_splitting(config, **search)
+        tick()
+        add(SPLITTING, splitting_params(split.trigger), split.trigger, note=f"{SPLITTING_NOTE}; {split.describe()}")
 
 
 def compare(
@@ -358,7 +377,8 @@ def compare(
     if progress:
         from tqdm.auto import tqdm
 
-        total = 16 + sum(map(len, groups.values())) + len(budget.sweep) + budget.analytic_sweep
+        fixed = 18 if config.channel.synchronous else 16  # the baselines' ticks (tuning and row)
+        total = fixed + sum(map(len, groups.values())) + len(budget.sweep) + budget.analytic_sweep
         bar = tqdm(total=total, desc="compare", unit="policy")
 
     def tick() -> None:
@@ -477,7 +497,11 @@ def markdown_table(comp: Comparison) -> str:
     if any(row.name == CENTRALIZED for row in comp.rows):
         lines += ["", f"*{CENTRALIZED}*: a lower reference line, not a policy the sensors could run on their own."]
     elif not comp.config.channel.synchronous:
-        lines += ["", "No centralized reference row: its schedule of dedicated slots needs a synchronous network."]
+        lines += [
+            "",
+            "No centralized reference row: its schedule of dedicated slots needs a synchronous network. "
+            "No error splitting row either: its splitting window needs the loops' slots aligned.",
+        ]
     if comp.budget is not None:
         lines += ["", comp.budget_text()]
     return "\n".join(lines)

@@ -7,6 +7,8 @@ decisions, so it runs in the PettingZoo env, in the VecEnv and in :func:`ebenv.s
 A :class:`LearnedAccess` is the policy of a model trained with ``action_mode="persistence"``:
 a trigger with ``access = "persistence"`` returning ``(N, M)`` transmit probabilities (0:
 silent), so :func:`ebenv.simulate` builds its engine in that mode and evaluates it unchanged.
+A :class:`LearnedPriority` (a :class:`LearnedAccess` of ``action_mode="priority"``) returns
+``(N, M)`` priorities for the engine's window splitting (``access = "priority"``).
 """
 
 from __future__ import annotations
@@ -19,7 +21,13 @@ import numpy as np
 
 from ebenv.config import NetworkConfig
 from ebenv.core.observation import Observation, ObservationSpec
-from ebenv.envs.base import ACTION_MODES, check_persistence_levels, is_profile_set, levels_to_json
+from ebenv.envs.base import (
+    ACTION_MODES,
+    check_persistence_levels,
+    check_priority_levels,
+    is_profile_set,
+    levels_to_json,
+)
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import loads_json
 from ebenv.triggers import Trigger
@@ -27,6 +35,7 @@ from ebenv.triggers import Trigger
 __all__ = [
     "DamagedModelError",
     "LearnedAccess",
+    "LearnedPriority",
     "LearnedTrigger",
     "ModelMismatchError",
     "metadata_path",
@@ -141,8 +150,8 @@ def recorded_config(model_path: str | Path) -> NetworkConfig:
 
 
 def recorded_action(meta: dict[str, Any], path: str | Path = "model") -> tuple[str, tuple[Any, ...]]:
-    """The action mode and persistence levels (floats, or per-attempt profiles as tuples) recorded
-    in a model's metadata ``meta``.
+    """The action mode and its levels recorded in a model's metadata ``meta``: persistence levels
+    (floats, or per-attempt profiles as tuples) or priority classes (floats).
 
     Models saved before the action mode existed record none: they are ``("event", ())``.
 
@@ -155,8 +164,9 @@ def recorded_action(meta: dict[str, Any], path: str | Path = "model") -> tuple[s
         raise DamagedModelError(where, f"'action' must record a mode among {ACTION_MODES}, got {action!r}", _META)
     if action["mode"] == "event":
         return "event", ()
+    check = check_priority_levels if action["mode"] == "priority" else check_persistence_levels
     try:
-        return "persistence", check_persistence_levels(action.get("levels"))
+        return action["mode"], check(action.get("levels"))
     except InvalidInputError as exc:
         raise DamagedModelError(where, f"'action.levels' is not valid ({exc})", _META) from None
 
@@ -270,7 +280,7 @@ class LearnedAccess(LearnedTrigger):
         n = self.table.shape[0]
         if probs.shape[-1] != n:
             raise ModelMismatchError(
-                f"the policy has {probs.shape[-1]} actions, its {len(self.levels)} persistence levels need {n}"
+                f"the policy has {probs.shape[-1]} actions, its {len(self.levels)} {self.access} levels need {n}"
             )
         return probs.reshape(*lead, n)
 
@@ -301,3 +311,48 @@ class LearnedAccess(LearnedTrigger):
 
     def __repr__(self) -> str:
         return f"LearnedAccess({self.name!r}, levels={levels_to_json(self.levels)})"
+
+
+class LearnedPriority(LearnedAccess):
+    """A stable-baselines3 policy over ``Discrete(1 + K)`` used as a learned-priority trigger.
+
+    The policy of a model trained with ``action_mode="priority"``: action 0 is silence
+    (priority ``-inf``) and action ``a >= 1`` the priority class ``levels[a - 1]``, sent as
+    ``levels[a - 1] + u`` with ``u ~ U[0, 1)`` drawn from ``obs.rng`` (one per loop, after the
+    action is chosen), exactly as the environments do. So the trigger returns ``(N, M)``
+    priorities and has ``access = "priority"`` (:func:`ebenv.simulate` builds its engine in
+    that mode: synchronous networks only). ``table`` is the ``(1 + K,)`` class levels of the
+    actions (``-inf`` for action 0).
+
+    Args:
+        policy: the SB3 policy (``model.policy``) with a ``Discrete(1 + K)`` action.
+        spec: the observation layout the policy was trained on.
+        levels: the ``K`` priority classes it was trained with (finite, strictly increasing).
+        deterministic: take the most likely action (default); otherwise draw it from the
+            policy's distribution with the run's generator (so runs stay reproducible).
+        name: shown in tables.
+    """
+
+    access = "priority"
+
+    def __init__(
+        self, policy: Any, spec: ObservationSpec, levels: Any, *, deterministic: bool = True, name: str = "PPO priority"
+    ) -> None:
+        LearnedTrigger.__init__(self, policy, spec, deterministic=deterministic, name=name)
+        self.levels = check_priority_levels(levels)
+        self.table = np.array([-np.inf, *self.levels])
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        actions = self.choose(obs)
+        return self.table[actions] + obs.rng.random(actions.shape)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "trigger": self.name,
+            "deterministic": self.deterministic,
+            "access": self.access,
+            "priority_levels": list(self.levels),
+        }
+
+    def __repr__(self) -> str:
+        return f"LearnedPriority({self.name!r}, levels={list(self.levels)})"

@@ -22,6 +22,9 @@ recorded with it; a damaged file is reported as :class:`~agents.policy.DamagedMo
 learned trigger: each loop chooses silence or one of the ``persistence_levels`` for the
 period's ``R`` slots (``Discrete(1 + K)``, :mod:`ebenv.envs.vec`); the mode and levels are
 recorded with the model and ``load_trigger`` returns a :class:`~agents.policy.LearnedAccess`.
+``action_mode="priority"`` (synchronous networks) trains learned priorities: silence or one of
+the ``priority_levels`` (window splitting, :mod:`ebenv.core.splitting`); ``load_trigger`` then
+returns a :class:`~agents.policy.LearnedPriority`.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from agents.policy import (
     FORMAT,
     DamagedModelError,
     LearnedAccess,
+    LearnedPriority,
     LearnedTrigger,
     ModelMismatchError,
     metadata_path,
@@ -57,8 +61,10 @@ from ebenv.config import NetworkConfig, preset
 from ebenv.core.observation import ObservationSpec
 from ebenv.envs.base import (
     DEFAULT_PERSISTENCE_LEVELS,
+    DEFAULT_PRIORITY_LEVELS,
     check_action_mode,
     check_persistence_levels,
+    check_priority_levels,
     levels_to_json,
 )
 from ebenv.errors import InvalidInputError, UserFileError
@@ -245,6 +251,10 @@ class TrainSettings:
     a number meaning the constant profile, see :func:`~ebenv.envs.base.check_persistence_levels`;
     checked against the network's ``R`` when the environment is built), e.g. from
     :func:`~ebenv.envs.base.start_slot_profiles`; they are recorded with the model as lists.
+    ``"priority"`` (learned priority, synchronous networks only: silence or one of the
+    ``priority_levels``, ``Discrete(1 + K)``, action ``a`` sending the priority
+    ``priority_levels[a - 1] + u``, ``u ~ U[0, 1)``; finite, strictly increasing, default
+    :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`; ignored in the other modes).
     """
 
     total_steps: int = 2_000_000
@@ -257,10 +267,12 @@ class TrainSettings:
     ppo: dict[str, Any] = field(default_factory=dict)
     action_mode: str = "event"
     persistence_levels: list[Any] = field(default_factory=lambda: list(DEFAULT_PERSISTENCE_LEVELS))
+    priority_levels: list[float] = field(default_factory=lambda: list(DEFAULT_PRIORITY_LEVELS))
 
     def __post_init__(self) -> None:
         check_action_mode(self.action_mode)
         self.persistence_levels = levels_to_json(check_persistence_levels(self.persistence_levels))
+        self.priority_levels = list(check_priority_levels(self.priority_levels))
         for name in ("total_steps", "n_networks", "checkpoint_every"):
             _check_integer(name, getattr(self, name), 1)
         _check_integer("seed", self.seed, 0)
@@ -283,14 +295,19 @@ class TrainSettings:
         return cls(**dict(data))
 
     def action(self) -> dict[str, Any]:
-        """The action recorded with a model: ``{"mode": ..., "levels": [...]}`` (no levels in event mode)."""
-        levels = self.persistence_levels if self.action_mode == "persistence" else []
+        """The action recorded with a model: ``{"mode": ..., "levels": [...]}``: the mode's levels
+        (persistence levels or priority classes; none in event mode)."""
+        levels = {"persistence": self.persistence_levels, "priority": self.priority_levels}.get(self.action_mode, [])
         return {"mode": self.action_mode, "levels": levels_to_json(levels)}
 
     def env_options(self) -> dict[str, Any]:
         """The action options of the training environment."""
         levels = tuple(tuple(v) if isinstance(v, list) else v for v in self.persistence_levels)
-        return {"action_mode": self.action_mode, "persistence_levels": levels}
+        return {
+            "action_mode": self.action_mode,
+            "persistence_levels": levels,
+            "priority_levels": tuple(self.priority_levels),
+        }
 
     def hyperparameters(self) -> dict[str, Any]:
         """The PPO keyword arguments: :data:`DEFAULT_PPO` overridden by :attr:`ppo`."""
@@ -608,7 +625,7 @@ def _resume_metadata(resume: Path, spec: ObservationSpec, settings: TrainSetting
     if (mode, levels_to_json(levels)) != (wanted["mode"], wanted["levels"]):
         raise ModelMismatchError(
             f"checkpoint {str(resume)!r} was trained with action_mode {mode!r}"
-            + (f" and persistence_levels {levels_to_json(levels)}" if levels else "")
+            + (f" and {mode}_levels {levels_to_json(levels)}" if levels else "")
             + f", these settings ask for {wanted['mode']!r}"
             + (f" and {wanted['levels']}" if wanted["levels"] else "")
         )
@@ -637,6 +654,7 @@ def train(
     torch_threads: int | None = 1,
     action_mode: str = "event",
     persistence_levels: Any = DEFAULT_PERSISTENCE_LEVELS,
+    priority_levels: Any = DEFAULT_PRIORITY_LEVELS,
 ) -> Path:
     """Train a PPO trigger shared by all loops; return the path of the saved model (.zip).
 
@@ -670,10 +688,12 @@ def train(
         torch_threads: torch's intra-op threads (``None``: leave torch's default). One is
             fastest for this small network on 2 cores: the simulator runs on the same core
             and extra threads only contend (measured in ``BENCHMARKS.md``).
-        action_mode: ``"event"`` (learn when to transmit) or ``"persistence"`` (learned
-            access: silence or one of ``persistence_levels`` per period, see
-            :class:`TrainSettings`); part of the settings, recorded with the model.
+        action_mode: ``"event"`` (learn when to transmit), ``"persistence"`` (learned
+            access: silence or one of ``persistence_levels`` per period) or ``"priority"``
+            (learned priority: silence or one of ``priority_levels``; synchronous networks),
+            see :class:`TrainSettings`; part of the settings, recorded with the model.
         persistence_levels: the levels of the persistence mode.
+        priority_levels: the classes of the priority mode.
 
     Raises:
         InvalidInputError: a bad setting, a folder holding another run, a damaged checkpoint
@@ -698,6 +718,7 @@ def train(
         ppo=dict(ppo or {}),
         action_mode=action_mode,
         persistence_levels=persistence_levels,  # checked and stored as a list by TrainSettings
+        priority_levels=priority_levels,
     )
     settings = _one_source(given, settings)
     hyper = settings.hyperparameters()
@@ -761,7 +782,9 @@ def load_trigger(
     A model trained with ``action_mode="event"`` gives a :class:`~agents.policy.LearnedTrigger`
     (``(N, M)`` events), one trained with ``"persistence"`` a :class:`~agents.policy.LearnedAccess`
     (``access = "persistence"``: ``(N, M)`` transmit probabilities, the most likely level unless
-    ``deterministic=False``); :func:`ebenv.simulate` and :mod:`agents.compare` run either.
+    ``deterministic=False``), one trained with ``"priority"`` a
+    :class:`~agents.policy.LearnedPriority` (``access = "priority"``: ``(N, M)`` priorities);
+    :func:`ebenv.simulate` and :mod:`agents.compare` run any of them.
 
     Args:
         path: the ``.zip`` model.
@@ -803,6 +826,8 @@ def load_trigger(
         trigger: LearnedTrigger = LearnedAccess(
             model.policy, spec, levels, deterministic=deterministic, name=name, R=network.channel.R
         )
+    elif mode == "priority":
+        trigger = LearnedPriority(model.policy, spec, levels, deterministic=deterministic, name=name)
     else:
         trigger = LearnedTrigger(model.policy, spec, deterministic=deterministic, name=name)
     trigger.path, trigger.metadata, trigger.config = path, meta, network

@@ -1,5 +1,5 @@
-"""Tuning the strongest hand-made baselines of a network: the ACK-error threshold and the
-error-dependent persistence rule.
+"""Tuning the strongest hand-made baselines of a network: the ACK-error threshold, the
+error-dependent persistence rule and the error splitting rule.
 
 * :func:`tune_error_threshold` -- the :class:`~ebenv.triggers.ErrorThreshold` with the lowest
   LQG cost: by the analysis (the trigger is the paper's threshold on the same network with
@@ -7,8 +7,10 @@ error-dependent persistence rule.
   delay.
 * :func:`tune_error_persistence` -- the :class:`~ebenv.triggers.ErrorPersistence` with the
   lowest LQG cost, by a coordinate search over simulations with common random numbers.
+* :func:`tune_error_splitting` -- the :class:`~ebenv.triggers.ErrorSplitting` (priority
+  access, synchronous networks) with the lowest LQG cost, the same way.
 
-Both return a :class:`Tuned`: the trigger, its search cost and how it was found. The search
+All return a :class:`Tuned`: the trigger, its search cost and how it was found. The search
 cost is measured on the search budget (``n_networks`` x ``n_periods`` with ``seed``); evaluate
 the result on held-out seeds (another ``seed``) before reporting it, as ``ebenv compare`` does.
 """
@@ -25,10 +27,18 @@ import numpy as np
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.simulate import simulate
-from ebenv.triggers import ErrorPersistence, ErrorThreshold, Trigger
+from ebenv.triggers import ErrorPersistence, ErrorSplitting, ErrorThreshold, Trigger
 from ebenv.validation import check_choice, check_float, check_int
 
-__all__ = ["PERSISTENCE_STARTS", "Tuned", "tune_error_persistence", "tune_error_threshold"]
+__all__ = [
+    "PERSISTENCE_STARTS",
+    "SPLITTING_MAX_RETRY",
+    "SPLITTING_STARTS",
+    "Tuned",
+    "tune_error_persistence",
+    "tune_error_splitting",
+    "tune_error_threshold",
+]
 
 #: Where :func:`tune_error_persistence` starts: the hand-made rule (transmit when ``e^2 > 2``
 #: with persistence ``0.5 min(1, sqrt(e^2 / 20))``) and a more persistent rule that backs off
@@ -37,6 +47,16 @@ PERSISTENCE_STARTS = (
     ErrorPersistence(2.0, 0.5, 20.0),
     ErrorPersistence(2.0, 0.8, 20.0, busy_gain=0.5),
 )
+
+#: Where :func:`tune_error_splitting` starts, as ``(first, ratio, retry)``: slot 0 from the
+#: error cost ``e^2`` on with a factor ``e^0.5`` of cost per slot (the best of a coarse grid on
+#: the paper's network, ``R = 5``), and a later, finer start (near the best of one slot,
+#: ``R = 1``); both retry after a failure with probability 0.8.
+SPLITTING_STARTS = ((math.exp(2.0), math.exp(0.5), 0.8), (math.exp(2.6), math.exp(0.4), 0.8))
+
+#: The largest ``retry`` :func:`tune_error_splitting` tries: a deterministic rule (``retry = 1``)
+#: can lock a cluster of loops out for good, a rare collapse a short search need not see.
+SPLITTING_MAX_RETRY = 0.9
 
 
 @dataclass
@@ -288,3 +308,109 @@ def tune_error_persistence(
     best = _coordinate_search(cost, x0, [bounds[n] for n in names], steps=steps, relative=True)
     params = dict(zip(names, (round(v, 6) for v in best))) | fixed
     return Tuned(ErrorPersistence(**params), cost(best), "simulation", len(cache) + len(starts), history)
+
+
+def tune_error_splitting(
+    config: NetworkConfig,
+    *,
+    starts: Sequence[tuple[float, float, float]] | None = None,
+    tune: Sequence[str] = ("first", "ratio", "retry"),
+    steps: Sequence[float] = (0.5, 0.2),
+    n_networks: int = 64,
+    n_periods: int = 1000,
+    burn_in: int = 100,
+    seed: int = 0,
+) -> Tuned:
+    """The :class:`~ebenv.triggers.ErrorSplitting` with the lowest simulated LQG cost on ``config``.
+
+    A coordinate search, as :func:`tune_error_persistence`'s, from the cheapest of ``starts``
+    (default :data:`SPLITTING_STARTS`, with ``delta = 0``) over the parameters ``tune``, in
+    these coordinates: ``first`` is multiplied and divided by ``1 + step``, ``log(ratio)``
+    likewise (so the ratio stays ``> 1``), ``retry`` too (kept in ``[0.05, 0.9]``, see
+    :data:`SPLITTING_MAX_RETRY`, or up to the start's when that is higher) and ``delta`` (set
+    to ``step`` from 0); each ``step`` in turn, keeping a move when it lowers the cost. Every
+    candidate is simulated with the same ``seed`` (common random numbers).
+
+    ``delta`` is not searched by default: a loop whose cost is small has a priority so low
+    that the window rarely reaches it in the frame's ``R`` slots (and never below
+    ``-(R - 1)``: such loops are silent anyway), so the measured cost did not change for
+    ``delta`` up to about 1 on the paper's network and grew beyond. With ``R = 1`` only slot 0
+    exists: the rule is then a threshold ``c >= first`` with persistence ``retry`` after a
+    failure, ``ratio`` has no effect and is not searched.
+
+    Args:
+        config: the network (synchronous only).
+        starts: ``(first, ratio, retry)`` starting points (``first > 0``, ``ratio > 1``,
+            ``retry`` in ``(0, 1]``); the search starts from the cheapest.
+        tune: the parameters searched, a subset of ``first``, ``ratio``, ``retry``, ``delta``
+            (the others keep the start's values; ``delta`` starts at 0).
+        steps: relative step sizes, each in ``(0, 10]``, used in this order.
+        n_networks, n_periods, burn_in, seed: the simulation budget of the search.
+
+    Returns:
+        :class:`Tuned` with the rule and its search cost on the search budget (evaluate it on
+        another seed before reporting it).
+
+    Raises:
+        InvalidInputError: a bad argument, or an asynchronous network (no priority access).
+    """
+    n_networks, n_periods, burn_in, seed = _check_search(n_networks, n_periods, burn_in, seed)
+    ErrorSplitting(config)  # refuses an asynchronous network (or no network) before any simulation
+    raw = list(SPLITTING_STARTS if starts is None else starts)
+    if not raw:
+        raise InvalidInputError("starts must be a non-empty list of (first, ratio, retry) triples")
+    points = []
+    for i, start in enumerate(raw):
+        if not isinstance(start, Sequence) or isinstance(start, str) or len(start) != 3:
+            raise InvalidInputError(f"starts[{i}] must be a (first, ratio, retry) triple, got {start!r}")
+        points.append(
+            {
+                "first": check_float(f"starts[{i}].first", start[0], low=0.0, low_open=True),
+                "ratio": check_float(f"starts[{i}].ratio", start[1], low=1.0, low_open=True),
+                "delta": 0.0,
+                "retry": check_float(f"starts[{i}].retry", start[2], low=0.0, high=1.0, low_open=True),
+            }
+        )
+    steps = [check_float(f"steps[{i}]", s, low=0.0, high=10.0, low_open=True) for i, s in enumerate(steps)]
+    if not steps:
+        raise InvalidInputError("steps must hold at least one step in (0, 10]")
+    allowed = ("first", "ratio", "delta", "retry")
+    names = [check_choice(f"tune[{i}]", n, allowed) for i, n in enumerate(tune)]
+    if not names or len(set(names)) != len(names):
+        raise InvalidInputError(f"tune must name distinct parameters among {', '.join(allowed)}, got {tune!r}")
+    if config.channel.R == 1:  # one slot: only priorities >= 0 transmit, whatever the ratio
+        names = [n for n in names if n != "ratio"]
+    history: list[tuple[dict[str, Any], float]] = []
+    cache: dict[tuple[float, ...], float] = {}
+
+    def evaluate(params: dict[str, float]) -> float:
+        key = tuple(round(params[n], 9) for n in allowed)
+        if key not in cache:
+            cache[key] = _search_cost(config, ErrorSplitting(config, **params), n_networks, n_periods, burn_in, seed)
+            history.append((dict(params), cache[key]))
+        return cache[key]
+
+    start = min(points, key=evaluate)
+    # the searched coordinates: first, log(ratio), delta, retry (all moved by factors)
+    identity: Callable[[float], float] = float
+    to_x = {"first": identity, "ratio": math.log, "delta": identity, "retry": identity}
+    from_x = {"first": identity, "ratio": math.exp, "delta": identity, "retry": identity}
+    bounds = {
+        "first": (1e-9, None),
+        "ratio": (1e-6, None),
+        "delta": (0.0, None),
+        "retry": (0.05, max(SPLITTING_MAX_RETRY, start["retry"])),
+    }
+
+    def params_of(x: Sequence[float]) -> dict[str, float]:
+        return start | {n: from_x[n](v) for n, v in zip(names, x)}
+
+    best = _coordinate_search(
+        lambda x: evaluate(params_of(x)),
+        [to_x[n](start[n]) for n in names],
+        [bounds[n] for n in names],
+        steps=steps,
+        relative=True,
+    )
+    params = params_of(best)
+    return Tuned(ErrorSplitting(config, **params), evaluate(params), "simulation", len(cache), history)

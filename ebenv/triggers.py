@@ -20,7 +20,8 @@ trigger                           decides an event when
 ================================  =========================================================
 
 Access rules (``access = "persistence"``: they return per-attempt transmit probabilities
-instead of events, see :class:`~ebenv.core.engine.NetworkEngine`'s ``access``):
+instead of events; ``access = "priority"``: priorities for the channel's window splitting;
+see :class:`~ebenv.core.engine.NetworkEngine`'s ``access``):
 
 ==================================  =======================================================
 rule                                transmits, in every attempt of the period, with
@@ -32,10 +33,15 @@ rule                                transmits, in every attempt of the period, w
                                     ``r``-th largest error cost: a collision-free schedule of
                                     the ``min(R, M)`` worst loops. *Not* a decentralized
                                     policy (it needs every loop's error): a lower reference
+``ErrorSplitting(config, ..)``      priority ``log(c / first) / log(ratio)`` when the error
+                                    cost ``c = eps' G eps > delta`` (silent otherwise; after a
+                                    failure, silent with probability ``1 - retry``): the
+                                    splitting protocol serves the largest costs first
+                                    (``access = "priority"``, synchronous networks)
 ==================================  =======================================================
 
-Randomness. Randomised triggers (``EventProbability``, ``Random``) draw from
-``Observation.rng``: inside the engine (``simulate``, the single-loop env's other loops) that
+Randomness. Randomised triggers (``EventProbability``, ``Random``, ``ErrorSplitting`` with
+``retry < 1``) draw from ``Observation.rng``: inside the engine (``simulate``, the single-loop env's other loops) that
 is the engine's seeded generator. With :meth:`Trigger.decide_array` pass it explicitly,
 ``trigger.decide_array(batch, env.spec, rng=env.np_random, step=env.period)``; a randomised
 trigger called without ``rng`` raises :class:`ValueError` instead of drawing from an unseeded
@@ -64,6 +70,7 @@ __all__ = [
     "Always",
     "CentralizedScheduler",
     "ErrorPersistence",
+    "ErrorSplitting",
     "ErrorThreshold",
     "EventProbability",
     "Never",
@@ -448,6 +455,56 @@ class ErrorPersistence(Trigger):
         }
 
 
+class _ErrorCost:
+    """Every loop's error cost ``eps' G_j eps``, ``G_j = L_j' (B_j' P_j B_j + Q2_j) L_j``, on a
+    synchronous network: the score :class:`CentralizedScheduler` ranks by and the cost
+    :class:`ErrorSplitting` turns into priorities (one computation of ``G`` for both).
+
+    Args:
+        config: the network (synchronous only).
+        owner: the trigger's name, for the error messages.
+        why: why ``owner`` needs a synchronous network (the end of the message).
+
+    Raises:
+        InvalidInputError: ``config`` is not a :class:`~ebenv.config.NetworkConfig` or is
+            asynchronous.
+    """
+
+    def __init__(self, config: NetworkConfig, owner: str, why: str) -> None:
+        from ebenv.config import NetworkConfig
+        from ebenv.control import lqr
+
+        if not isinstance(config, NetworkConfig):
+            raise InvalidInputError(f"{owner}.config must be a NetworkConfig, got {type(config).__name__}")
+        if not config.channel.synchronous:
+            raise InvalidInputError(f"{owner} needs a synchronous network (channel.T unset): {why}")
+        self.owner = owner
+        self.M, self.R, n = config.M, config.channel.R, config.n_max
+        weights = np.zeros((self.M, n, n))
+        for j, loop in enumerate(config.loops):
+            P, L = lqr(loop)
+            weights[j, : loop.n, : loop.n] = L.T @ (loop.B.T @ P @ loop.B + loop.Q2) @ L
+        #: ``(M, n_max, n_max)`` the loops' ``G_j`` (zero-padded for the smaller plants)
+        self.weights = weights
+        self._scalar = n == 1
+
+    def check(self, obs: Observation) -> None:
+        """Refuse observations of another network size."""
+        M = obs.shape[1]
+        if M != self.M or obs.spec.R != self.R:
+            raise InvalidInputError(
+                f"{self.owner} was built for M = {self.M} loops and R = {self.R} attempts, "
+                f"got observations of M = {M}, R = {obs.spec.R}"
+            )
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        """``(N, M)`` float64 ``eps' G_j eps`` of every loop."""
+        e = obs.est_error.astype(np.float64)
+        if self._scalar:
+            return e[..., 0] * e[..., 0] * self.weights[:, 0, 0]
+        return np.einsum("nmi,mij,nmj->nm", e, self.weights, e)
+
+
 class CentralizedScheduler(Trigger):
     """A centralized reference: each period the ``min(R, M)`` loops whose errors cost most
     get one dedicated, collision-free attempt each.
@@ -478,39 +535,23 @@ class CentralizedScheduler(Trigger):
     decentralized = False
 
     def __init__(self, config: NetworkConfig) -> None:
-        from ebenv.config import NetworkConfig
-        from ebenv.control import lqr
-
-        if not isinstance(config, NetworkConfig):
-            raise InvalidInputError(f"CentralizedScheduler.config must be a NetworkConfig, got {type(config).__name__}")
-        if not config.channel.synchronous:
-            raise InvalidInputError(
-                "CentralizedScheduler needs a synchronous network (channel.T unset): in an asynchronous frame the "
-                "loops' attempts fall in different slots, so a schedule of one attempt per loop is not defined"
-            )
-        self.M, self.R, n = config.M, config.channel.R, config.n_max
-        weights = np.zeros((self.M, n, n))
-        for j, loop in enumerate(config.loops):
-            P, L = lqr(loop)
-            weights[j, : loop.n, : loop.n] = L.T @ (loop.B.T @ P @ loop.B + loop.Q2) @ L
-        self.weights = weights
-        self._scalar = n == 1
+        self._cost = _ErrorCost(
+            config,
+            "CentralizedScheduler",
+            "in an asynchronous frame the loops' attempts fall in different slots, so a schedule of one "
+            "attempt per loop is not defined",
+        )
+        self.M, self.R = self._cost.M, self._cost.R
+        self.weights = self._cost.weights
         self._slot_rank = np.arange(self.R) % min(self.R, self.M)  # rank served in each attempt
 
     def error_cost(self, obs: Observation) -> np.ndarray:
         """``(N, M)`` ranking score ``eps' G_j eps`` of every loop."""
-        e = obs.est_error.astype(np.float64)
-        if self._scalar:
-            return e[..., 0] * e[..., 0] * self.weights[:, 0, 0]
-        return np.einsum("nmi,mij,nmj->nm", e, self.weights, e)
+        return self._cost(obs)
 
     def __call__(self, obs: Observation) -> np.ndarray:
+        self._cost.check(obs)
         N, M = obs.shape
-        if M != self.M or obs.spec.R != self.R:
-            raise InvalidInputError(
-                f"CentralizedScheduler was built for M = {self.M} loops and R = {self.R} attempts, "
-                f"got observations of M = {M}, R = {obs.spec.R}"
-            )
         order = np.argsort(-self.error_cost(obs), axis=1, kind="stable")  # (N, M) loops by decreasing cost
         p = np.zeros((N, M, self.R))
         rows = np.arange(N)[:, None]
@@ -519,6 +560,132 @@ class CentralizedScheduler(Trigger):
 
     def to_dict(self) -> dict[str, Any]:
         return {"trigger": "CentralizedScheduler", "M": self.M, "R": self.R, "decentralized": False}
+
+
+class ErrorSplitting(Trigger):
+    """Error splitting: the loops whose errors cost most get the frame's first slots, with no
+    scheduler, by window splitting over priorities that grow with the error's cost.
+
+    An access rule (``access = "priority"``, see :class:`~ebenv.core.engine.NetworkEngine`'s
+    ``access`` and :mod:`ebenv.core.splitting`; synchronous networks only). With the error cost
+    ``c = eps' G_j eps`` of :class:`CentralizedScheduler` (``eps = x_k - xhat_{k|k-1}`` the
+    ACK-informed error, ``G_j = L_j' (B_j' P_j B_j + Q2_j) L_j``; ``c = |eps|^2`` on the paper's
+    scalar loops) a loop has an event when ``c > delta`` and then the priority
+
+        ``priority = log(c / first) / log(ratio)``
+
+    and ``-inf`` (silent) otherwise. The channel's splitting protocol serves priorities
+    ``>= 0`` (``c >= first``) in slot 0 and each factor ``ratio`` less of cost one quiet slot
+    later; a collision splits the window, so among the contenders the larger costs go first.
+    The result approaches the :class:`CentralizedScheduler` (the ``R`` largest costs served)
+    without any loop knowing another's error. The window never reaches below ``-(R - 1)`` in
+    the frame's ``R`` slots (it moves at most one unit down a slot), so a loop whose priority
+    is lower is silent too (with ``retry = 1`` the same trajectory as the bare formula): an
+    event means a loop that can transmit.
+
+    Retry. The protocol is deterministic: loops with large, close priorities (a few loops far
+    off at once) can fail every slot of a frame, and then of the next frames too, since their
+    errors grow together, the cluster running away (on ``two_loops_no_retx``, ``R = 1``, two
+    loops above ``first`` collide in slot 0 until one error happens to fall back below
+    ``first``, a random walk's return with a heavy-tailed time). So a loop whose last event was
+    not delivered (:attr:`Observation.outcome` -1) and whose priority is ``>= 0`` contends with
+    probability ``retry`` only (silent this period otherwise, drawn from ``Observation.rng``),
+    which breaks such a cluster up within a few frames. ``retry = 1`` is the bare, deterministic
+    rule. With ``R = 1`` the rule is the threshold ``c >= first`` with persistence ``retry``
+    after a failure.
+
+    What a sensor needs to know, all of it locally: its own error ``eps`` (the controller's
+    estimate follows from the ACKs of its own packets, so the sensor can track
+    ``xhat_{k|k-1}``), its loop's ``G_j`` (from the plant model), whether its own last packet
+    was delivered (the ACK), and the outcome of every slot of the frame: *idle* by carrier
+    sensing, *delivery* by the gateway's ACK, which every sensor hears, and *failure* otherwise
+    (busy and no ACK). From that common history every sensor computes the same window of
+    priorities (:mod:`ebenv.core.splitting`), so no sensor needs another's priority. Equal
+    priorities are not split (they collide until the window moves past them); costs computed
+    from continuous errors are distinct almost surely.
+
+    Tune ``first``, ``ratio``, ``retry`` (and ``delta``) per network with
+    :func:`ebenv.baselines.tune_error_splitting`.
+
+    Example::
+
+        import ebenv
+        from ebenv.triggers import ErrorSplitting
+
+        cfg = ebenv.preset("paper_network")
+        rule = ErrorSplitting(cfg, first=6.2, ratio=1.5, retry=0.8)
+        res = ebenv.simulate(cfg, rule, n_networks=64, n_periods=1000, seed=2)  # about 1.8
+
+    Args:
+        config: the network (synchronous only): the loops' ``G_j``.
+        first: the cost ``c`` from which a loop transmits in the frame's first slot, ``> 0``.
+        ratio: the factor of cost per slot of waiting, ``> 1``.
+        delta: event threshold on ``c``, ``>= 0`` (``c <= delta``: silent).
+        retry: probability, in ``(0, 1]``, that a loop whose last event failed contends with
+            a priority ``>= 0`` (see Retry above).
+
+    Raises:
+        InvalidInputError: a parameter out of range, or an asynchronous network (the splitting
+            window is common to the loops' slots, which an asynchronous frame does not align).
+    """
+
+    access = "priority"
+
+    def __init__(
+        self,
+        config: NetworkConfig,
+        first: float = math.exp(2.0),
+        ratio: float = math.exp(0.5),
+        delta: float = 0.0,
+        retry: float = 0.8,
+    ) -> None:
+        self.first = check_float("ErrorSplitting.first", first, low=0.0, low_open=True)
+        self.ratio = check_float("ErrorSplitting.ratio", ratio, low=1.0, low_open=True)
+        self.delta = check_float("ErrorSplitting.delta", delta, low=0.0)
+        self.retry = check_float("ErrorSplitting.retry", retry, low=0.0, high=1.0, low_open=True)
+        #: draws from ``Observation.rng`` unless ``retry = 1``
+        self.needs_rng = self.retry < 1.0
+        self._cost = _ErrorCost(
+            config,
+            "ErrorSplitting",
+            "its splitting window is common to the loops' slots, which an asynchronous frame does not align",
+        )
+        self.M, self.R = self._cost.M, self._cost.R
+        self._log_first = math.log(self.first)
+        self._inv_log_ratio = 1.0 / math.log(self.ratio)
+
+    def error_cost(self, obs: Observation) -> np.ndarray:
+        """``(N, M)`` error cost ``c = eps' G_j eps`` of every loop."""
+        return self._cost(obs)
+
+    def priority(self, cost: np.ndarray) -> np.ndarray:
+        """The priorities of error costs ``cost``: ``log(c / first) / log(ratio)`` where
+        ``c > delta`` and that is at least ``-(R - 1)`` (the lowest the window reaches),
+        ``-inf`` elsewhere (and for NaN); an infinite cost gets the largest float."""
+        c = np.asarray(cost, dtype=np.float64)
+        event = c > self.delta
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = (np.log(np.where(event, c, 1.0)) - self._log_first) * self._inv_log_ratio
+        event &= p >= 1.0 - self.R
+        return np.where(event, np.minimum(p, np.finfo(np.float64).max), -np.inf)
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        self._cost.check(obs)
+        p = self.priority(self.error_cost(obs))
+        if self.retry < 1.0:
+            back_off = obs.rng.random(obs.shape) >= self.retry  # drawn for every loop: one draw a period
+            back_off &= (obs.outcome < 0) & (p >= 0)
+            p[back_off] = -np.inf
+        return p
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "trigger": "ErrorSplitting",
+            "first": self.first,
+            "ratio": self.ratio,
+            "delta": self.delta,
+            "retry": self.retry,
+        }
 
 
 #: Triggers whose decisions an asynchronous engine may batch over sampling offsets.

@@ -9,8 +9,9 @@ With ``--baselines`` it instead measures only the strongest baselines on several
 table each, without the threshold sweep: never, always, periodic (best period by simulation),
 the paper's threshold (analytic optimum, confirmed by simulation), the ACK-error threshold
 (constant: analytic optimum with unlimited memory, confirmed by simulation; per delay: by
-simulation), the tuned error persistence rule (coordinate search by simulation) and the
-centralized reference (synchronous networks). Tuning uses ``--search-seed`` and the search
+simulation), the tuned error persistence rule (coordinate search by simulation), the tuned
+error splitting rule (priority access, coordinate search by simulation; synchronous networks)
+and the centralized reference (synchronous networks). Tuning uses ``--search-seed`` and the search
 budget; every row is then evaluated on the held-out ``--seed`` with ``--networks`` x
 ``--periods``. Writes ``baselines.md`` and ``baselines.json`` into ``--out``.
 
@@ -39,9 +40,9 @@ def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> li
     import warnings
 
     import ebenv
-    from agents.compare import CENTRALIZED, Row
+    from agents.compare import CENTRALIZED, SPLITTING, Row, splitting_params
     from ebenv.analysis import analyze, optimize_threshold
-    from ebenv.baselines import tune_error_persistence, tune_error_threshold
+    from ebenv.baselines import tune_error_persistence, tune_error_splitting, tune_error_threshold
     from ebenv.core.engine import DivergenceWarning
     from ebenv.simulate import simulate
     from ebenv.triggers import Always, CentralizedScheduler, Never, Periodic, Threshold
@@ -96,7 +97,9 @@ def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> li
         t,
         rule.describe(),
     )
-    if cfg.channel.synchronous:
+    if cfg.channel.synchronous:  # priority access and dedicated slots need a common slot grid
+        split = tune_error_splitting(cfg, seed=a.search_seed, **search)
+        add(SPLITTING, splitting_params(split.trigger), split.trigger, split.describe())
         add(
             CENTRALIZED,
             f"{min(cfg.channel.R, cfg.M)} dedicated slot(s) a period",

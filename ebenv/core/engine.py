@@ -23,7 +23,8 @@ slots that start there, spilling into the next frame when ``o_j + R > T``. A loo
 
 Parts. The loops' matrices and the arithmetic of closing a period are :class:`~ebenv.core.plant.Plant`;
 where each loop's attempts fall in an asynchronous frame is :class:`~ebenv.core.timeline.Timeline`;
-the contention of a synchronous frame's ``R`` slots is :func:`~ebenv.core.contention.contend`;
+the contention of a synchronous frame's ``R`` slots is :func:`~ebenv.core.contention.contend`
+(p-persistence) or :func:`~ebenv.core.splitting.contend_priority` (``access="priority"``);
 the slot record for rendering is :class:`~ebenv.core.slots.SlotRecorder` with the codes
 :class:`~ebenv.core.slots.SlotCode`; masked copies are :func:`~ebenv.core.blend.blend`. This class
 holds the state and runs the frames: synchronous (:meth:`NetworkEngine._step_sync`, slots
@@ -80,6 +81,7 @@ from ebenv.core.contention import contend, record_details
 from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.core.plant import Plant
 from ebenv.core.slots import SlotCode, SlotRecorder
+from ebenv.core.splitting import contend_priority
 from ebenv.core.timeline import Timeline
 from ebenv.errors import InvalidInputError
 
@@ -101,8 +103,9 @@ __all__ = [
 DIVERGENCE_BOUND = 1e10
 
 #: What a step's decisions may be (:class:`NetworkEngine`'s ``access``): ``"event"`` booleans
-#: (contention with the configured ``p_alpha``) or ``"persistence"`` transmit probabilities.
-ACCESS_MODES = ("event", "persistence")
+#: (contention with the configured ``p_alpha``), ``"persistence"`` transmit probabilities or
+#: ``"priority"`` priorities (window splitting, :mod:`ebenv.core.splitting`; synchronous only).
+ACCESS_MODES = ("event", "persistence", "priority")
 
 
 class DivergenceWarning(RuntimeWarning):
@@ -254,6 +257,11 @@ class NetworkEngine:
               delivered. Probability 1 in one attempt only is a dedicated slot (a schedule).
               ``event * p_alpha`` gives exactly the trajectory of ``"event"`` mode (the same
               random numbers are drawn). Asynchronous frames then always run slot by slot.
+            * ``"priority"`` (synchronous networks only): ``(N, M)`` real priorities, ``-inf``
+              where the loop is silent (no event); the slots are contended by the window
+              splitting of :mod:`ebenv.core.splitting` (highest priorities first, no
+              p-persistence). The transmission uniforms are still drawn (and not used), so the
+              plant noise is the same sequence as in the other modes for the same seed.
 
     Use :meth:`reset`, then alternate :meth:`observation` and :meth:`step`.
     """
@@ -280,7 +288,14 @@ class NetworkEngine:
             raise InvalidInputError(f"divergence_bound must be a number in (0, 1e30], got {divergence_bound!r}")
         if access not in ACCESS_MODES:
             raise InvalidInputError(f"access must be one of {', '.join(ACCESS_MODES)}, got {access!r}")
-        #: what decisions are: ``"event"`` booleans or ``"persistence"`` transmit probabilities
+        if access == "priority" and not config.channel.synchronous:
+            raise InvalidInputError(
+                "access='priority' needs a synchronous network (its splitting window is common to the "
+                "loops' slots, which an asynchronous frame does not align); use access='event' or "
+                "'persistence'"
+            )
+        #: what decisions are: ``"event"`` booleans, ``"persistence"`` transmit probabilities or
+        #: ``"priority"`` priorities
         self.access = access
         self.config = config
         self.divergence_bound = float(divergence_bound)
@@ -394,6 +409,8 @@ class NetworkEngine:
         # those of each loop's period in flight
         self._p_new = np.zeros((R, M, N), dtype=np.float32) if persistence else None
         self._persist = np.zeros((R, M, N), dtype=np.float32) if persistence and not self.synchronous else None
+        # priority access: the decided (M, N) priorities
+        self._priority = np.full((M, N), -np.inf) if self.access == "priority" else None
         # the next state of a close: x, eps, s (swapped with the state in sync mode), d, outcome and
         # busy fraction; asynchronous: planes in the layout of the state's
         self._scratch_planes = None if self.synchronous else self._new_planes()
@@ -678,6 +695,8 @@ class NetworkEngine:
         value = decisions(self._observation(provisional)) if callable(decisions) else decisions
         if self._p_new is not None:
             return self._probabilities(value)
+        if self._priority is not None:
+            return self._priorities(value)
         arr = np.asarray(value)
         if arr.shape != (self.N, self.M):
             arr = arr.reshape(self.N, self.M) if arr.size == self.N * self.M else None
@@ -716,6 +735,26 @@ class NetworkEngine:
                 f"with access='persistence' decisions must be transmit probabilities in [0, 1], got {shown}"
             )
         return np.logical_or.reduce(p > 0, axis=0)
+
+    def _priorities(self, value: object) -> np.ndarray:
+        """Priority access: check ``(N, M)`` real priorities (``-inf``: silent), store them in
+        ``_priority`` as ``(M, N)`` and return the ``(M, N)`` events (priority > -inf)."""
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "iuf":
+            raise InvalidInputError(
+                f"with access='priority' decisions must be real priorities (-inf: silent), got dtype {arr.dtype}"
+            )
+        if arr.shape != (self.N, self.M):
+            raise InvalidInputError(
+                f"with access='priority' decisions must have shape (N, M) = ({self.N}, {self.M}), got {arr.shape}"
+            )
+        if np.isnan(arr).any() or np.isposinf(arr).any():
+            raise InvalidInputError(
+                "with access='priority' decisions must be finite priorities or -inf (silent), "
+                f"got {'NaN' if np.isnan(arr).any() else 'inf'}"
+            )
+        np.copyto(self._priority, arr.T, casting="unsafe")
+        return self._priority > -np.inf
 
     def step(self, decisions: Decisions) -> StepResult:
         """Advance every network by one frame.
@@ -816,7 +855,11 @@ class NetworkEngine:
         u = self.rng.random(out=self._u, dtype=np.float32)
         u_loss = None if self._u_loss is None else self.rng.random(out=self._u_loss, dtype=np.float32)
         att, alone, cnt = self._att, self._alone, self._cnt
-        contend(u, u_loss, self._p_contend, self.p_loss, self.active, att, alone, cnt)
+        if self._priority is None:
+            contend(u, u_loss, self._p_contend, self.p_loss, self.active, att, alone, cnt)
+        else:
+            kept = None if u_loss is None else u_loss >= self.p_loss
+            contend_priority(self._priority, kept, self.active, att, alone, cnt)
         np.logical_or.reduce(alone, axis=0, out=self.delivered)
         if self.record_slots:
             self._recorder.record(slice(0, R), att[:, :, 0], alone[:, :, 0], cnt[:, 0], cnt[:, 0] >= 2)

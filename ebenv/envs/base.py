@@ -8,9 +8,9 @@ no ``__init__``, listed before the framework's base class) and calls
 
 * :func:`resolve_options`: the constructor options (``config``, ``reward``, ``tx_cost``,
   ``max_cycles``), :func:`check_render_mode`, :func:`check_loop`, :func:`check_others`;
-* :func:`check_action_mode`, :func:`check_persistence_levels`, :class:`ActionMap`: the action
-  modes (:data:`ACTION_MODES`), what an action means and the single-agent action space
-  (:func:`start_slot_profiles` builds per-attempt profiles);
+* :func:`check_action_mode`, :func:`check_persistence_levels`, :func:`check_priority_levels`,
+  :class:`ActionMap`: the action modes (:data:`ACTION_MODES`), what an action means and the
+  single-agent action space (:func:`start_slot_profiles` builds per-attempt profiles);
 * :func:`observation_space` (one agent) and :func:`state_space` (the PettingZoo global state);
 * :func:`rewards_from`: the reward formula;
 * :func:`info_columns`, :func:`loop_infos`, :func:`loop_info`, :func:`divergence_flags`: the
@@ -32,15 +32,25 @@ from gymnasium import spaces
 from ebenv.config import NetworkConfig, preset
 from ebenv.core.engine import ACCESS_MODES, DIVERGENCE_BOUND, NetworkEngine, StepResult
 from ebenv.core.observation import Observation, ObservationSpec
-from ebenv.envs.checks import INFO_KEYS, binary_action, binary_actions, level_action, level_actions
+from ebenv.envs.checks import (
+    INFO_KEYS,
+    PERSISTENCE_KEY,
+    PRIORITY_KEY,
+    binary_action,
+    binary_actions,
+    level_action,
+    level_actions,
+    neutral_info,
+)
 from ebenv.envs.render import SlotLog, ansi_line, timeline_image
 from ebenv.errors import InvalidInputError
 from ebenv.triggers import Threshold, access_of
-from ebenv.validation import check_int, check_probability, check_sequence
+from ebenv.validation import check_float, check_int, check_probability, check_sequence
 
 __all__ = [
     "ACTION_MODES",
     "DEFAULT_PERSISTENCE_LEVELS",
+    "DEFAULT_PRIORITY_LEVELS",
     "RENDER_MODES",
     "REWARD_MODES",
     "ActionMap",
@@ -52,8 +62,10 @@ __all__ = [
     "check_loop",
     "check_others",
     "check_persistence_levels",
+    "check_priority_levels",
     "check_render_mode",
     "divergence_flags",
+    "event_priorities",
     "info_column",
     "info_columns",
     "is_profile_set",
@@ -71,10 +83,12 @@ REWARD_MODES = ("individual", "team")
 RENDER_MODES = ("human", "ansi", "rgb_array")
 
 #: What an agent's action decides: ``"event"`` (default, the paper's model: ``Discrete(2)``, 1 =
-#: this sample is an event, contending with the configured ``p_alpha``) or ``"persistence"``
+#: this sample is an event, contending with the configured ``p_alpha``), ``"persistence"``
 #: (learned access: ``Discrete(1 + K)``, 0 = silent, ``a >= 1`` = contend in this period's ``R``
-#: slots with persistence ``persistence_levels[a - 1]`` in each of them). They are the engine's
-#: access modes, one for one.
+#: slots with persistence ``persistence_levels[a - 1]`` in each of them) or ``"priority"``
+#: (learned priority, synchronous networks only: ``Discrete(1 + K)``, 0 = silent, ``a >= 1`` =
+#: contend by window splitting with priority ``priority_levels[a - 1] + u``, ``u ~ U[0, 1)``).
+#: They are the engine's access modes, one for one.
 ACTION_MODES = ACCESS_MODES
 
 #: The default persistence levels of ``action_mode="persistence"``. Doublings from 0.1 to 0.8:
@@ -83,6 +97,16 @@ ACTION_MODES = ACCESS_MODES
 #: is one persistence-mode policy (event -> level 2) and learning can only add to it; 1.0 is left
 #: out because two loops at 1.0 collide in every slot of the period.
 DEFAULT_PERSISTENCE_LEVELS = (0.1, 0.2, 0.4, 0.8)
+
+#: The default priority classes of ``action_mode="priority"`` (class ``a`` sends the priority
+#: ``levels[a - 1] + u``, ``u ~ U[0, 1)``: one one-unit window of the splitting protocol,
+#: :mod:`ebenv.core.splitting`). Slot 1 opens the window ``[0, inf)``: the four classes ``>= 0``
+#: all contend there and the protocol's splits tell them apart (a collision serves ``[2, inf)``
+#: first, then the halves below), so they are four degrees of urgency among the loops that go
+#: first. Each class below 0 waits one more quiet slot (the window moves one unit down per idle
+#: slot or delivery): class -1 is served from slot 2, class -4 from slot 5, the last of the
+#: ``R = 5`` slots of every preset, so no class is out of reach of a quiet period.
+DEFAULT_PRIORITY_LEVELS = (-4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
 
 
 def resolve_options(
@@ -116,6 +140,55 @@ def check_action_mode(action_mode: Any) -> str:
     if not isinstance(action_mode, str) or action_mode not in ACTION_MODES:
         raise InvalidInputError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
     return action_mode
+
+
+def event_priorities(events: np.ndarray, u: np.ndarray, R: int) -> np.ndarray:
+    """The priorities with which an *event* trigger's events contend in ``action_mode="priority"``.
+
+    An event contends in a random one of the ``R`` one-unit windows that the splitting protocol
+    serves in a quiet frame, ``[0, 1)`` in slot 1 down to ``[-(R - 1), -(R - 2))`` in slot
+    ``R``: its priority is ``R * u - (R - 1)``, uniform on ``[-(R - 1), 1)`` (``-inf`` without
+    an event). So the event loops spread over the frame's slots at random, as p-persistence
+    spreads them, and collisions among them are split by the protocol. (All of them in the first
+    window instead, ``0 + u``, collide in slot 1 and leave slots 2 and 3 idle while the window
+    is split: on ``paper_network`` ``Threshold(1.0)`` costs 18.7 that way and 3.15 spread,
+    against 3.41 with the presets' p-persistence ``p_alpha = 0.2``; 64 networks x 1000
+    periods, seed 2.)
+
+    Args:
+        events: ``(N, M)`` booleans.
+        u: ``(N, M)`` uniforms in ``[0, 1)``.
+        R: the network's slots per frame.
+    """
+    return np.where(np.asarray(events, dtype=bool), R * np.asarray(u, dtype=np.float64) - (R - 1), -np.inf)
+
+
+def check_priority_levels(levels: Any) -> tuple[float, ...]:
+    """``levels`` checked as the priority classes of ``action_mode="priority"``: a tuple of floats.
+
+    At least one, finite, strictly increasing (e.g. :data:`DEFAULT_PRIORITY_LEVELS`). Action
+    ``a`` sends the priority ``levels[a - 1] + u`` with ``u ~ U[0, 1)``; with levels one unit
+    apart each class is one window of the splitting protocol (:mod:`ebenv.core.splitting`).
+
+    Raises:
+        InvalidInputError: naming ``priority_levels`` (with the offending index) and the allowed values.
+    """
+    if isinstance(levels, str | bytes) or not isinstance(levels, Sequence | np.ndarray):
+        raise InvalidInputError(
+            "priority_levels must be a sequence of finite numbers, strictly increasing "
+            f"(e.g. {list(DEFAULT_PRIORITY_LEVELS)}), got {levels!r}"
+        )
+    out: list[float] = []
+    for i, v in enumerate(levels):
+        v = check_float(f"priority_levels[{i}]", v)
+        if out and not v > out[-1]:
+            raise InvalidInputError(
+                f"priority_levels must be strictly increasing, got {v!r} after {out[-1]!r} at index {i}"
+            )
+        out.append(float(v))
+    if not out:
+        raise InvalidInputError("priority_levels must hold at least one priority class, got an empty sequence")
+    return tuple(out)
 
 
 def _is_profile(value: Any) -> bool:
@@ -246,30 +319,50 @@ def start_slot_profiles(
 class ActionMap:
     """What an agent's action means in one action mode, and how it reaches the engine.
 
-    ``"event"``: ``Discrete(2)``, an action is 0 or 1 (:func:`~ebenv.envs.checks.binary_action`)
-    and the engine takes booleans. ``"persistence"``: ``Discrete(1 + K)``, an action is an
-    integer in ``[0, K]`` (:func:`~ebenv.envs.checks.level_action`) and the engine
-    (``access="persistence"``) takes the transmit probabilities ``table[a]``: with scalar
-    levels ``table`` is ``(1 + K,)``, 0 (silent) for ``a = 0`` and ``levels[a - 1]`` otherwise,
-    the same in each of the period's ``R`` slots (``(N, M)`` decisions); with per-attempt
-    profiles (see :func:`check_persistence_levels`) it is ``(1 + K, R)``, row 0 all zeros and
-    row ``a`` the profile ``levels[a - 1]`` (``(N, M, R)`` decisions).
+    * ``"event"``: ``Discrete(2)``, an action is 0 or 1 (:func:`~ebenv.envs.checks.binary_action`)
+      and the engine takes booleans.
+    * ``"persistence"``: ``Discrete(1 + K)``, an action is an integer in ``[0, K]``
+      (:func:`~ebenv.envs.checks.level_action`) and the engine (``access="persistence"``) takes
+      the transmit probabilities ``table[a]``: with scalar levels ``table`` is ``(1 + K,)``, 0
+      (silent) for ``a = 0`` and ``levels[a - 1]`` otherwise, the same in each of the period's
+      ``R`` slots (``(N, M)`` decisions); with per-attempt profiles (see
+      :func:`check_persistence_levels`) it is ``(1 + K, R)``, row 0 all zeros and row ``a`` the
+      profile ``levels[a - 1]`` (``(N, M, R)`` decisions).
+    * ``"priority"``: ``Discrete(1 + K)`` as well, and the engine (``access="priority"``) takes
+      the priorities ``table[a] + u``: ``table`` is ``(1 + K,)``, ``-inf`` (silent) for ``a = 0``
+      and ``priority_levels[a - 1]`` otherwise, and ``u ~ U[0, 1)`` is drawn per agent from the
+      generator given to :meth:`decisions` (the engine's), so ties inside a class are split
+      at random, the same way for the same seed.
 
-    Attributes: ``mode``, ``levels`` (``()`` in event mode), ``profiled`` (whether the levels
-    are profiles), ``n`` (actions per agent), ``table`` (float32; event mode ``[0, 1]``),
-    ``access`` (the engine's mode).
+    Attributes: ``mode``, ``levels`` (the mode's levels: persistence levels or priority classes;
+    ``()`` in event mode), ``profiled`` (whether the levels are persistence profiles), ``n``
+    (actions per agent), ``table`` (float32 probabilities, float64 priorities; event mode
+    ``[0, 1]``), ``access`` (the engine's mode), ``info_key`` (the info field the mode adds:
+    ``None``, ``"persistence"`` or ``"priority"``).
     """
 
     __slots__ = ("_chosen", "levels", "mode", "n", "profiled", "table")
 
-    def __init__(self, mode: Any = "event", levels: Any = DEFAULT_PERSISTENCE_LEVELS, R: int | None = None) -> None:
-        """``R``: the network's attempts per period, which profiles are checked against (``None``: not checked)."""
+    def __init__(
+        self,
+        mode: Any = "event",
+        levels: Any = DEFAULT_PERSISTENCE_LEVELS,
+        R: int | None = None,
+        priority_levels: Any = DEFAULT_PRIORITY_LEVELS,
+    ) -> None:
+        """``levels``: the persistence levels; ``R``: the network's attempts per period, which
+        profiles are checked against (``None``: not checked); ``priority_levels``: the classes
+        of the priority mode. Both sets of levels are checked whatever the mode."""
         self.mode = check_action_mode(mode)
-        checked = check_persistence_levels(levels, R)
-        self.levels: tuple[Any, ...] = checked if self.mode == "persistence" else ()
-        self.profiled = is_profile_set(self.levels)
+        persistence = check_persistence_levels(levels, R)
+        priority = check_priority_levels(priority_levels)
+        self.levels: tuple[Any, ...] = {"persistence": persistence, "priority": priority}.get(self.mode, ())
+        self.profiled = self.mode == "persistence" and is_profile_set(self.levels)
         self.n = 1 + len(self.levels) if self.levels else 2
-        if self.profiled:
+        if self.mode == "priority":
+            self.table = np.array([-np.inf, *self.levels], dtype=np.float64)
+            self._chosen = self.table
+        elif self.profiled:
             rows = np.array(self.levels, dtype=np.float64)
             self.table = np.vstack([np.zeros_like(rows[:1]), rows]).astype(np.float32)
             self._chosen = np.concatenate([[0.0], rows.mean(axis=1)])
@@ -279,8 +372,17 @@ class ActionMap:
 
     @property
     def access(self) -> str:
-        """The engine's ``access``: ``"event"`` or ``"persistence"``."""
+        """The engine's ``access``: ``"event"``, ``"persistence"`` or ``"priority"``."""
         return self.mode
+
+    @property
+    def info_key(self) -> str | None:
+        """The info field of the mode: ``None`` (event), ``"persistence"`` or ``"priority"``."""
+        return {"persistence": PERSISTENCE_KEY, "priority": PRIORITY_KEY}.get(self.mode)
+
+    def neutral_info(self) -> dict[str, Any]:
+        """The info of an agent at reset in this mode (:func:`~ebenv.envs.checks.neutral_info`)."""
+        return neutral_info(self.mode == "persistence", priority=self.mode == "priority")
 
     def space(self) -> spaces.Discrete:
         """One agent's action space: ``Discrete(2)`` or ``Discrete(1 + K)``."""
@@ -289,25 +391,32 @@ class ActionMap:
     def check(self, value: Any, name: str) -> int:
         """One action as an int (0/1 or a level index), else ``InvalidInputError`` naming ``name``."""
         if self.levels:
-            return level_action(value, len(self.levels), name)
+            return level_action(value, len(self.levels), name, what=f"{self.mode} level")
         return int(binary_action(value, name))
 
     def checks(self, actions: Any, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:
-        """A batch of actions of exactly ``shape``: bools (event) or int64 level indices (persistence)."""
+        """A batch of actions of exactly ``shape``: bools (event) or int64 level indices."""
         if self.levels:
             return level_actions(actions, shape, len(self.levels), name)
         return binary_actions(actions, shape, name)
 
-    def decisions(self, actions: np.ndarray) -> np.ndarray:
-        """The engine decisions of checked ``actions``: themselves (event) or ``table[actions]``
-        (shape ``actions.shape``, or ``actions.shape + (R,)`` with profiles)."""
+    def decisions(self, actions: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        """The engine decisions of checked ``actions``: themselves (event), ``table[actions]``
+        (persistence: shape ``actions.shape``, or ``actions.shape + (R,)`` with profiles) or
+        ``table[actions] + u`` (priority, float64; ``u ~ U[0, 1)`` of shape ``actions.shape``
+        drawn from ``rng``, which the priority mode needs)."""
+        if self.mode == "priority":
+            if rng is None:
+                raise InvalidInputError("action_mode='priority' draws each class's jitter: pass rng= (the engine's)")
+            actions = np.asarray(actions)
+            return self.table[actions] + rng.random(actions.shape)
         return self.table[actions] if self.levels else actions
 
     def persistence(self, actions: np.ndarray) -> np.ndarray:
         """The per-slot transmit probability each checked action chose (float64; persistence mode).
 
         With profiles: the profile's mean over the ``R`` attempts (0 for silence), so that the
-        infos keep one number per agent.
+        infos keep one number per agent. In priority mode: the class's level (``-inf`` silent).
         """
         return self._chosen[np.asarray(actions, dtype=np.int64)]
 
@@ -329,18 +438,20 @@ def check_loop(loop: Any, M: int) -> int:
 def check_others(others: Any, action_mode: str = "event") -> Any:
     """The other loops' trigger (default ``Threshold(1.0)``); it must be callable on observations.
 
-    In ``action_mode="event"`` it must be an event trigger (``access`` ``"event"``, the default
-    of every trigger); in ``"persistence"`` mode it may be either (an event trigger's events
-    contend with the configured ``p_alpha``).
+    An event trigger (``access`` ``"event"``, the default of every trigger) works in every mode:
+    in ``"persistence"`` mode its events contend with the configured ``p_alpha``, in
+    ``"priority"`` mode in a random one of the frame's windows (:func:`event_priorities`). A
+    persistence trigger needs ``action_mode="persistence"``, a priority trigger (``access``
+    ``"priority"``, returning priorities) ``action_mode="priority"``.
     """
     others = Threshold(1.0) if others is None else others
     if not callable(others):
         raise InvalidInputError(f"others must be a trigger (callable on observations), got {type(others).__name__}")
     access = access_of(others)
-    if access == "persistence" and action_mode != "persistence":
+    what = {"persistence": "transmit probabilities", "priority": "priorities"}
+    if access != "event" and access != action_mode:
         raise InvalidInputError(
-            f"others {others!r} returns transmit probabilities (access='persistence'); "
-            "it needs action_mode='persistence'"
+            f"others {others!r} returns {what[access]} (access={access!r}); it needs action_mode={access!r}"
         )
     return others
 
@@ -501,8 +612,8 @@ class EngineAdapter:
 
     Attributes set by :meth:`_setup`: ``config`` (the network, horizon resolved),
     ``reward_mode``, ``tx_cost``, ``engine``, ``spec`` (the observation layout),
-    ``render_mode``, ``actions`` (the :class:`ActionMap`), ``action_mode`` and
-    ``persistence_levels`` (``()`` in event mode).
+    ``render_mode``, ``actions`` (the :class:`ActionMap`), ``action_mode``,
+    ``persistence_levels`` and ``priority_levels`` (each ``()`` outside its mode).
 
     ``np_random`` *is* the engine's generator (one object, reseeded in place by
     ``reset(seed=...)``); ``_np_random`` maps to it as well, so that the frameworks' own
@@ -530,10 +641,21 @@ class EngineAdapter:
         divergence_bound: float = DIVERGENCE_BOUND,
         action_mode: str = "event",
         persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
+        priority_levels: Sequence[float] = DEFAULT_PRIORITY_LEVELS,
     ) -> None:
-        """Validate the shared options and build the engine (``n_networks`` networks)."""
+        """Validate the shared options and build the engine (``n_networks`` networks).
+
+        Raises:
+            InvalidInputError: a bad option; ``action_mode="priority"`` on an asynchronous network.
+        """
         self.config = resolve_options(config, reward, tx_cost, max_cycles)
-        self.actions = ActionMap(action_mode, persistence_levels, self.config.channel.R)
+        self.actions = ActionMap(action_mode, persistence_levels, self.config.channel.R, priority_levels)
+        if self.actions.mode == "priority" and not self.config.channel.synchronous:
+            raise InvalidInputError(
+                "action_mode='priority' needs a synchronous network (ChannelConfig.T unset): the splitting "
+                "window is common to the loops' slots, which an asynchronous frame does not align; use "
+                "action_mode='event' or 'persistence'"
+            )
         self.reward_mode = reward
         self.tx_cost = float(tx_cost)
         self.engine = NetworkEngine(
@@ -542,14 +664,20 @@ class EngineAdapter:
 
     @property
     def action_mode(self) -> str:
-        """``"event"`` or ``"persistence"`` (see :data:`ACTION_MODES`)."""
+        """``"event"``, ``"persistence"`` or ``"priority"`` (see :data:`ACTION_MODES`)."""
         return self.actions.mode
 
     @property
     def persistence_levels(self) -> tuple[Any, ...]:
         """The persistence (a float, or a per-attempt profile) of each action ``a >= 1``
-        (``levels[a - 1]``); ``()`` in event mode."""
-        return self.actions.levels
+        (``levels[a - 1]``); ``()`` outside persistence mode."""
+        return self.actions.levels if self.actions.mode == "persistence" else ()
+
+    @property
+    def priority_levels(self) -> tuple[float, ...]:
+        """The priority class of each action ``a >= 1`` (it sends ``levels[a - 1] + u``,
+        ``u ~ U[0, 1)``); ``()`` outside priority mode."""
+        return self.actions.levels if self.actions.mode == "priority" else ()
 
     @property
     def np_random(self) -> np.random.Generator:
@@ -619,6 +747,14 @@ class OneLearner:
     probabilities: an event trigger's events become ``event * p_alpha`` (the engine then runs
     exactly as in event mode for those loops), a persistence trigger's probabilities are taken
     as they are, and the learner's column is its chosen level in every slot (or its chosen profile).
+
+    In ``action_mode="priority"`` the decisions are ``(N, M)`` priorities: one ``u ~ U[0, 1)``
+    per loop is drawn from ``obs.rng`` (after the ``others`` trigger has decided), an event
+    trigger's events become ``R * u - (R - 1)`` (a random one of the frame's ``R`` windows,
+    :func:`event_priorities`; ``-inf`` without an event), a priority trigger's priorities are
+    taken as they are, and the learner's column is its class's level ``+ u`` (the same draws
+    as the PettingZoo env's jitter). ``_priority`` keeps the learner's priorities of the last
+    step (for the infos).
     """
 
     loop: int
@@ -631,6 +767,7 @@ class OneLearner:
         self.loop = check_loop(loop, M)
         self.others = check_others(others, self.actions.mode)
         self._action = False
+        self._priority: np.ndarray | float = -np.inf
         ch = self.engine.config.channel
         self._p_alpha = np.broadcast_to(np.asarray(ch.p_alpha, dtype=np.float32), (ch.R,))
 
@@ -639,6 +776,8 @@ class OneLearner:
             dec = np.array(self.others(obs), dtype=bool, copy=True)
             dec[:, self.loop] = self._action
             return dec
+        if self.actions.mode == "priority":
+            return self._decide_priority(obs)
         value = self.others(obs)
         if getattr(self.others, "access", "event") == "persistence":
             p = np.array(value, dtype=np.float32, copy=True)
@@ -649,3 +788,16 @@ class OneLearner:
         chosen = np.asarray(self.actions.decisions(self._action), dtype=np.float32)
         p[:, self.loop] = chosen.reshape(-1, self._p_alpha.size) if self.actions.profiled else chosen.reshape(-1, 1)
         return p
+
+    def _decide_priority(self, obs: Observation) -> np.ndarray:
+        """The ``(N, M)`` priorities of a priority-mode step (see the class docstring)."""
+        value = self.others(obs)
+        u = obs.rng.random(obs.array.shape[:-1])
+        if access_of(self.others) == "priority":
+            pr = np.array(value, dtype=np.float64, copy=True)
+        else:
+            pr = event_priorities(value, u, self.engine.R)
+        mine = self.actions.table[self._action] + u[:, self.loop]
+        pr[:, self.loop] = mine
+        self._priority = mine
+        return pr

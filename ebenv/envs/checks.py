@@ -3,9 +3,9 @@
 One rule for actions everywhere: an action is ``0`` or ``1`` given as an integer or a bool
 (Python ``int``/``bool``, numpy integer/bool scalars or 0-d arrays). Floats (also ``1.0``),
 ``nan``, strings and other objects are rejected with a :class:`ValueError` that names the
-agent or environment index and the value. In ``action_mode="persistence"`` the same rule
-admits the integers ``0 .. K`` (``K`` persistence levels; :func:`level_action`,
-:func:`level_actions`).
+agent or environment index and the value. In ``action_mode="persistence"`` and
+``"priority"`` the same rule admits the integers ``0 .. K`` (``K`` persistence levels or
+priority classes; :func:`level_action`, :func:`level_actions`).
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ __all__ = [
     "DIVERGENCE_KEYS",
     "INFO_KEYS",
     "PERSISTENCE_KEY",
+    "PRIORITY_KEY",
     "RESET_OPTIONS",
     "binary_action",
     "binary_actions",
@@ -45,14 +46,20 @@ DIVERGENCE_KEYS = ("diverged", "loop_diverged")
 #: transmit probability the agent's action chose (0.0 silent; 0.0 at reset).
 PERSISTENCE_KEY = "persistence"
 
+#: Added to every agent's info in ``action_mode="priority"`` (steps and reset): the priority the
+#: agent's action sent to the channel, its class's level plus the jitter (``-inf`` silent;
+#: ``-inf`` at reset).
+PRIORITY_KEY = "priority"
+
 #: The reset options the environments understand.
 RESET_OPTIONS = ("offsets",)
 
 
-def neutral_info(persistence: bool = False) -> dict[str, Any]:
+def neutral_info(persistence: bool = False, *, priority: bool = False) -> dict[str, Any]:
     """The info of an agent at reset: every step key, with "nothing happened yet" values.
 
-    ``persistence``: add :data:`PERSISTENCE_KEY` (0.0), as ``action_mode="persistence"`` does.
+    ``persistence``: add :data:`PERSISTENCE_KEY` (0.0), as ``action_mode="persistence"`` does;
+    ``priority``: add :data:`PRIORITY_KEY` (``-inf``), as ``action_mode="priority"`` does.
     """
     info: dict[str, Any] = {
         "closed": False,
@@ -65,6 +72,8 @@ def neutral_info(persistence: bool = False) -> dict[str, Any]:
     }
     if persistence:
         info[PERSISTENCE_KEY] = 0.0
+    if priority:
+        info[PRIORITY_KEY] = float("-inf")
     return info
 
 
@@ -112,11 +121,12 @@ def binary_actions(actions: Any, shape: tuple[int, ...], name: str = "actions") 
     return arr.astype(bool)
 
 
-def level_action(value: Any, K: int, name: str) -> int:
+def level_action(value: Any, K: int, name: str, what: str = "persistence level") -> int:
     """One persistence-mode action as an int in ``[0, K]`` (0: silent, ``a``: level ``a``).
 
     Integers and bools (numpy scalars and 0-d or one-element integer arrays too) are accepted;
-    ``name`` (e.g. ``"action of loop_3"``) is used in the error.
+    ``name`` (e.g. ``"action of loop_3"``) is used in the error, ``what`` for what ``a`` names
+    (``"priority level"`` in ``action_mode="priority"``).
 
     Raises:
         ValueError: ``value`` is not an integer in ``[0, K]``.
@@ -127,13 +137,11 @@ def level_action(value: Any, K: int, name: str) -> int:
         if 0 <= value <= K:
             return int(value)
         raise InvalidInputError(
-            f"{name} must be an integer in [0, {K}] (0 silent, a: persistence level a), got {_describe(value)}"
+            f"{name} must be an integer in [0, {K}] (0 silent, a: {what} a), got {_describe(value)}"
         )
     if isinstance(value, np.ndarray) and value.size == 1 and value.dtype.kind in "biu":
-        return level_action(value.reshape(-1)[0], K, name)
-    raise InvalidInputError(
-        f"{name} must be an integer in [0, {K}] (0 silent, a: persistence level a), got {_describe(value)}"
-    )
+        return level_action(value.reshape(-1)[0], K, name, what)
+    raise InvalidInputError(f"{name} must be an integer in [0, {K}] (0 silent, a: {what} a), got {_describe(value)}")
 
 
 def level_actions(actions: Any, shape: tuple[int, ...], K: int, name: str = "actions") -> np.ndarray:

@@ -15,6 +15,7 @@ from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND
 from ebenv.envs.base import (
     DEFAULT_PERSISTENCE_LEVELS,
+    DEFAULT_PRIORITY_LEVELS,
     RENDER_MODES,
     REWARD_MODES,
     EngineAdapter,
@@ -28,7 +29,7 @@ from ebenv.envs.base import (
     rewards_from,
     state_space,
 )
-from ebenv.envs.checks import PERSISTENCE_KEY, neutral_info, reset_offsets
+from ebenv.envs.checks import reset_offsets
 from ebenv.errors import InvalidInputError
 
 # observation_space, resolve_options, rewards_from and the mode tuples live in ebenv.envs.base;
@@ -79,6 +80,16 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
     ``persistence``, the probability chosen (a profile's mean over the attempts; 0.0 silent /
     at reset).
 
+    ``action_mode="priority"`` (learned priority, synchronous networks only): ``Discrete(1 + K)``
+    for the ``K`` ``priority_levels`` (default :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`,
+    ``(-4, -3, ..., 3)``; finite, strictly increasing): 0 = stay silent, ``a >= 1`` = this
+    sample is an event that contends with priority ``priority_levels[a - 1] + u``,
+    ``u ~ U[0, 1)`` drawn from :attr:`np_random`, in the window splitting of
+    :mod:`ebenv.core.splitting` (the engine's ``access="priority"``: slot 1 serves priorities
+    ``>= 0``, each quiet slot one unit lower, collisions split the window; so a class is one
+    window and ties inside it are split at random). Every info then also holds ``priority``,
+    the priority sent (``-inf`` silent / at reset).
+
     ## Reward
     ``-(x'Q1x + u'Q2u) - tx_cost * event`` of the agent's loop (``reward="individual"``), or
     the network mean of that for every agent (``reward="team"``).
@@ -117,8 +128,8 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
     * ``reward``: ``"individual"`` or ``"team"``; ``tx_cost >= 0``;
     * ``max_cycles``: episode length overriding ``config.horizon``;
     * ``divergence_bound``: squared-norm bound of the divergence check (default 1e10);
-    * ``action_mode``: ``"event"`` (default) or ``"persistence"``; ``persistence_levels``: the
-      levels of the persistence mode (see "Action");
+    * ``action_mode``: ``"event"`` (default), ``"persistence"`` or ``"priority"``;
+      ``persistence_levels`` / ``priority_levels``: the levels of those modes (see "Action");
     * ``render_mode``: ``"human"`` (prints), ``"ansi"`` (one line per period), ``"rgb_array"``
       (slot timeline image, one row per loop).
 
@@ -154,6 +165,7 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
         divergence_bound: float = DIVERGENCE_BOUND,
         action_mode: str = "event",
         persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
+        priority_levels: Sequence[float] = DEFAULT_PRIORITY_LEVELS,
     ) -> None:
         self.render_mode = check_render_mode(render_mode)
         self._setup(
@@ -164,6 +176,7 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
             divergence_bound=divergence_bound,
             action_mode=action_mode,
             persistence_levels=persistence_levels,
+            priority_levels=priority_levels,
         )
         self.horizon = self.config.horizon
         self.possible_agents = [f"loop_{j}" for j in range(self.config.M)]
@@ -172,7 +185,7 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
         self.state_space = state_space(self.config)
         self._obs_space = observation_space(self.spec)
         self._act_space = self.actions.space()
-        self._persistence = self.action_mode == "persistence"
+        self._levels = bool(self.actions.levels)  # actions are level indices (persistence, priority)
         self._renderer = Renderer(self.engine, render_mode)
         self._episode = Episode()
         self.agents: list[str] = []
@@ -198,15 +211,15 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
         self._t = 0
         self._episode.state = "running"
         self._renderer.clear()
-        return self._observations(), {a: neutral_info(self._persistence) for a in self.agents}
+        return self._observations(), {a: self.actions.neutral_info() for a in self.agents}
 
     def _decisions(self, actions: dict[str, Any]) -> np.ndarray:
         """The ``(1, M)`` actions of an action dict (missing agents and ``None``: 0): bools, or
-        level indices in persistence mode."""
+        level indices in persistence and priority mode."""
         if not isinstance(actions, dict):
-            what = "0 or 1" if not self._persistence else f"an integer in [0, {len(self.persistence_levels)}]"
+            what = "0 or 1" if not self._levels else f"an integer in [0, {len(self.actions.levels)}]"
             raise InvalidInputError(f"actions must be a dict from agent name to {what}, got {type(actions).__name__}")
-        dec = np.zeros((1, self.config.M), dtype=np.int64 if self._persistence else bool)
+        dec = np.zeros((1, self.config.M), dtype=np.int64 if self._levels else bool)
         row = dec[0]
         check = self.actions.check
         mapping = self.agent_name_mapping
@@ -224,15 +237,18 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
         """One sampling period of every loop; see the class docstring for what it returns."""
         self._episode.check_step()
         chosen = self._decisions(actions)
-        res = self.engine.step(self.actions.decisions(chosen))
+        decisions = self.actions.decisions(chosen, self.engine.rng)
+        res = self.engine.step(decisions)
         self._t += 1
         agents = self.possible_agents
         rewards = dict(zip(agents, self.rewards(res)[0].tolist()))
         obs = self._observations()
         infos = dict(zip(agents, loop_infos(res)))
-        if self._persistence:
-            for a, p in zip(agents, self.actions.persistence(chosen[0]).tolist()):
-                infos[a][PERSISTENCE_KEY] = p
+        key = self.actions.info_key
+        if key is not None:
+            values = decisions[0] if self.action_mode == "priority" else self.actions.persistence(chosen[0])
+            for a, v in zip(agents, values.tolist()):
+                infos[a][key] = v
         diverged = divergence_flags(res)
         terminated = diverged is not None and bool(diverged[0])
         if terminated:

@@ -12,6 +12,7 @@ from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND
 from ebenv.envs.base import (
     DEFAULT_PERSISTENCE_LEVELS,
+    DEFAULT_PRIORITY_LEVELS,
     RENDER_MODES,
     EngineAdapter,
     Episode,
@@ -22,7 +23,7 @@ from ebenv.envs.base import (
     loop_info,
     observation_space,
 )
-from ebenv.envs.checks import PERSISTENCE_KEY, binary_action, neutral_info, reset_offsets
+from ebenv.envs.checks import PRIORITY_KEY, binary_action, reset_offsets
 
 __all__ = ["ENV_ID", "SingleLoopEnv"]
 
@@ -36,7 +37,12 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
     :class:`~ebenv.envs.parallel.EventNetworkParallelEnv` (same table), also in
     ``action_mode="persistence"`` (``Discrete(1 + K)``: 0 silent, ``a`` persistence
     ``persistence_levels[a - 1]``; the info then holds ``persistence``; the other loops' events
-    contend with the configured ``p_alpha``, or ``others`` may be a persistence trigger). The episode is
+    contend with the configured ``p_alpha``, or ``others`` may be a persistence trigger), and in
+    ``action_mode="priority"`` (synchronous networks; ``Discrete(1 + K)``: 0 silent, ``a`` the
+    priority ``priority_levels[a - 1] + u``, ``u ~ U[0, 1)``; the info then holds ``priority``;
+    the other loops' events contend in a random one of the frame's ``R`` windows,
+    :func:`~ebenv.envs.base.event_priorities`, or ``others`` may be a priority trigger; see
+    :class:`~ebenv.envs.base.OneLearner`). The episode is
     truncated by the env itself after ``config.horizon`` periods (``max_cycles`` overrides
     it), and terminated (``terminated=True``, ``info["diverged"] = True``;
     ``info["loop_diverged"]``: the learning loop itself) when any loop of the network diverges
@@ -64,12 +70,15 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
         max_cycles: episode length overriding ``config.horizon``.
         render_mode: ``"human"``, ``"ansi"`` or ``"rgb_array"``.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
-        action_mode: ``"event"`` (default, ``Discrete(2)``) or ``"persistence"`` (``Discrete(1 + K)``).
+        action_mode: ``"event"`` (default, ``Discrete(2)``), ``"persistence"`` or ``"priority"``
+            (``Discrete(1 + K)``; priority: synchronous networks only).
         persistence_levels: the ``K`` levels of the persistence mode: numbers (strictly
             increasing, in ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`)
             or per-attempt profiles of ``R`` probabilities each
             (:func:`~ebenv.envs.base.check_persistence_levels`, e.g.
             :func:`~ebenv.envs.base.start_slot_profiles`).
+        priority_levels: the ``K`` classes of the priority mode: finite, strictly increasing
+            numbers (default :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`).
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
@@ -87,6 +96,7 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
         divergence_bound: float = DIVERGENCE_BOUND,
         action_mode: str = "event",
         persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
+        priority_levels: Sequence[float] = DEFAULT_PRIORITY_LEVELS,
     ) -> None:
         self.render_mode = check_render_mode(render_mode)
         self._setup(
@@ -97,12 +107,12 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
             divergence_bound=divergence_bound,
             action_mode=action_mode,
             persistence_levels=persistence_levels,
+            priority_levels=priority_levels,
         )
         self._setup_learner(loop, others, self.config.M)
         self.spec = self.engine.spec
         self.observation_space = observation_space(self.engine.spec)
         self.action_space = self.actions.space()
-        self._persistence = self.action_mode == "persistence"
         self._renderer = Renderer(self.engine, render_mode)
         self._episode = Episode()
         self._t = 0
@@ -118,20 +128,23 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
         self._t = 0
         self._episode.state = "running"
         self._renderer.clear()
-        return self._obs(), neutral_info(self._persistence)
+        return self._obs(), self.actions.neutral_info()
 
     def step(self, action: Any):
         """One sampling period; ``action`` 0 or 1 (an int or bool) for the learning loop, or in
-        persistence mode an integer in ``[0, K]``."""
+        persistence and priority mode an integer in ``[0, K]``."""
         self._episode.check_step()
-        self._action = self.actions.check(action, "action") if self._persistence else binary_action(action, "action")
+        self._action = self.actions.check(action, "action") if self.actions.levels else binary_action(action, "action")
         res = self.engine.step(self._decide)
         self._t += 1
         j = self.loop
         reward = float(self.rewards(res)[0, j])
         info = loop_info(res, 0, j)
-        if self._persistence:
-            info[PERSISTENCE_KEY] = float(self.actions.persistence(self._action))
+        key = self.actions.info_key
+        if key == PRIORITY_KEY:
+            info[key] = float(np.asarray(self._priority).reshape(-1)[0])
+        elif key is not None:
+            info[key] = float(self.actions.persistence(self._action))
         diverged = divergence_flags(res)
         terminated = diverged is not None and bool(diverged[0])
         if terminated:

@@ -18,7 +18,12 @@ Actions must be integers 0/1 (or bools) of shape ``(num_envs,)``; anything else 
 ``action_mode="persistence"`` the action space is ``Discrete(1 + K)`` and an action is an
 integer in ``[0, K]``: 0 silent, ``a`` contends with persistence ``persistence_levels[a - 1]``
 in each of the period's ``R`` slots; :attr:`NetworkVecEnv.last_persistence` holds the
-``(N, M)`` probabilities of the last step and ``info_keys`` may name ``"persistence"``.
+``(N, M)`` probabilities of the last step and ``info_keys`` may name ``"persistence"``. With
+``action_mode="priority"`` (synchronous networks) the actions are the same integers, ``a``
+sending the priority ``priority_levels[a - 1] + u`` (``u ~ U[0, 1)`` from the engine's
+generator) to the window splitting of :mod:`ebenv.core.splitting`;
+:attr:`NetworkVecEnv.last_priority` holds the ``(N, M)`` priorities of the last step (``-inf``
+silent) and ``info_keys`` may name ``"priority"``.
 
 Attributes. The ``num_envs`` environments are views of one object (one engine, one set of
 options), so :meth:`NetworkVecEnv.get_attr` returns that object's attribute once per index,
@@ -43,13 +48,14 @@ from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND, StepResult
 from ebenv.envs.base import (
     DEFAULT_PERSISTENCE_LEVELS,
+    DEFAULT_PRIORITY_LEVELS,
     EngineAdapter,
     Episode,
     divergence_flags,
     info_column,
     observation_space,
 )
-from ebenv.envs.checks import INFO_KEYS, PERSISTENCE_KEY, reset_offsets
+from ebenv.envs.checks import INFO_KEYS, PERSISTENCE_KEY, PRIORITY_KEY, reset_offsets
 from ebenv.errors import InvalidInputError
 
 __all__ = ["NetworkVecEnv"]
@@ -69,12 +75,15 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
             the slowest part of a VecEnv; the batched arrays of the last step are always in
             :attr:`last_result`.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
-        action_mode: ``"event"`` (default, ``Discrete(2)``) or ``"persistence"`` (``Discrete(1 + K)``).
+        action_mode: ``"event"`` (default, ``Discrete(2)``), ``"persistence"`` or ``"priority"``
+            (``Discrete(1 + K)``; priority: synchronous networks only).
         persistence_levels: the ``K`` levels of the persistence mode: numbers (strictly
             increasing, in ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`)
             or per-attempt profiles of ``R`` probabilities each
             (:func:`~ebenv.envs.base.check_persistence_levels`, e.g.
             :func:`~ebenv.envs.base.start_slot_profiles`).
+        priority_levels: the ``K`` classes of the priority mode: finite, strictly increasing
+            numbers (default :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`).
 
     ``np_random`` is the engine's generator; ``spec_obs`` (also ``obs_spec``) the observation
     layout; ``period`` the engine's frame counter (for ``Periodic`` triggers:
@@ -99,6 +108,7 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         divergence_bound: float = DIVERGENCE_BOUND,
         action_mode: str = "event",
         persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
+        priority_levels: Sequence[float] = DEFAULT_PRIORITY_LEVELS,
     ) -> None:
         self._setup(
             config,
@@ -110,20 +120,25 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
             divergence_bound=divergence_bound,
             action_mode=action_mode,
             persistence_levels=persistence_levels,
+            priority_levels=priority_levels,
         )
         self.n_networks = self.engine.N
         self.M = self.config.M
         self._persistence = self.action_mode == "persistence"
-        allowed = tuple(k for k in INFO_KEYS if k != "closed") + ((PERSISTENCE_KEY,) if self._persistence else ())
+        self._priority_mode = self.action_mode == "priority"
+        mode_key = self.actions.info_key
+        allowed = tuple(k for k in INFO_KEYS if k != "closed") + ((mode_key,) if mode_key else ())
         for key in info_keys:
             if key not in allowed:
                 raise InvalidInputError(f"info_keys entries must be among {allowed}, got {key!r}")
         self.info_keys = tuple(info_keys)
         self.spec_obs = self.engine.spec
         super().__init__(self.n_networks * self.M, observation_space(self.engine.spec), self.actions.space())
-        self._actions = np.zeros(self.num_envs, dtype=np.int64 if self._persistence else bool)
+        self._actions = np.zeros(self.num_envs, dtype=np.int64 if self.actions.levels else bool)
         #: persistence mode: the ``(N, M)`` per-slot transmit probabilities chosen in the last step
         self.last_persistence: np.ndarray | None = None
+        #: priority mode: the ``(N, M)`` priorities sent in the last step (``-inf``: silent)
+        self.last_priority: np.ndarray | None = None
         self._k = 0  # steps since the last full reset
         self._start = np.zeros(self.n_networks, dtype=np.int64)  # step at which each network's episode began
         self._oldest = 0  # min(self._start): the horizon is checked on it (a python int: cheap)
@@ -153,6 +168,8 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
     def _column(self, res: StepResult, key: str) -> list[Any]:
         if key == PERSISTENCE_KEY:
             return self.actions.persistence(self._actions).tolist()
+        if key == PRIORITY_KEY:
+            return self.last_priority.reshape(-1).tolist()
         return info_column(res, key).reshape(-1).tolist()
 
     def _infos(self, res: StepResult) -> list[dict[str, Any]]:
@@ -162,7 +179,10 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         return [dict(zip(self.info_keys, vals)) for vals in zip(*cols)]
 
     def step_wait(self) -> VecEnvStepReturn:
-        res = self.engine.step(self.actions.decisions(self._actions.reshape(self.n_networks, self.M)))
+        decisions = self.actions.decisions(self._actions.reshape(self.n_networks, self.M), self.engine.rng)
+        if self._priority_mode:
+            self.last_priority = decisions
+        res = self.engine.step(decisions)
         self.last_result = res
         if self._persistence:
             self.last_persistence = self.actions.persistence(self._actions).reshape(self.n_networks, self.M)

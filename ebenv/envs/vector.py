@@ -12,7 +12,9 @@ Batches. Observations ``(N, 2n + 3)`` float32 (``observation_space`` is
 ``batch_space(single_observation_space, N)``); actions ``(N,)`` integers 0/1 or bools
 (``action_space`` ``MultiDiscrete([2] * N)``; anything else raises ``ValueError``; with
 ``action_mode="persistence"`` integers in ``[0, K]``, ``MultiDiscrete([1 + K] * N)``, and the
-infos add ``persistence``, the probability each sub-environment chose); rewards
+infos add ``persistence``, the probability each sub-environment chose; with
+``action_mode="priority"`` (synchronous networks) the same actions, and the infos add
+``priority``, the priority each learner sent); rewards
 ``(N,)`` float64; terminations and truncations ``(N,)`` bool. Infos are Gymnasium's dict of
 arrays: every key of :data:`~ebenv.envs.checks.INFO_KEYS` (bool, int64 or float64 arrays) with
 its ``_key`` mask (all True), and, where an episode ends by divergence, ``diverged`` and
@@ -55,6 +57,7 @@ from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND
 from ebenv.envs.base import (
     DEFAULT_PERSISTENCE_LEVELS,
+    DEFAULT_PRIORITY_LEVELS,
     EngineAdapter,
     Episode,
     OneLearner,
@@ -63,13 +66,13 @@ from ebenv.envs.base import (
     info_columns,
     observation_space,
 )
-from ebenv.envs.checks import PERSISTENCE_KEY, neutral_info, reset_offsets
+from ebenv.envs.checks import PRIORITY_KEY, neutral_info, reset_offsets
 from ebenv.errors import InvalidInputError
 
 __all__ = ["EventLoopVectorEnv"]
 
 #: The dtype of each info array: what ``SyncVectorEnv`` makes of the single env's Python values.
-_INFO_DTYPES = {key: np.dtype(type(value)) for key, value in neutral_info(persistence=True).items()}
+_INFO_DTYPES = {key: np.dtype(type(value)) for key, value in neutral_info(True, priority=True).items()}
 
 
 def _episode_length(horizon: int, max_episode_steps: int | None) -> int:
@@ -96,12 +99,15 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         max_episode_steps: a further limit (``gym.make``'s ``TimeLimit``); ``None`` or ``-1``: none.
         render_mode: must be ``None``.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
-        action_mode: ``"event"`` (default, ``Discrete(2)``) or ``"persistence"`` (``Discrete(1 + K)``).
+        action_mode: ``"event"`` (default, ``Discrete(2)``), ``"persistence"`` or ``"priority"``
+            (``Discrete(1 + K)``; priority: synchronous networks only).
         persistence_levels: the ``K`` levels of the persistence mode: numbers (strictly
             increasing, in ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`)
             or per-attempt profiles of ``R`` probabilities each
             (:func:`~ebenv.envs.base.check_persistence_levels`, e.g.
             :func:`~ebenv.envs.base.start_slot_profiles`).
+        priority_levels: the ``K`` classes of the priority mode: finite, strictly increasing
+            numbers (default :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`).
 
     Attributes: ``horizon`` (the episode length), ``loop``, ``others``, ``obs_spec`` (the
     observation layout for triggers: ``trigger.decide_array(obs, env.obs_spec,
@@ -125,6 +131,7 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         divergence_bound: float = DIVERGENCE_BOUND,
         action_mode: str = "event",
         persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
+        priority_levels: Sequence[float] = DEFAULT_PRIORITY_LEVELS,
     ) -> None:
         self.render_mode = check_render_mode(render_mode, ())
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
@@ -138,8 +145,8 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
             divergence_bound=divergence_bound,
             action_mode=action_mode,
             persistence_levels=persistence_levels,
+            priority_levels=priority_levels,
         )
-        self._persistence = self.action_mode == "persistence"
         self.horizon = _episode_length(self.config.horizon, max_episode_steps)
         self._setup_learner(loop, others, self.config.M)
         self.num_envs = N = self.engine.N
@@ -150,7 +157,7 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         self._episode = Episode()
         self._steps = np.zeros(N, dtype=np.int64)  # steps since each sub-environment's reset
         self._ended = np.zeros(N, dtype=bool)  # ended in the last step: restarts in the next
-        self._action = np.zeros(N, dtype=np.int64 if self._persistence else bool)
+        self._action = np.zeros(N, dtype=np.int64 if self.actions.levels else bool)
 
     def _obs(self) -> np.ndarray:
         return np.array(self.engine.observation().array[:, self.loop], dtype=np.float32)
@@ -158,7 +165,7 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
     def _neutral_infos(self) -> dict[str, np.ndarray]:
         N = self.num_envs
         infos: dict[str, np.ndarray] = {}
-        for key, value in neutral_info(self._persistence).items():
+        for key, value in self.actions.neutral_info().items():
             infos[key] = np.full(N, value, dtype=_INFO_DTYPES[key])
             infos[f"_{key}"] = np.ones(N, dtype=bool)
         return infos
@@ -205,9 +212,13 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         for key, col in info_columns(res).items():
             infos[key] = np.array(col[:, j], dtype=_INFO_DTYPES[key])
             infos[f"_{key}"] = np.ones(N, dtype=bool)
-        if self._persistence:
-            infos[PERSISTENCE_KEY] = self.actions.persistence(self._action)
-            infos[f"_{PERSISTENCE_KEY}"] = np.ones(N, dtype=bool)
+        key = self.actions.info_key
+        if key is not None:
+            if key == PRIORITY_KEY:
+                infos[key] = np.array(self._priority, dtype=np.float64)
+            else:
+                infos[key] = self.actions.persistence(self._action)
+            infos[f"_{key}"] = np.ones(N, dtype=bool)
         if terminated.any():
             infos["diverged"], infos["_diverged"] = terminated.copy(), terminated.copy()
             infos["loop_diverged"] = res.diverged[:, j] & terminated
@@ -216,7 +227,7 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
             self.engine.reset_networks(ended)
             self._steps[ended] = 0
             rewards[ended] = 0.0
-            for key, value in neutral_info(self._persistence).items():
+            for key, value in self.actions.neutral_info().items():
                 infos[key][ended] = value
         self._ended = terminated | truncated
         return self._obs(), rewards, terminated, truncated, infos
