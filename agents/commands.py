@@ -265,7 +265,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    """The tour: the paper reproduced (quick), a small PPO trigger, and every policy compared."""
+    """The tour: the paper reproduced (quick), a small PPO trigger and a small learned access
+    policy (priority mode), and every policy compared."""
     _require_rl("tensorboard", plots=True)
     from agents.compare import Budget, compare, markdown_table, write_outputs
     from agents.ppo import TrainSettings, load_trigger, train
@@ -274,33 +275,36 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     out = out_dir(args.out)
     progress = show_progress(args)
-    print("1/3 reproducing the paper (quick budget) ...", flush=True)
+    print("1/4 reproducing the paper (quick budget) ...", flush=True)
     with user_file(out / "reproduce", "write results to"):
         reproduce(out / "reproduce", quick=True, seed=args.seed, progress=progress)
     print((out / "reproduce" / "table1.md").read_text())
-    print(f"2/3 training a small PPO trigger ({args.steps:,} agent-steps, team reward) ...", flush=True)
-    settings = TrainSettings(
-        total_steps=args.steps, reward="team", seed=args.seed, checkpoint_every=max(args.steps // 2, 1)
-    )
-    with user_file(out / "ppo", "write the training run to"):
-        model = train("paper_network", settings=settings, out_dir=out / "ppo", progress=progress, overwrite=True)
+    models = {}
+    for step, (name, folder, steps, mode, what) in enumerate(
+        [
+            ("PPO trigger (demo)", "ppo", args.steps, "event", "PPO trigger"),
+            ("PPO access (demo)", "ppo_access", args.access_steps, "priority", "PPO access policy (priority mode)"),
+        ],
+        start=2,
+    ):
+        print(f"{step}/4 training a small {what} ({steps:,} agent-steps, team reward) ...", flush=True)
+        settings = TrainSettings(
+            total_steps=steps, reward="team", seed=args.seed, checkpoint_every=max(steps // 2, 1), action_mode=mode
+        )
+        with user_file(out / folder, "write the training run to"):
+            model = train("paper_network", settings=settings, out_dir=out / folder, progress=progress, overwrite=True)
+        models[name] = load_trigger(model)
     budget = Budget.quick()
     print(
-        f"3/3 comparing every policy on paper_network ({budget.n_networks} networks x {budget.n_periods} periods "
+        f"4/4 comparing every policy on paper_network ({budget.n_networks} networks x {budget.n_periods} periods "
         "each; `ebenv compare` without --quick uses the full budget) ...",
         flush=True,
     )
-    comp = compare(
-        preset("paper_network"),
-        {"PPO (demo)": load_trigger(model)},
-        budget=budget,
-        seed=args.seed,
-        progress=progress,
-    )
+    comp = compare(preset("paper_network"), models, budget=budget, seed=args.seed, progress=progress)
     with user_file(out / "compare", "write results to"):
         write_outputs(comp, out / "compare")
     print(markdown_table(comp))
-    print(f"\nresults in {out}/: reproduce/report.md, compare/table.md and plots, ppo/model.zip")
+    print(f"\nresults in {out}/: reproduce/report.md, compare/table.md and plots, ppo/model.zip, ppo_access/model.zip")
     return 0
 
 
@@ -330,7 +334,8 @@ def register(sub: Any) -> None:
         "--action-mode",
         choices=["event", "persistence", "priority"],
         help="learn when to transmit (event, default), silence / a persistence level per period (persistence) "
-        "or silence / a priority class per period (priority: window splitting, synchronous networks)",
+        "or the priority itself, a number in [-R, R + 3], silent below -(R - 1) (priority: window splitting, "
+        "synchronous networks; with --priority-levels silence / one of those classes instead)",
     )
     p.add_argument(
         "--persistence-levels",
@@ -343,8 +348,9 @@ def register(sub: Any) -> None:
         "--priority-levels",
         type=_priority_levels,
         metavar="L1,L2,..",
-        help="classes of --action-mode priority, increasing (default -4,-3,-2,-1,0,1,2,3): class L sends "
-        "priority L + U[0, 1); classes >= 0 contend in the first slot, each lower one waits one more quiet slot",
+        help="train --action-mode priority with classes instead of the continuous priority: increasing, "
+        "e.g. -4,-3,-2,-1,0,1,2,3; class L sends priority L + U[0, 1); classes >= 0 contend in the first slot, "
+        "each lower one waits one more quiet slot",
     )
     if hasattr(p, "_negative_number_matcher"):  # argparse's rule, widened to lists (see _NEGATIVE_NUMBERS)
         p._negative_number_matcher = _NEGATIVE_NUMBERS
@@ -389,12 +395,18 @@ def register(sub: Any) -> None:
 
     p = sub.add_parser(
         "demo",
-        help="the tour: reproduce (quick), train a small PPO trigger, compare everything",
+        help="the tour: reproduce (quick), train a small PPO trigger and access policy, compare everything",
         epilog="Example: ebenv demo --out results/demo",
     )
     p.add_argument("--out", type=Path, default=Path("results/demo"), help="output folder (default results/demo)")
     p.add_argument(
-        "--steps", type=positive_int, default=6_000_000, help="PPO agent-steps (default 6000000, about 30 s)"
+        "--steps", type=positive_int, default=6_000_000, help="PPO trigger agent-steps (default 6000000, about 30 s)"
+    )
+    p.add_argument(
+        "--access-steps",
+        type=positive_int,
+        default=4_000_000,
+        help="PPO access policy (priority mode) agent-steps (default 4000000, about 20 s)",
     )
     p.add_argument("--seed", type=seed_int, default=0, help="seed (integer >= 0, default 0)")
     p.set_defaults(func=_cmd_demo, json=False)

@@ -27,6 +27,8 @@ from ebenv.envs.base import (
     check_priority_levels,
     is_profile_set,
     levels_to_json,
+    priority_bounds,
+    priority_cut,
 )
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import loads_json
@@ -149,9 +151,10 @@ def recorded_config(model_path: str | Path) -> NetworkConfig:
         raise DamagedModelError(metadata_path(model_path), reason, _META) from None
 
 
-def recorded_action(meta: dict[str, Any], path: str | Path = "model") -> tuple[str, tuple[Any, ...]]:
+def recorded_action(meta: dict[str, Any], path: str | Path = "model") -> tuple[str, tuple[Any, ...] | None]:
     """The action mode and its levels recorded in a model's metadata ``meta``: persistence levels
-    (floats, or per-attempt profiles as tuples) or priority classes (floats).
+    (floats, or per-attempt profiles as tuples), priority classes (floats) or ``None`` (the
+    continuous priority action, recorded as ``"levels": null``).
 
     Models saved before the action mode existed record none: they are ``("event", ())``.
 
@@ -164,6 +167,8 @@ def recorded_action(meta: dict[str, Any], path: str | Path = "model") -> tuple[s
         raise DamagedModelError(where, f"'action' must record a mode among {ACTION_MODES}, got {action!r}", _META)
     if action["mode"] == "event":
         return "event", ()
+    if action["mode"] == "priority" and "levels" in action and action["levels"] is None:
+        return "priority", None
     check = check_priority_levels if action["mode"] == "priority" else check_persistence_levels
     try:
         return action["mode"], check(action.get("levels"))
@@ -314,35 +319,99 @@ class LearnedAccess(LearnedTrigger):
 
 
 class LearnedPriority(LearnedAccess):
-    """A stable-baselines3 policy over ``Discrete(1 + K)`` used as a learned-priority trigger.
+    """A stable-baselines3 policy of ``action_mode="priority"`` used as a learned-priority trigger.
 
-    The policy of a model trained with ``action_mode="priority"``: action 0 is silence
-    (priority ``-inf``) and action ``a >= 1`` the priority class ``levels[a - 1]``, sent as
-    ``levels[a - 1] + u`` with ``u ~ U[0, 1)`` drawn from ``obs.rng`` (one per loop, after the
-    action is chosen), exactly as the environments do. So the trigger returns ``(N, M)``
-    priorities and has ``access = "priority"`` (:func:`ebenv.simulate` builds its engine in
-    that mode: synchronous networks only). ``table`` is the ``(1 + K,)`` class levels of the
-    actions (``-inf`` for action 0).
+    It returns ``(N, M)`` priorities for the engine's window splitting and has
+    ``access = "priority"`` (:func:`ebenv.simulate` builds its engine in that mode: synchronous
+    networks only). Two kinds of model, as the environments' two variants of the mode:
+
+    * continuous (``levels=None``, the default of the mode): the policy's action is the
+      priority itself, a Gaussian over ``Box(-R, R + 3, (1,))``
+      (:func:`~ebenv.envs.base.priority_bounds`, ``R = spec.R``). Deterministic: the
+      Gaussian's mean; otherwise ``mean + std * z`` with ``z`` standard normal drawn from
+      ``obs.rng`` (one per loop, so runs stay reproducible; SB3 itself would draw from torch's
+      generator). Either is clipped to the bounds, as SB3 clips before the environment sees
+      it, and a priority below :func:`~ebenv.envs.base.priority_cut` ``= -(R - 1)`` becomes
+      ``-inf`` (silent), exactly as the environments do. ``table`` is ``None``.
+    * classes (``levels`` given): action 0 is silence (priority ``-inf``) and action ``a >= 1``
+      the priority class ``levels[a - 1]``, sent as ``levels[a - 1] + u`` with ``u ~ U[0, 1)``
+      drawn from ``obs.rng`` (one per loop, after the action is chosen). ``table`` is the
+      ``(1 + K,)`` class levels of the actions (``-inf`` for action 0).
 
     Args:
-        policy: the SB3 policy (``model.policy``) with a ``Discrete(1 + K)`` action.
+        policy: the SB3 policy (``model.policy``): a ``Box`` action (continuous) or
+            ``Discrete(1 + K)`` (classes).
         spec: the observation layout the policy was trained on.
-        levels: the ``K`` priority classes it was trained with (finite, strictly increasing).
-        deterministic: take the most likely action (default); otherwise draw it from the
-            policy's distribution with the run's generator (so runs stay reproducible).
+        levels: ``None`` (continuous priorities) or the ``K`` priority classes it was trained
+            with (finite, strictly increasing).
+        deterministic: the mean / the most likely action (default); otherwise a draw from the
+            policy's distribution with the run's generator.
         name: shown in tables.
     """
 
     access = "priority"
 
     def __init__(
-        self, policy: Any, spec: ObservationSpec, levels: Any, *, deterministic: bool = True, name: str = "PPO priority"
+        self,
+        policy: Any,
+        spec: ObservationSpec,
+        levels: Any = None,
+        *,
+        deterministic: bool = True,
+        name: str = "PPO priority",
     ) -> None:
         LearnedTrigger.__init__(self, policy, spec, deterministic=deterministic, name=name)
-        self.levels = check_priority_levels(levels)
-        self.table = np.array([-np.inf, *self.levels])
+        self.continuous = levels is None
+        if self.continuous:
+            self.levels: tuple[float, ...] | None = None
+            self.table = None
+            self.bounds, self.cut = priority_bounds(spec.R), priority_cut(spec.R)
+        else:
+            self.levels = check_priority_levels(levels)
+            self.table = np.array([-np.inf, *self.levels])
+        #: only the deterministic continuous model draws nothing (classes draw their jitter)
+        self.needs_rng = not (self.continuous and deterministic)
+
+    def gaussian(self, array: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The continuous policy's mean and standard deviation of the priority, ``(...)`` each,
+        for observation vectors ``(..., d)`` (before clipping)."""
+        import torch
+
+        if not self.continuous:
+            raise ModelMismatchError("gaussian() is for a continuous priority model; this one has priority classes")
+        arr = np.asarray(array, dtype=np.float32)
+        if arr.shape[-1] != self.spec.size:
+            raise ModelMismatchError(f"observations must have {self.spec.size} entries, got shape {arr.shape}")
+        flat = torch.as_tensor(arr.reshape(-1, arr.shape[-1]))
+        with torch.no_grad():
+            dist = self.policy.get_distribution(flat.to(self.policy.device)).distribution
+            mean, std = dist.mean.cpu().numpy(), dist.stddev.cpu().numpy()
+        if mean.shape[-1] != 1:
+            raise ModelMismatchError(f"the policy's action has {mean.shape[-1]} entries, a priority needs 1")
+        lead = arr.shape[:-1]
+        return mean.astype(np.float64).reshape(lead), std.astype(np.float64).reshape(lead)
+
+    def transmit_probability(self, array: np.ndarray) -> np.ndarray:
+        """P(event), for observation vectors ``(..., d)``: the probability of any action but
+        silence (classes) or of a priority at or above the cut (continuous, the Gaussian's)."""
+        if not self.continuous:
+            return super().transmit_probability(array)
+        from scipy.special import ndtr
+
+        mean, std = self.gaussian(array)
+        return ndtr((mean - self.cut) / std)
+
+    def priorities(self, actions: np.ndarray) -> np.ndarray:
+        """Continuous actions as the environments send them: clipped to the bounds, ``-inf`` below the cut."""
+        a = np.clip(np.asarray(actions, dtype=np.float64), *self.bounds)
+        return np.where(a < self.cut, -np.inf, a)
 
     def __call__(self, obs: Observation) -> np.ndarray:
+        if self.continuous:
+            self.check_spec(obs.spec)
+            mean, std = self.gaussian(obs.array)
+            actions = mean if self.deterministic else mean + std * obs.rng.standard_normal(mean.shape)
+            return self.priorities(actions)
         actions = self.choose(obs)
         return self.table[actions] + obs.rng.random(actions.shape)
 
@@ -351,8 +420,9 @@ class LearnedPriority(LearnedAccess):
             "trigger": self.name,
             "deterministic": self.deterministic,
             "access": self.access,
-            "priority_levels": list(self.levels),
+            "priority_levels": None if self.levels is None else list(self.levels),
         }
 
     def __repr__(self) -> str:
-        return f"LearnedPriority({self.name!r}, levels={list(self.levels)})"
+        levels = "continuous" if self.levels is None else list(self.levels)
+        return f"LearnedPriority({self.name!r}, levels={levels})"

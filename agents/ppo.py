@@ -22,9 +22,13 @@ recorded with it; a damaged file is reported as :class:`~agents.policy.DamagedMo
 learned trigger: each loop chooses silence or one of the ``persistence_levels`` for the
 period's ``R`` slots (``Discrete(1 + K)``, :mod:`ebenv.envs.vec`); the mode and levels are
 recorded with the model and ``load_trigger`` returns a :class:`~agents.policy.LearnedAccess`.
-``action_mode="priority"`` (synchronous networks) trains learned priorities: silence or one of
-the ``priority_levels`` (window splitting, :mod:`ebenv.core.splitting`); ``load_trigger`` then
-returns a :class:`~agents.policy.LearnedPriority`.
+``action_mode="priority"`` (synchronous networks) trains learned priorities for the window
+splitting of :mod:`ebenv.core.splitting`: by default (``priority_levels=None``) the priority
+itself, a continuous action ``Box(-R, R + 3, (1,))`` (:func:`~ebenv.envs.base.priority_bounds`;
+silent below ``-(R - 1)``), with ``priority_levels`` silence or one of those classes. In both
+the policy's features are :class:`agents.features.LogErrorFeatures` (the observation plus the
+logs of the two squared errors; without them the continuous policy lets a few networks run
+away); ``load_trigger`` then returns a :class:`~agents.policy.LearnedPriority`.
 """
 
 from __future__ import annotations
@@ -61,11 +65,11 @@ from ebenv.config import NetworkConfig, preset
 from ebenv.core.observation import ObservationSpec
 from ebenv.envs.base import (
     DEFAULT_PERSISTENCE_LEVELS,
-    DEFAULT_PRIORITY_LEVELS,
     check_action_mode,
     check_persistence_levels,
     check_priority_levels,
     levels_to_json,
+    priority_bounds,
 )
 from ebenv.errors import InvalidInputError, UserFileError
 from ebenv.outputs import atomic_path, hold_interrupts, writable_dir, write_json
@@ -79,6 +83,7 @@ __all__ = [
     "check_ppo_settings",
     "load_trigger",
     "metadata_path",
+    "priority_policy_kwargs",
     "recorded_config",
     "run_files",
     "train",
@@ -251,10 +256,15 @@ class TrainSettings:
     a number meaning the constant profile, see :func:`~ebenv.envs.base.check_persistence_levels`;
     checked against the network's ``R`` when the environment is built), e.g. from
     :func:`~ebenv.envs.base.start_slot_profiles`; they are recorded with the model as lists.
-    ``"priority"`` (learned priority, synchronous networks only: silence or one of the
-    ``priority_levels``, ``Discrete(1 + K)``, action ``a`` sending the priority
-    ``priority_levels[a - 1] + u``, ``u ~ U[0, 1)``; finite, strictly increasing, default
-    :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`; ignored in the other modes).
+    ``"priority"`` (learned priority, synchronous networks only): with ``priority_levels``
+    ``None`` (default) the priority itself, a continuous action ``Box(-R, R + 3, (1,))``
+    (:func:`~ebenv.envs.base.priority_bounds`, silent below ``-(R - 1)``), recorded as
+    ``{"mode": "priority", "levels": null}``; with ``priority_levels`` (finite, strictly
+    increasing, e.g. :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`; ignored in the other
+    modes) silence or one of those classes, ``Discrete(1 + K)``, action ``a`` sending the
+    priority ``priority_levels[a - 1] + u``, ``u ~ U[0, 1)``. In priority mode (both variants)
+    the policy's features extractor is :class:`agents.features.LogErrorFeatures` with
+    ``n`` the network's state dimension (set by :func:`train`, saved with the model).
     """
 
     total_steps: int = 2_000_000
@@ -267,12 +277,13 @@ class TrainSettings:
     ppo: dict[str, Any] = field(default_factory=dict)
     action_mode: str = "event"
     persistence_levels: list[Any] = field(default_factory=lambda: list(DEFAULT_PERSISTENCE_LEVELS))
-    priority_levels: list[float] = field(default_factory=lambda: list(DEFAULT_PRIORITY_LEVELS))
+    priority_levels: list[float] | None = None
 
     def __post_init__(self) -> None:
         check_action_mode(self.action_mode)
         self.persistence_levels = levels_to_json(check_persistence_levels(self.persistence_levels))
-        self.priority_levels = list(check_priority_levels(self.priority_levels))
+        if self.priority_levels is not None:
+            self.priority_levels = list(check_priority_levels(self.priority_levels))
         for name in ("total_steps", "n_networks", "checkpoint_every"):
             _check_integer(name, getattr(self, name), 1)
         _check_integer("seed", self.seed, 0)
@@ -296,7 +307,10 @@ class TrainSettings:
 
     def action(self) -> dict[str, Any]:
         """The action recorded with a model: ``{"mode": ..., "levels": [...]}``: the mode's levels
-        (persistence levels or priority classes; none in event mode)."""
+        (persistence levels or priority classes; none in event mode; ``None`` for the
+        continuous priority action)."""
+        if self.action_mode == "priority" and self.priority_levels is None:
+            return {"mode": "priority", "levels": None}
         levels = {"persistence": self.persistence_levels, "priority": self.priority_levels}.get(self.action_mode, [])
         return {"mode": self.action_mode, "levels": levels_to_json(levels)}
 
@@ -306,7 +320,7 @@ class TrainSettings:
         return {
             "action_mode": self.action_mode,
             "persistence_levels": levels,
-            "priority_levels": tuple(self.priority_levels),
+            "priority_levels": None if self.priority_levels is None else tuple(self.priority_levels),
         }
 
     def hyperparameters(self) -> dict[str, Any]:
@@ -473,25 +487,57 @@ def _load_reason(exc: BaseException) -> str:
     return f"it cannot be loaded as a PPO model ({type(exc).__name__}{': ' + first if first else ''})"
 
 
-def _load_ppo(path: Path, spec: ObservationSpec, n_actions: int = 2, **kwargs: Any) -> Any:
-    """``PPO.load`` with a damaged file reported as :class:`DamagedModelError` (``n_actions``:
-    the recorded action space, ``Discrete(n_actions)``)."""
+def _action_space(mode: str, levels: tuple[Any, ...] | None, R: int) -> Any:
+    """The action space a model of the recorded action (:func:`~agents.policy.recorded_action`)
+    has: ``Discrete(2)`` (event), ``Discrete(1 + K)`` (levels) or the continuous priority
+    ``Box`` of :func:`~ebenv.envs.base.priority_bounds` (``levels`` ``None``)."""
+    from gymnasium import spaces
+
+    if levels is None:
+        low, high = priority_bounds(R)
+        return spaces.Box(low, high, shape=(1,), dtype=np.float32)
+    return spaces.Discrete(1 + len(levels) if levels else 2)
+
+
+def _load_ppo(path: Path, spec: ObservationSpec, action_space: Any = None, **kwargs: Any) -> Any:
+    """``PPO.load`` with a damaged file reported as :class:`DamagedModelError` (``action_space``:
+    the recorded action space, :func:`_action_space`; ``None``: ``Discrete(2)``)."""
     from gymnasium import spaces
     from stable_baselines3 import PPO
 
+    action_space = spaces.Discrete(2) if action_space is None else action_space
     _check_archive(path)
     try:
         model = PPO.load(path, **kwargs)
     except _LOAD_ERRORS as exc:
         raise DamagedModelError(path, _load_reason(exc)) from None
     shape = getattr(model.observation_space, "shape", None)
-    if shape != (spec.size,) or model.action_space != spaces.Discrete(n_actions):
+    if shape != (spec.size,) or model.action_space != action_space:
         raise DamagedModelError(
             path,
             f"its policy takes observations of shape {shape} and actions {model.action_space}, "
-            f"its metadata records {spec.size} entries and {n_actions} actions",
+            f"its metadata records {spec.size} entries and actions {action_space}",
         )
     return model
+
+
+def priority_policy_kwargs(policy_kwargs: Mapping[str, Any], spec: ObservationSpec) -> dict[str, Any]:
+    """``policy_kwargs`` for ``action_mode="priority"``: the features extractor
+    :class:`agents.features.LogErrorFeatures` (``n = spec.n``) added.
+
+    The extractor appends ``log(|e|^2 + floor)`` of the prediction and the estimation error to
+    the observation: a priority is naturally a log of the error's cost, and without it PPO's
+    continuous priority policy on ``paper_network`` let a few networks run away (4.7 +- 2.3
+    LQG cost after 20M agent-steps; 1.82 with it, level with the tuned
+    :class:`~ebenv.triggers.ErrorSplitting` rule's 1.79). SB3 saves the class and its arguments with
+    the model; :mod:`agents.features` is importable, so the model reloads in a fresh process.
+    """
+    from agents.features import LogErrorFeatures
+
+    return dict(policy_kwargs) | {
+        "features_extractor_class": LogErrorFeatures,
+        "features_extractor_kwargs": {"n": int(spec.n)},
+    }
 
 
 def _network_spec(config: NetworkConfig) -> ObservationSpec:
@@ -609,9 +655,18 @@ def _one_source(given: TrainSettings, settings: TrainSettings | None) -> TrainSe
     return settings
 
 
-def _resume_metadata(resume: Path, spec: ObservationSpec, settings: TrainSettings) -> int:
+def _levels_text(mode: str, levels: list[Any] | None, *, bare: bool = False) -> str:
+    """`` and <mode>_levels [...]`` (`` and [...]`` if ``bare``), `` (continuous priorities)`` or ``""``."""
+    if levels is None:
+        return " (continuous priorities)"
+    if not levels:
+        return ""
+    return f" and {levels}" if bare else f" and {mode}_levels {levels}"
+
+
+def _resume_metadata(resume: Path, spec: ObservationSpec, settings: TrainSettings) -> Any:
     """Check that checkpoint ``resume`` exists and was trained on observations ``spec`` and the
-    action of ``settings``; return its number of actions."""
+    action of ``settings``; return its action space (:func:`_action_space`)."""
     if not resume.is_file():
         raise InvalidInputError(f"checkpoint {str(resume)!r} does not exist")
     old = recorded_spec(resume)
@@ -622,14 +677,13 @@ def _resume_metadata(resume: Path, spec: ObservationSpec, settings: TrainSetting
         )
     mode, levels = recorded_action(read_metadata(resume), resume)
     wanted = settings.action()
-    if (mode, levels_to_json(levels)) != (wanted["mode"], wanted["levels"]):
+    recorded = None if levels is None else levels_to_json(levels)
+    if (mode, recorded) != (wanted["mode"], wanted["levels"]):
         raise ModelMismatchError(
-            f"checkpoint {str(resume)!r} was trained with action_mode {mode!r}"
-            + (f" and {mode}_levels {levels_to_json(levels)}" if levels else "")
-            + f", these settings ask for {wanted['mode']!r}"
-            + (f" and {wanted['levels']}" if wanted["levels"] else "")
+            f"checkpoint {str(resume)!r} was trained with action_mode {mode!r}{_levels_text(mode, recorded)}, "
+            f"these settings ask for {wanted['mode']!r}{_levels_text(wanted['mode'], wanted['levels'], bare=True)}"
         )
-    return 1 + len(levels) if levels else 2
+    return _action_space(mode, levels, spec.R)
 
 
 def train(
@@ -654,7 +708,7 @@ def train(
     torch_threads: int | None = 1,
     action_mode: str = "event",
     persistence_levels: Any = DEFAULT_PERSISTENCE_LEVELS,
-    priority_levels: Any = DEFAULT_PRIORITY_LEVELS,
+    priority_levels: Any = None,
 ) -> Path:
     """Train a PPO trigger shared by all loops; return the path of the saved model (.zip).
 
@@ -690,10 +744,11 @@ def train(
             and extra threads only contend (measured in ``BENCHMARKS.md``).
         action_mode: ``"event"`` (learn when to transmit), ``"persistence"`` (learned
             access: silence or one of ``persistence_levels`` per period) or ``"priority"``
-            (learned priority: silence or one of ``priority_levels``; synchronous networks),
+            (learned priority, synchronous networks: the priority itself, or with
+            ``priority_levels`` silence or one of those classes),
             see :class:`TrainSettings`; part of the settings, recorded with the model.
         persistence_levels: the levels of the persistence mode.
-        priority_levels: the classes of the priority mode.
+        priority_levels: ``None`` (default: continuous priorities) or the classes of the priority mode.
 
     Raises:
         InvalidInputError: a bad setting, a folder holding another run, a damaged checkpoint
@@ -745,11 +800,13 @@ def train(
     }
     tb_log = str(out / "tb") if tensorboard else None
     if resume is not None:
-        n_actions = _resume_metadata(resume, spec, settings)
-        model = _load_ppo(resume, spec, n_actions, env=vec, device=device, tensorboard_log=tb_log)
+        action_space = _resume_metadata(resume, spec, settings)
+        model = _load_ppo(resume, spec, action_space, env=vec, device=device, tensorboard_log=tb_log)
     else:
         from stable_baselines3 import PPO
 
+        if settings.action_mode == "priority":
+            hyper["policy_kwargs"] = priority_policy_kwargs(hyper["policy_kwargs"], spec)
         model = PPO("MlpPolicy", vec, seed=settings.seed, device=device, verbose=0, tensorboard_log=tb_log, **hyper)
     _remove_run(out, old_run)
     return _learn(model, settings, meta, out, progress, reset=resume is None)
@@ -820,7 +877,7 @@ def load_trigger(
             f"but this network produces {produced.to_dict()}; leave the network out to use the one recorded with it"
         )
     mode, levels = recorded_action(meta, path)
-    model = _load_ppo(path, spec, 1 + len(levels) if levels else 2, device=device)
+    model = _load_ppo(path, spec, _action_space(mode, levels, spec.R), device=device)
     name = f"PPO ({path.stem})"
     if mode == "persistence":
         trigger: LearnedTrigger = LearnedAccess(

@@ -51,6 +51,7 @@ __all__ = [
     "ACTION_MODES",
     "DEFAULT_PERSISTENCE_LEVELS",
     "DEFAULT_PRIORITY_LEVELS",
+    "PRIORITY_HEADROOM",
     "RENDER_MODES",
     "REWARD_MODES",
     "ActionMap",
@@ -73,6 +74,8 @@ __all__ = [
     "loop_info",
     "loop_infos",
     "observation_space",
+    "priority_bounds",
+    "priority_cut",
     "resolve_options",
     "rewards_from",
     "start_slot_profiles",
@@ -86,9 +89,11 @@ RENDER_MODES = ("human", "ansi", "rgb_array")
 #: this sample is an event, contending with the configured ``p_alpha``), ``"persistence"``
 #: (learned access: ``Discrete(1 + K)``, 0 = silent, ``a >= 1`` = contend in this period's ``R``
 #: slots with persistence ``persistence_levels[a - 1]`` in each of them) or ``"priority"``
-#: (learned priority, synchronous networks only: ``Discrete(1 + K)``, 0 = silent, ``a >= 1`` =
-#: contend by window splitting with priority ``priority_levels[a - 1] + u``, ``u ~ U[0, 1)``).
-#: They are the engine's access modes, one for one.
+#: (learned priority, synchronous networks only: by default a continuous action, the priority
+#: itself, ``Box(-R, R + 3, (1,))`` (:func:`priority_bounds`), silent below ``-(R - 1)``
+#: (:func:`priority_cut`); with ``priority_levels`` the classes ``Discrete(1 + K)``, 0 = silent,
+#: ``a >= 1`` = priority ``priority_levels[a - 1] + u``, ``u ~ U[0, 1)``; both contend by window
+#: splitting, :mod:`ebenv.core.splitting`). They are the engine's access modes, one for one.
 ACTION_MODES = ACCESS_MODES
 
 #: The default persistence levels of ``action_mode="persistence"``. Doublings from 0.1 to 0.8:
@@ -98,8 +103,9 @@ ACTION_MODES = ACCESS_MODES
 #: out because two loops at 1.0 collide in every slot of the period.
 DEFAULT_PERSISTENCE_LEVELS = (0.1, 0.2, 0.4, 0.8)
 
-#: The default priority classes of ``action_mode="priority"`` (class ``a`` sends the priority
-#: ``levels[a - 1] + u``, ``u ~ U[0, 1)``: one one-unit window of the splitting protocol,
+#: Suggested classes for the class variant of ``action_mode="priority"`` (pass them as
+#: ``priority_levels``; the mode's default, ``None``, is the continuous action). Class ``a``
+#: sends the priority ``levels[a - 1] + u``, ``u ~ U[0, 1)``: one one-unit window of the splitting protocol,
 #: :mod:`ebenv.core.splitting`). Slot 1 opens the window ``[0, inf)``: the four classes ``>= 0``
 #: all contend there and the protocol's splits tell them apart (a collision serves ``[2, inf)``
 #: first, then the halves below), so they are four degrees of urgency among the loops that go
@@ -161,6 +167,43 @@ def event_priorities(events: np.ndarray, u: np.ndarray, R: int) -> np.ndarray:
         R: the network's slots per frame.
     """
     return np.where(np.asarray(events, dtype=bool), R * np.asarray(u, dtype=np.float64) - (R - 1), -np.inf)
+
+
+#: The continuous action's room above the frame's first window ``[0, 1)``, in priority units:
+#: a collision in slot 1 is split from the top (``[2, inf)`` first), so priorities ``>= 1``
+#: are degrees of urgency among the loops that go first; the class variant's top class
+#: ``3 + u`` lies below ``R + PRIORITY_HEADROOM`` for every ``R >= 1``.
+PRIORITY_HEADROOM = 3.0
+
+
+def priority_bounds(R: int) -> tuple[float, float]:
+    """The bounds ``(low, high) = (-R, R + 3)`` of the continuous priority action (``R``: slots per frame).
+
+    The default of ``action_mode="priority"`` (``priority_levels=None``) is one number per
+    agent, its priority, in ``spaces.Box(low, high, shape=(1,), dtype=np.float32)``. A quiet
+    frame serves the one-unit windows ``[0, 1)`` in slot 1 down to ``[-(R - 1), -(R - 2))`` in
+    slot ``R``; priorities below :func:`priority_cut` ``= -(R - 1)`` are never reached and mean
+    silence, so ``low = -R`` gives a Gaussian policy one unit of silence to settle in;
+    ``high = R + PRIORITY_HEADROOM`` (:data:`PRIORITY_HEADROOM`) leaves room for urgency above
+    the first window. Both are integers, exact in float32 (SB3 clips its actions to them).
+
+    Raises:
+        InvalidInputError: ``R`` is not an integer >= 1.
+    """
+    R = check_int("R", R, minimum=1)
+    return -float(R), float(R) + PRIORITY_HEADROOM
+
+
+def priority_cut(R: int) -> float:
+    """The silence cut ``-(R - 1)`` of the continuous priority action: a priority below it is silent.
+
+    It is the lower end of the last window a quiet frame of ``R`` slots serves, so no window
+    ever reaches a priority below it; the environments send ``-inf`` (silence) instead.
+
+    Raises:
+        InvalidInputError: ``R`` is not an integer >= 1.
+    """
+    return -float(check_int("R", R, minimum=1) - 1)
 
 
 def check_priority_levels(levels: Any) -> tuple[float, ...]:
@@ -328,38 +371,81 @@ class ActionMap:
       ``R`` slots (``(N, M)`` decisions); with per-attempt profiles (see
       :func:`check_persistence_levels`) it is ``(1 + K, R)``, row 0 all zeros and row ``a`` the
       profile ``levels[a - 1]`` (``(N, M, R)`` decisions).
-    * ``"priority"``: ``Discrete(1 + K)`` as well, and the engine (``access="priority"``) takes
-      the priorities ``table[a] + u``: ``table`` is ``(1 + K,)``, ``-inf`` (silent) for ``a = 0``
-      and ``priority_levels[a - 1]`` otherwise, and ``u ~ U[0, 1)`` is drawn per agent from the
-      generator given to :meth:`decisions` (the engine's), so ties inside a class are split
-      at random, the same way for the same seed.
+    * ``"priority"`` with ``priority_levels=None`` (the default; *continuous*): the action is
+      the agent's priority itself, ``Box(low, high, (1,), float32)`` with ``(low, high) =``
+      :func:`priority_bounds` ``(R) = (-R, R + 3)``; an action is a finite number (a scalar or
+      a shape-``(1,)`` array) in ``[low, high]``, and the engine (``access="priority"``) takes
+      it as a float64, ``-inf`` (silent) where it is below :func:`priority_cut` ``(R) = -(R - 1)``
+      (no window of the frame's ``R`` slots reaches it). No jitter: continuous priorities are
+      distinct almost surely, so no generator is needed.
+    * ``"priority"`` with ``priority_levels`` (the *class* variant): ``Discrete(1 + K)``, and
+      the engine takes the priorities ``table[a] + u``: ``table`` is ``(1 + K,)``, ``-inf``
+      (silent) for ``a = 0`` and ``priority_levels[a - 1]`` otherwise, and ``u ~ U[0, 1)`` is
+      drawn per agent from the generator given to :meth:`decisions` (the engine's), so ties
+      inside a class are split at random, the same way for the same seed.
 
     Attributes: ``mode``, ``levels`` (the mode's levels: persistence levels or priority classes;
-    ``()`` in event mode), ``profiled`` (whether the levels are persistence profiles), ``n``
-    (actions per agent), ``table`` (float32 probabilities, float64 priorities; event mode
-    ``[0, 1]``), ``access`` (the engine's mode), ``info_key`` (the info field the mode adds:
-    ``None``, ``"persistence"`` or ``"priority"``).
+    ``()`` in event mode and for continuous priorities), ``continuous`` (continuous priorities),
+    ``bounds`` (their ``(low, high)``; ``None`` otherwise), ``cut`` (their silence cut; ``None``
+    otherwise), ``profiled`` (whether the levels are persistence profiles), ``n`` (actions per
+    agent; 0 for the continuous action), ``table`` (float32 probabilities, float64 priorities;
+    event mode ``[0, 1]``; ``None`` for continuous priorities), ``dtype`` (of checked actions:
+    bool, int64 or float64), ``silent`` (the action that is silence: ``False``, 0 or ``low``),
+    ``access`` (the engine's mode), ``info_key`` (the info field the mode adds: ``None``,
+    ``"persistence"`` or ``"priority"``).
     """
 
-    __slots__ = ("_chosen", "levels", "mode", "n", "profiled", "table")
+    __slots__ = (
+        "_chosen",
+        "bounds",
+        "continuous",
+        "cut",
+        "dtype",
+        "levels",
+        "mode",
+        "n",
+        "profiled",
+        "silent",
+        "table",
+    )
 
     def __init__(
         self,
         mode: Any = "event",
         levels: Any = DEFAULT_PERSISTENCE_LEVELS,
         R: int | None = None,
-        priority_levels: Any = DEFAULT_PRIORITY_LEVELS,
+        priority_levels: Any = None,
     ) -> None:
         """``levels``: the persistence levels; ``R``: the network's attempts per period, which
-        profiles are checked against (``None``: not checked); ``priority_levels``: the classes
-        of the priority mode. Both sets of levels are checked whatever the mode."""
+        profiles are checked against (``None``: not checked) and which the continuous priority
+        action needs; ``priority_levels``: the classes of the priority mode (``None``, the
+        default: the continuous action). Both sets of levels are checked whatever the mode.
+
+        Raises:
+            InvalidInputError: a bad mode or bad levels; continuous priorities without ``R``.
+        """
         self.mode = check_action_mode(mode)
         persistence = check_persistence_levels(levels, R)
-        priority = check_priority_levels(priority_levels)
-        self.levels: tuple[Any, ...] = {"persistence": persistence, "priority": priority}.get(self.mode, ())
+        priority = None if priority_levels is None else check_priority_levels(priority_levels)
+        self.continuous = self.mode == "priority" and priority is None
+        self.bounds: tuple[float, float] | None = None
+        self.cut: float | None = None
+        if self.continuous:
+            if R is None:
+                raise InvalidInputError(
+                    "ActionMap: the continuous priority action (action_mode='priority', priority_levels=None) "
+                    "needs R, the network's slots per frame"
+                )
+            self.bounds, self.cut = priority_bounds(R), priority_cut(R)
+        self.levels: tuple[Any, ...] = {"persistence": persistence, "priority": priority or ()}.get(self.mode, ())
         self.profiled = self.mode == "persistence" and is_profile_set(self.levels)
-        self.n = 1 + len(self.levels) if self.levels else 2
-        if self.mode == "priority":
+        self.n = 0 if self.continuous else 1 + len(self.levels) if self.levels else 2
+        self.dtype = np.dtype(np.float64 if self.continuous else np.int64 if self.levels else bool)
+        self.silent: Any = self.bounds[0] if self.bounds else 0 if self.levels else False
+        if self.continuous:
+            self.table = None
+            self._chosen = None
+        elif self.mode == "priority":
             self.table = np.array([-np.inf, *self.levels], dtype=np.float64)
             self._chosen = self.table
         elif self.profiled:
@@ -384,27 +470,87 @@ class ActionMap:
         """The info of an agent at reset in this mode (:func:`~ebenv.envs.checks.neutral_info`)."""
         return neutral_info(self.mode == "persistence", priority=self.mode == "priority")
 
-    def space(self) -> spaces.Discrete:
-        """One agent's action space: ``Discrete(2)`` or ``Discrete(1 + K)``."""
+    def space(self) -> spaces.Discrete | spaces.Box:
+        """One agent's action space: ``Discrete(2)``, ``Discrete(1 + K)`` or (continuous
+        priorities) ``Box(low, high, shape=(1,), dtype=float32)``."""
+        if self.bounds is not None:
+            low, high = self.bounds
+            return spaces.Box(low, high, shape=(1,), dtype=np.float32)
         return spaces.Discrete(self.n)
 
-    def check(self, value: Any, name: str) -> int:
-        """One action as an int (0/1 or a level index), else ``InvalidInputError`` naming ``name``."""
+    def describe(self) -> str:
+        """What one action must be, for error messages: ``0 or 1``, ``an integer in [0, K]``, ..."""
+        if self.bounds is not None:
+            return f"a finite priority in [{self.bounds[0]:g}, {self.bounds[1]:g}] (silent below {self.cut:g})"
+        return f"an integer in [0, {len(self.levels)}]" if self.levels else "0 or 1"
+
+    def check(self, value: Any, name: str) -> Any:
+        """One action, else ``InvalidInputError`` naming ``name``: an int (0/1 or a level index) or
+        (continuous priorities) a float: a finite number, a scalar or a shape-``(1,)`` array,
+        inside :attr:`bounds`."""
+        if self.bounds is not None:
+            return self._check_priority(value, name)
         if self.levels:
             return level_action(value, len(self.levels), name, what=f"{self.mode} level")
         return int(binary_action(value, name))
 
+    def _check_priority(self, value: Any, name: str) -> float:
+        low, high = self.bounds
+        arr = value if isinstance(value, np.ndarray) else None
+        if arr is None and isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool):
+            arr = np.asarray(value)
+        if arr is None or arr.dtype.kind not in "iuf" or arr.shape not in ((), (1,)):
+            raise InvalidInputError(
+                f"{name} must be {self.describe()}: a number or an array of shape (1,), got {_describe_value(value)}"
+            )
+        v = float(arr.reshape(()))
+        if not low <= v <= high:  # NaN fails too
+            raise InvalidInputError(f"{name} must be {self.describe()}, got {v!r}")
+        return v
+
     def checks(self, actions: Any, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:
-        """A batch of actions of exactly ``shape``: bools (event) or int64 level indices."""
-        if self.levels:
-            return level_actions(actions, shape, len(self.levels), name)
-        return binary_actions(actions, shape, name)
+        """A batch of actions of exactly ``shape``: bools (event), int64 level indices, or (continuous
+        priorities) float64 priorities, given as ``shape`` or ``shape + (1,)``, finite and inside
+        :attr:`bounds` (the first offending index is named)."""
+        if self.bounds is None:
+            if self.levels:
+                return level_actions(actions, shape, len(self.levels), name)
+            return binary_actions(actions, shape, name)
+        low, high = self.bounds
+        arr = np.asarray(actions)
+        if arr.dtype.kind not in "iuf":
+            raise InvalidInputError(
+                f"{name} must be finite priorities in [{low:g}, {high:g}], got dtype {arr.dtype} "
+                f"in {_describe_value(actions)}"
+            )
+        if arr.shape not in (shape, (*shape, 1)):
+            raise InvalidInputError(f"{name} must have shape {shape} or {(*shape, 1)}, got shape {arr.shape}")
+        out = arr.astype(np.float64).reshape(shape)
+        bad = ~((out >= low) & (out <= high))  # NaN is bad too
+        if bad.any():
+            i = tuple(int(v) for v in np.argwhere(bad)[0])
+            where = i[0] if len(i) == 1 else i
+            raise InvalidInputError(
+                f"{name} must be finite priorities in [{low:g}, {high:g}], got {float(out[i])!r} at index {where}"
+            )
+        return out
+
+    def priorities(self, actions: Any, u: Any = None) -> np.ndarray:
+        """The priorities of checked ``actions`` (priority mode, float64): continuous, the actions
+        themselves with ``-inf`` below :attr:`cut` (``u`` unused); classes, ``table[actions] + u``."""
+        if self.continuous:
+            a = np.asarray(actions, dtype=np.float64)
+            return np.where(a < self.cut, -np.inf, a)
+        return self.table[actions] + u
 
     def decisions(self, actions: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         """The engine decisions of checked ``actions``: themselves (event), ``table[actions]``
-        (persistence: shape ``actions.shape``, or ``actions.shape + (R,)`` with profiles) or
-        ``table[actions] + u`` (priority, float64; ``u ~ U[0, 1)`` of shape ``actions.shape``
-        drawn from ``rng``, which the priority mode needs)."""
+        (persistence: shape ``actions.shape``, or ``actions.shape + (R,)`` with profiles),
+        the priorities of :meth:`priorities` (continuous priorities: no draws, ``rng`` unused) or
+        ``table[actions] + u`` (priority classes, float64; ``u ~ U[0, 1)`` of shape
+        ``actions.shape`` drawn from ``rng``, which the class variant needs)."""
+        if self.continuous:
+            return self.priorities(actions)
         if self.mode == "priority":
             if rng is None:
                 raise InvalidInputError("action_mode='priority' draws each class's jitter: pass rng= (the engine's)")
@@ -416,9 +562,21 @@ class ActionMap:
         """The per-slot transmit probability each checked action chose (float64; persistence mode).
 
         With profiles: the profile's mean over the ``R`` attempts (0 for silence), so that the
-        infos keep one number per agent. In priority mode: the class's level (``-inf`` silent).
+        infos keep one number per agent. In priority mode: the class's level (``-inf`` silent),
+        or the continuous priority (``-inf`` below the cut).
         """
+        if self.continuous:
+            return self.priorities(actions)
         return self._chosen[np.asarray(actions, dtype=np.int64)]
+
+
+def _describe_value(value: Any) -> str:
+    """``value`` for an error message: its repr (shortened) and, unless plain, its type or shape."""
+    text = repr(value)
+    text = text if len(text) <= 60 else text[:57] + "..."
+    if isinstance(value, np.ndarray):
+        return f"{text} (shape {value.shape}, dtype {value.dtype})"
+    return f"{text} ({type(value).__name__})"
 
 
 def check_render_mode(render_mode: str | None, modes: tuple[str, ...] = RENDER_MODES) -> str | None:
@@ -613,7 +771,8 @@ class EngineAdapter:
     Attributes set by :meth:`_setup`: ``config`` (the network, horizon resolved),
     ``reward_mode``, ``tx_cost``, ``engine``, ``spec`` (the observation layout),
     ``render_mode``, ``actions`` (the :class:`ActionMap`), ``action_mode``,
-    ``persistence_levels`` and ``priority_levels`` (each ``()`` outside its mode).
+    ``persistence_levels`` and ``priority_levels`` (each ``()`` outside its mode; the latter
+    ``None`` for continuous priorities).
 
     ``np_random`` *is* the engine's generator (one object, reseeded in place by
     ``reset(seed=...)``); ``_np_random`` maps to it as well, so that the frameworks' own
@@ -641,7 +800,7 @@ class EngineAdapter:
         divergence_bound: float = DIVERGENCE_BOUND,
         action_mode: str = "event",
         persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
-        priority_levels: Sequence[float] = DEFAULT_PRIORITY_LEVELS,
+        priority_levels: Sequence[float] | None = None,
     ) -> None:
         """Validate the shared options and build the engine (``n_networks`` networks).
 
@@ -674,10 +833,13 @@ class EngineAdapter:
         return self.actions.levels if self.actions.mode == "persistence" else ()
 
     @property
-    def priority_levels(self) -> tuple[float, ...]:
+    def priority_levels(self) -> tuple[float, ...] | None:
         """The priority class of each action ``a >= 1`` (it sends ``levels[a - 1] + u``,
-        ``u ~ U[0, 1)``); ``()`` outside priority mode."""
-        return self.actions.levels if self.actions.mode == "priority" else ()
+        ``u ~ U[0, 1)``); ``None`` for the continuous priority action (the default of the
+        priority mode); ``()`` outside priority mode."""
+        if self.actions.mode != "priority":
+            return ()
+        return None if self.actions.continuous else self.actions.levels
 
     @property
     def np_random(self) -> np.random.Generator:
@@ -753,8 +915,9 @@ class OneLearner:
     trigger's events become ``R * u - (R - 1)`` (a random one of the frame's ``R`` windows,
     :func:`event_priorities`; ``-inf`` without an event), a priority trigger's priorities are
     taken as they are, and the learner's column is its class's level ``+ u`` (the same draws
-    as the PettingZoo env's jitter). ``_priority`` keeps the learner's priorities of the last
-    step (for the infos).
+    as the PettingZoo env's jitter), or with continuous priorities its action itself (``-inf``
+    below the cut; the ``u`` are drawn all the same, for the ``others``). ``_priority`` keeps
+    the learner's priorities of the last step (for the infos).
     """
 
     loop: int
@@ -766,7 +929,7 @@ class OneLearner:
     def _setup_learner(self, loop: Any, others: Any, M: int) -> None:
         self.loop = check_loop(loop, M)
         self.others = check_others(others, self.actions.mode)
-        self._action = False
+        self._action = self.actions.silent
         self._priority: np.ndarray | float = -np.inf
         ch = self.engine.config.channel
         self._p_alpha = np.broadcast_to(np.asarray(ch.p_alpha, dtype=np.float32), (ch.R,))
@@ -797,7 +960,7 @@ class OneLearner:
             pr = np.array(value, dtype=np.float64, copy=True)
         else:
             pr = event_priorities(value, u, self.engine.R)
-        mine = self.actions.table[self._action] + u[:, self.loop]
+        mine = self.actions.priorities(self._action, u[:, self.loop])
         pr[:, self.loop] = mine
         self._priority = mine
         return pr

@@ -15,7 +15,6 @@ from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND
 from ebenv.envs.base import (
     DEFAULT_PERSISTENCE_LEVELS,
-    DEFAULT_PRIORITY_LEVELS,
     RENDER_MODES,
     REWARD_MODES,
     EngineAdapter,
@@ -80,15 +79,20 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
     ``persistence``, the probability chosen (a profile's mean over the attempts; 0.0 silent /
     at reset).
 
-    ``action_mode="priority"`` (learned priority, synchronous networks only): ``Discrete(1 + K)``
-    for the ``K`` ``priority_levels`` (default :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`,
-    ``(-4, -3, ..., 3)``; finite, strictly increasing): 0 = stay silent, ``a >= 1`` = this
-    sample is an event that contends with priority ``priority_levels[a - 1] + u``,
-    ``u ~ U[0, 1)`` drawn from :attr:`np_random`, in the window splitting of
-    :mod:`ebenv.core.splitting` (the engine's ``access="priority"``: slot 1 serves priorities
-    ``>= 0``, each quiet slot one unit lower, collisions split the window; so a class is one
-    window and ties inside it are split at random). Every info then also holds ``priority``,
-    the priority sent (``-inf`` silent / at reset).
+    ``action_mode="priority"`` (learned priority, synchronous networks only): the agent's
+    priority in the window splitting of :mod:`ebenv.core.splitting` (the engine's
+    ``access="priority"``: slot 1 serves priorities ``>= 0``, each quiet slot one unit lower,
+    collisions split the window). By default (``priority_levels=None``) the action is the
+    priority itself, ``Box(-R, R + 3, shape=(1,), dtype=float32)``
+    (:func:`~ebenv.envs.base.priority_bounds`): a finite number (a scalar or a shape-``(1,)``
+    array) inside those bounds, anything else raises ``ValueError``; a priority below
+    ``-(R - 1)`` (:func:`~ebenv.envs.base.priority_cut`) is reached by no window and means
+    silence. With ``priority_levels`` (e.g. :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`,
+    ``(-4, -3, ..., 3)``; finite, strictly increasing) the action is a class instead,
+    ``Discrete(1 + K)``: 0 = stay silent, ``a >= 1`` = this sample is an event that contends
+    with priority ``priority_levels[a - 1] + u``, ``u ~ U[0, 1)`` drawn from
+    :attr:`np_random` (so a class is one window and ties inside it are split at random).
+    Every info then also holds ``priority``, the priority sent (``-inf`` silent / at reset).
 
     ## Reward
     ``-(x'Q1x + u'Q2u) - tx_cost * event`` of the agent's loop (``reward="individual"``), or
@@ -165,7 +169,7 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
         divergence_bound: float = DIVERGENCE_BOUND,
         action_mode: str = "event",
         persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
-        priority_levels: Sequence[float] = DEFAULT_PRIORITY_LEVELS,
+        priority_levels: Sequence[float] | None = None,
     ) -> None:
         self.render_mode = check_render_mode(render_mode)
         self._setup(
@@ -185,7 +189,6 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
         self.state_space = state_space(self.config)
         self._obs_space = observation_space(self.spec)
         self._act_space = self.actions.space()
-        self._levels = bool(self.actions.levels)  # actions are level indices (persistence, priority)
         self._renderer = Renderer(self.engine, render_mode)
         self._episode = Episode()
         self.agents: list[str] = []
@@ -196,7 +199,7 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
         return self._obs_space
 
     @functools.cache  # noqa: B019
-    def action_space(self, agent: str) -> spaces.Discrete:
+    def action_space(self, agent: str) -> spaces.Discrete | spaces.Box:
         return self._act_space
 
     def _observations(self) -> dict[str, np.ndarray]:
@@ -214,12 +217,13 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
         return self._observations(), {a: self.actions.neutral_info() for a in self.agents}
 
     def _decisions(self, actions: dict[str, Any]) -> np.ndarray:
-        """The ``(1, M)`` actions of an action dict (missing agents and ``None``: 0): bools, or
-        level indices in persistence and priority mode."""
+        """The ``(1, M)`` actions of an action dict (missing agents and ``None``: silent): bools,
+        level indices in persistence and priority-class mode, priorities (continuous)."""
         if not isinstance(actions, dict):
-            what = "0 or 1" if not self._levels else f"an integer in [0, {len(self.actions.levels)}]"
-            raise InvalidInputError(f"actions must be a dict from agent name to {what}, got {type(actions).__name__}")
-        dec = np.zeros((1, self.config.M), dtype=np.int64 if self._levels else bool)
+            raise InvalidInputError(
+                f"actions must be a dict from agent name to {self.actions.describe()}, got {type(actions).__name__}"
+            )
+        dec = np.full((1, self.config.M), self.actions.silent, dtype=self.actions.dtype)
         row = dec[0]
         check = self.actions.check
         mapping = self.agent_name_mapping

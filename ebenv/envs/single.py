@@ -12,7 +12,6 @@ from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND
 from ebenv.envs.base import (
     DEFAULT_PERSISTENCE_LEVELS,
-    DEFAULT_PRIORITY_LEVELS,
     RENDER_MODES,
     EngineAdapter,
     Episode,
@@ -23,7 +22,7 @@ from ebenv.envs.base import (
     loop_info,
     observation_space,
 )
-from ebenv.envs.checks import PRIORITY_KEY, binary_action, reset_offsets
+from ebenv.envs.checks import PRIORITY_KEY, reset_offsets
 
 __all__ = ["ENV_ID", "SingleLoopEnv"]
 
@@ -38,8 +37,10 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
     ``action_mode="persistence"`` (``Discrete(1 + K)``: 0 silent, ``a`` persistence
     ``persistence_levels[a - 1]``; the info then holds ``persistence``; the other loops' events
     contend with the configured ``p_alpha``, or ``others`` may be a persistence trigger), and in
-    ``action_mode="priority"`` (synchronous networks; ``Discrete(1 + K)``: 0 silent, ``a`` the
-    priority ``priority_levels[a - 1] + u``, ``u ~ U[0, 1)``; the info then holds ``priority``;
+    ``action_mode="priority"`` (synchronous networks; by default the priority itself,
+    ``Box(-R, R + 3, (1,))``, silent below ``-(R - 1)``; with ``priority_levels``
+    ``Discrete(1 + K)``: 0 silent, ``a`` the priority ``priority_levels[a - 1] + u``,
+    ``u ~ U[0, 1)``; the info then holds ``priority``;
     the other loops' events contend in a random one of the frame's ``R`` windows,
     :func:`~ebenv.envs.base.event_priorities`, or ``others`` may be a priority trigger; see
     :class:`~ebenv.envs.base.OneLearner`). The episode is
@@ -71,14 +72,17 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
         render_mode: ``"human"``, ``"ansi"`` or ``"rgb_array"``.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
         action_mode: ``"event"`` (default, ``Discrete(2)``), ``"persistence"`` or ``"priority"``
-            (``Discrete(1 + K)``; priority: synchronous networks only).
+            (``Discrete(1 + K)``; priority: synchronous networks only, by default the continuous
+            action ``Box(-R, R + 3, (1,))``, :func:`~ebenv.envs.base.priority_bounds`).
         persistence_levels: the ``K`` levels of the persistence mode: numbers (strictly
             increasing, in ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`)
             or per-attempt profiles of ``R`` probabilities each
             (:func:`~ebenv.envs.base.check_persistence_levels`, e.g.
             :func:`~ebenv.envs.base.start_slot_profiles`).
-        priority_levels: the ``K`` classes of the priority mode: finite, strictly increasing
-            numbers (default :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`).
+        priority_levels: ``None`` (default: the priority mode's action is the priority itself,
+            silent below ``-(R - 1)``, :func:`~ebenv.envs.base.priority_cut`) or the ``K``
+            classes of the priority mode's class variant: finite, strictly increasing numbers
+            (e.g. :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`).
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
@@ -96,7 +100,7 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
         divergence_bound: float = DIVERGENCE_BOUND,
         action_mode: str = "event",
         persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
-        priority_levels: Sequence[float] = DEFAULT_PRIORITY_LEVELS,
+        priority_levels: Sequence[float] | None = None,
     ) -> None:
         self.render_mode = check_render_mode(render_mode)
         self._setup(
@@ -131,10 +135,11 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
         return self._obs(), self.actions.neutral_info()
 
     def step(self, action: Any):
-        """One sampling period; ``action`` 0 or 1 (an int or bool) for the learning loop, or in
-        persistence and priority mode an integer in ``[0, K]``."""
+        """One sampling period; ``action`` 0 or 1 (an int or bool) for the learning loop, in
+        persistence and priority-class mode an integer in ``[0, K]``, with continuous priorities
+        a finite number in :func:`~ebenv.envs.base.priority_bounds` (a scalar or shape ``(1,)``)."""
         self._episode.check_step()
-        self._action = self.actions.check(action, "action") if self.actions.levels else binary_action(action, "action")
+        self._action = self.actions.check(action, "action")
         res = self.engine.step(self._decide)
         self._t += 1
         j = self.loop

@@ -19,9 +19,13 @@ Actions must be integers 0/1 (or bools) of shape ``(num_envs,)``; anything else 
 integer in ``[0, K]``: 0 silent, ``a`` contends with persistence ``persistence_levels[a - 1]``
 in each of the period's ``R`` slots; :attr:`NetworkVecEnv.last_persistence` holds the
 ``(N, M)`` probabilities of the last step and ``info_keys`` may name ``"persistence"``. With
-``action_mode="priority"`` (synchronous networks) the actions are the same integers, ``a``
-sending the priority ``priority_levels[a - 1] + u`` (``u ~ U[0, 1)`` from the engine's
-generator) to the window splitting of :mod:`ebenv.core.splitting`;
+``action_mode="priority"`` (synchronous networks) the action is by default the priority itself
+for the window splitting of :mod:`ebenv.core.splitting`: ``Box(-R, R + 3, (1,))``
+(:func:`~ebenv.envs.base.priority_bounds`), actions of shape ``(num_envs, 1)`` (as SB3 passes
+them) or ``(num_envs,)``, finite and inside the bounds, silent below ``-(R - 1)``
+(:func:`~ebenv.envs.base.priority_cut`); with ``priority_levels`` they are the integers of the
+classes, ``a`` sending the priority ``priority_levels[a - 1] + u`` (``u ~ U[0, 1)`` from the
+engine's generator);
 :attr:`NetworkVecEnv.last_priority` holds the ``(N, M)`` priorities of the last step (``-inf``
 silent) and ``info_keys`` may name ``"priority"``.
 
@@ -48,7 +52,6 @@ from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND, StepResult
 from ebenv.envs.base import (
     DEFAULT_PERSISTENCE_LEVELS,
-    DEFAULT_PRIORITY_LEVELS,
     EngineAdapter,
     Episode,
     divergence_flags,
@@ -76,14 +79,17 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
             :attr:`last_result`.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
         action_mode: ``"event"`` (default, ``Discrete(2)``), ``"persistence"`` or ``"priority"``
-            (``Discrete(1 + K)``; priority: synchronous networks only).
+            (``Discrete(1 + K)``; priority: synchronous networks only, by default the continuous
+            action ``Box(-R, R + 3, (1,))``, :func:`~ebenv.envs.base.priority_bounds`).
         persistence_levels: the ``K`` levels of the persistence mode: numbers (strictly
             increasing, in ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`)
             or per-attempt profiles of ``R`` probabilities each
             (:func:`~ebenv.envs.base.check_persistence_levels`, e.g.
             :func:`~ebenv.envs.base.start_slot_profiles`).
-        priority_levels: the ``K`` classes of the priority mode: finite, strictly increasing
-            numbers (default :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`).
+        priority_levels: ``None`` (default: the priority mode's action is the priority itself,
+            silent below ``-(R - 1)``, :func:`~ebenv.envs.base.priority_cut`) or the ``K``
+            classes of the priority mode's class variant: finite, strictly increasing numbers
+            (e.g. :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`).
 
     ``np_random`` is the engine's generator; ``spec_obs`` (also ``obs_spec``) the observation
     layout; ``period`` the engine's frame counter (for ``Periodic`` triggers:
@@ -108,7 +114,7 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         divergence_bound: float = DIVERGENCE_BOUND,
         action_mode: str = "event",
         persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
-        priority_levels: Sequence[float] = DEFAULT_PRIORITY_LEVELS,
+        priority_levels: Sequence[float] | None = None,
     ) -> None:
         self._setup(
             config,
@@ -134,7 +140,7 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         self.info_keys = tuple(info_keys)
         self.spec_obs = self.engine.spec
         super().__init__(self.n_networks * self.M, observation_space(self.engine.spec), self.actions.space())
-        self._actions = np.zeros(self.num_envs, dtype=np.int64 if self.actions.levels else bool)
+        self._actions = np.full(self.num_envs, self.actions.silent, dtype=self.actions.dtype)
         #: persistence mode: the ``(N, M)`` per-slot transmit probabilities chosen in the last step
         self.last_persistence: np.ndarray | None = None
         #: priority mode: the ``(N, M)`` priorities sent in the last step (``-inf``: silent)

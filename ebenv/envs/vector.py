@@ -13,8 +13,10 @@ Batches. Observations ``(N, 2n + 3)`` float32 (``observation_space`` is
 (``action_space`` ``MultiDiscrete([2] * N)``; anything else raises ``ValueError``; with
 ``action_mode="persistence"`` integers in ``[0, K]``, ``MultiDiscrete([1 + K] * N)``, and the
 infos add ``persistence``, the probability each sub-environment chose; with
-``action_mode="priority"`` (synchronous networks) the same actions, and the infos add
-``priority``, the priority each learner sent); rewards
+``action_mode="priority"`` (synchronous networks) by default the priorities themselves,
+``Box`` of shape ``(N, 1)`` (``(N,)`` is accepted too; see
+:func:`~ebenv.envs.base.priority_bounds`), or with ``priority_levels`` the classes' integers
+as in persistence mode, and the infos add ``priority``, the priority each learner sent); rewards
 ``(N,)`` float64; terminations and truncations ``(N,)`` bool. Infos are Gymnasium's dict of
 arrays: every key of :data:`~ebenv.envs.checks.INFO_KEYS` (bool, int64 or float64 arrays) with
 its ``_key`` mask (all True), and, where an episode ends by divergence, ``diverged`` and
@@ -57,7 +59,6 @@ from ebenv.config import NetworkConfig
 from ebenv.core.engine import DIVERGENCE_BOUND
 from ebenv.envs.base import (
     DEFAULT_PERSISTENCE_LEVELS,
-    DEFAULT_PRIORITY_LEVELS,
     EngineAdapter,
     Episode,
     OneLearner,
@@ -100,14 +101,17 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         render_mode: must be ``None``.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
         action_mode: ``"event"`` (default, ``Discrete(2)``), ``"persistence"`` or ``"priority"``
-            (``Discrete(1 + K)``; priority: synchronous networks only).
+            (``Discrete(1 + K)``; priority: synchronous networks only, by default the continuous
+            action ``Box(-R, R + 3, (1,))``, :func:`~ebenv.envs.base.priority_bounds`).
         persistence_levels: the ``K`` levels of the persistence mode: numbers (strictly
             increasing, in ``(0, 1]``; default :data:`~ebenv.envs.base.DEFAULT_PERSISTENCE_LEVELS`)
             or per-attempt profiles of ``R`` probabilities each
             (:func:`~ebenv.envs.base.check_persistence_levels`, e.g.
             :func:`~ebenv.envs.base.start_slot_profiles`).
-        priority_levels: the ``K`` classes of the priority mode: finite, strictly increasing
-            numbers (default :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`).
+        priority_levels: ``None`` (default: the priority mode's action is the priority itself,
+            silent below ``-(R - 1)``, :func:`~ebenv.envs.base.priority_cut`) or the ``K``
+            classes of the priority mode's class variant: finite, strictly increasing numbers
+            (e.g. :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`).
 
     Attributes: ``horizon`` (the episode length), ``loop``, ``others``, ``obs_spec`` (the
     observation layout for triggers: ``trigger.decide_array(obs, env.obs_spec,
@@ -131,7 +135,7 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         divergence_bound: float = DIVERGENCE_BOUND,
         action_mode: str = "event",
         persistence_levels: Sequence[float] = DEFAULT_PERSISTENCE_LEVELS,
-        priority_levels: Sequence[float] = DEFAULT_PRIORITY_LEVELS,
+        priority_levels: Sequence[float] | None = None,
     ) -> None:
         self.render_mode = check_render_mode(render_mode, ())
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
@@ -157,7 +161,7 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         self._episode = Episode()
         self._steps = np.zeros(N, dtype=np.int64)  # steps since each sub-environment's reset
         self._ended = np.zeros(N, dtype=bool)  # ended in the last step: restarts in the next
-        self._action = np.zeros(N, dtype=np.int64 if self.actions.levels else bool)
+        self._action = np.full(N, self.actions.silent, dtype=self.actions.dtype)
 
     def _obs(self) -> np.ndarray:
         return np.array(self.engine.observation().array[:, self.loop], dtype=np.float32)
