@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Mask", "Planes", "blend", "blend_planes", "clear"]
+__all__ = ["Mask", "Planes", "blend", "blend_planes", "clear", "select"]
 
 _UINT = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}
 
@@ -163,6 +163,19 @@ def _blend_pieces(d: np.ndarray, s: np.ndarray, bits: np.ndarray) -> None:
             tmp = np.bitwise_xor(dj, sl[j : j + step], out=tmp_full[: dj.shape[0]])
             tmp &= bits[j : j + step]
             dj ^= tmp
+
+
+def select(out: np.ndarray, a: np.ndarray, b: np.ndarray, mask: Mask, trailing: bool | None = None) -> np.ndarray:
+    """``out = where(mask, a, b)`` bit for bit (``a``, ``b`` and ``out`` of one dtype and shape;
+    ``trailing`` as in :func:`blend`). Returns ``out``."""
+    u = _UINT[out.itemsize]
+    if trailing is None:
+        trailing = out.ndim > mask.mask.ndim
+    o, bu = out.view(u), b.view(u)
+    np.bitwise_xor(a.view(u), bu, out=o)
+    o &= mask.bits(out.itemsize, trailing=trailing)
+    o ^= bu
+    return out
 
 
 def clear(dst: np.ndarray, mask: Mask, trailing: bool | None = None) -> None:

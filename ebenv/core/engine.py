@@ -75,7 +75,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ebenv.config import NetworkConfig
-from ebenv.core.blend import Mask, Planes, blend, blend_planes, clear
+from ebenv.core.blend import Mask, Planes, blend, blend_planes, clear, select
 from ebenv.core.contention import contend, record_details
 from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.core.plant import Plant
@@ -368,17 +368,18 @@ class NetworkEngine:
             self._ring = np.zeros((F + 1, M, N, n))
             self._ring[F] = x0  # slot of period -1: x_0 plays the role of w_{-1}
         # registers of the period in flight
-        # the byte registers live in one block (rows: active, event, delivered, attempts,
-        # collisions, delivery_slot, busy_count), so that one masked copy covers several of them
+        # the byte registers live in one block (rows: active, event, delivered, busy_count,
+        # attempts, collisions, delivery_slot), so that one masked copy covers several of them
         # in the asynchronous frames
         self._reg8 = reg8 = np.zeros((7, M, N), dtype=np.uint8)
         self.active = reg8[0].view(bool)
         self.event = reg8[1].view(bool)
         self.delivered = reg8[2].view(bool)
-        self.attempts, self.collisions, self.delivery_slot, self.busy_count = reg8[3], reg8[4], reg8[5], reg8[6]
+        self.busy_count, self.attempts, self.collisions, self.delivery_slot = reg8[3], reg8[4], reg8[5], reg8[6]
         self.decision_delay = np.zeros((M, N), dtype=np.int64)  # (the slot-by-slot asynchronous frames)
         self.w = np.zeros((M, N, n))  # the noise of the period in flight
         self.since = np.full((M, N), R, dtype=np.int64)  # slots since the sample (>= R: idle)
+        self._since_at_end = False  # since is the timeline's since_end (a batched frame's end)
         self._busy_from_record = False  # sync: last_busy is to be derived from the slot record
         self._allocate()
         self._diverged = np.zeros((M, N), dtype=bool)
@@ -442,6 +443,10 @@ class NetworkEngine:
             self._timeline: Timeline | None = None
         else:
             self._w_frame = np.empty((M, N, n))
+            # w_{k-F} of every loop closing at a batched frame's end (F > 1), and the second
+            # decision point's observation (laid out like the state)
+            self._w_old = np.empty((M, N, n)) if self.F is not None and self.F > 1 else None
+            self._view_planes = self._new_planes()
             self._pre = np.empty((T, M, N), dtype=bool)  # would transmit if still contending
             self._u_frame = np.empty((T, 2, M, N) if self.p_loss > 0 else (T, M, N), dtype=np.float32)
             self._kept = np.empty((T, M, N), dtype=bool) if self.p_loss > 0 else None
@@ -452,9 +457,10 @@ class NetworkEngine:
             self._all_closed = np.ones((M, N), dtype=bool)  # StepResult.closed of a steady frame
             self._all_closed.flags.writeable = False
             self._att, self._alone, self._cnt = self._rec_att[0], self._rec_alone[0], self._rec_cnt[0]
-            # the batched frame's results, laid out like their sources: rows event, delivered of
-            # the byte registers, and the int64 pair (decision_delay, delay)
-            self._res8 = res8 = np.zeros((2, M, N), dtype=np.uint8)
+            # the batched frame's results, laid out like their sources: rows event, delivered (and
+            # busy_count, an input of the close) of the byte registers, and the int64 pair
+            # (decision_delay, delay)
+            self._res8 = res8 = np.zeros((3, M, N), dtype=np.uint8)
             self._res_i8 = res_i8 = np.zeros((2, M, N), dtype=np.int64)
             self._res = {
                 "cost": np.zeros((M, N)),
@@ -547,6 +553,7 @@ class NetworkEngine:
         ):
             reg[:, sel] = 0
         self.since[:, sel] = R
+        self._since_at_end = False
         self._diverged[:, sel] = False
         self._diverged_at[:, sel] = -1
         self._any_diverged = bool(self._diverged.any())
@@ -757,7 +764,7 @@ class NetworkEngine:
         the frame's noise ``w_frame`` (None: the batched frame keeps the noise and ``since``
         itself)."""
         blend(self._reg8[0:2], dec.view(np.uint8), group, trailing=False)  # active, event
-        clear(self._reg8[2:], group, trailing=False)  # delivered .. busy_count
+        clear(self._reg8[2:], group, trailing=False)  # delivered .. delivery_slot
         if self._persist is not None:
             blend(self._persist, self._p_new, group, trailing=False)
         if w_frame is not None:
@@ -893,6 +900,7 @@ class NetworkEngine:
                             closed_vals[key] = np.zeros_like(val)
                         blend(closed_vals[key], val, closing_mask)
             self.since += 1
+        self._since_at_end = False
         self._ring_frame_noise(w_frame)
         if not closed_vals:
             zero = np.zeros((M, N))
@@ -929,12 +937,15 @@ class NetworkEngine:
         fixed = None if callable(decisions) else self._decide(decisions, copy=False)
         w_prev = self.w  # the noise of the periods in flight (started in the last frame)
         w_frame = self.plant.gauss(self.rng, self._Wf, self._w_frame)
-        carry = np.less(self.since, R, out=self._carry)  # spilled loops with a period in flight
-        carry &= tl.spilled.mask
-        steady = int(np.count_nonzero(carry)) == tl.n_spilled
+        if self._since_at_end:  # (after a batched frame every spilled loop has a period in flight)
+            carry, steady = tl.spilled.mask, True
+        else:
+            carry = np.less(self.since, R, out=self._carry)  # spilled loops with a period in flight
+            carry &= tl.spilled.mask
+            steady = int(np.count_nonzero(carry)) == tl.n_spilled
         window = tl.window if steady else tl.frame_window(carry, self._window)
         draw = tl.draw_slots if steady else window.any(axis=(1, 2))
-        n_draw = int(np.count_nonzero(draw))
+        n_draw = tl.n_draw if steady else int(np.count_nonzero(draw))
         pre, kept = self._pre, self._kept
         if n_draw:
             if n_draw == T:
@@ -966,6 +977,7 @@ class NetworkEngine:
         self._att, self._alone, self._cnt = self._rec_att[cur], self._rec_alone[cur], self._rec_cnt[cur]
         att, alone, cnt = self._att, self._alone, self._cnt
         res, reg8, active = self._res, self._reg8, self.active
+        res8 = self._res8
         # every period that closes in this frame was decided with today's d (a loop's d changes
         # only when its own period closes)
         np.copyto(res["decision_delay"], self.d)
@@ -976,15 +988,20 @@ class NetworkEngine:
         for s in range(T):
             if s == P:
                 self._count_busy(0, P, window)
-                if carry.any():  # the spilled periods of the last frame have ended: close them
-                    np.logical_xor(self.event, active, out=self.delivered)  # (active: event not yet delivered)
-                    vals = self._close(tl.spilled if steady else Mask(carry), self.k - 1, copy=False, w=w_prev)
+                np.logical_xor(self.event, active, out=self.delivered)  # (active: event not yet delivered)
+                # the event, delivered and busy count of the spilled periods that end here
+                np.multiply(reg8[1:4], carry.view(np.uint8), out=res8)
+                if steady:  # every spilled loop closes: into the scratch, committed at the frame end
+                    self._close_scratch(tl.spilled.mask, self.k - 1, w_prev)
+                    if fixed is None:
+                        dec = self._decide(decisions(self._phase2_observation(tl.spilled)), copy=False)
+                elif carry.any():  # the spilled periods of the last frame have ended: close them
+                    vals = self._close(Mask(carry), self.k - 1, copy=False, w=w_prev)
                     np.multiply(vals["cost"], carry, out=res["cost"])
-                    np.multiply(reg8[1:3], carry.view(np.uint8), out=self._res8)  # event, delivered
                 else:
                     res["cost"].fill(0)
-                    self._res8.fill(0)
-                dec = fixed if fixed is not None else self._decide(decisions, provisional=False, copy=False)
+                if not steady and fixed is None:
+                    dec = self._decide(decisions, provisional=False, copy=False)
                 self._start_batched(tl.spilled, dec)
             a = np.logical_and(pre[s], active, out=att[s])
             c = np.add.reduce(a.view(np.uint8), axis=0, dtype=self._cnt_dtype, out=cnt[s])
@@ -995,22 +1012,42 @@ class NetworkEngine:
         self._count_busy(P if P < T else 0, T, window)
         # every period that does not spill ends in this frame
         np.logical_xor(self.event, active, out=self.delivered)
-        vals = self._close(tl.nonspilled, self.k, copy=False, w=w_frame)
+        if P == T:  # nothing spills
+            np.copyto(res8, reg8[1:4])
+        else:
+            blend(res8, reg8[1:4], tl.nonspilled, trailing=False)
+        if steady:
+            # every loop closes a period: the spilled ones the period of the last frame (its noise
+            # w_prev, w_{k-1-F}), the others this frame's (w_frame, w_{k-F}), in one close whose
+            # scratch becomes the state (no masked copy)
+            F = self.F
+            w_old = None
+            if P < T:
+                if F is not None and F > 1:
+                    ring = self._ring
+                    w_old = select(self._w_old, ring[(self.k + 1) % (F + 1)], ring[self.k % (F + 1)], tl.nonspilled)
+                blend(w_prev, w_frame, tl.nonspilled)  # (w_prev is not read again: it is the next frame's buffer)
+            new = self._close_scratch(None, self.k, w_prev if P < T else w_frame, w_old, res8)
+            self._swap_async_state()
+            # the result keeps this close's cost, the scratch gets the other buffer (a provisional
+            # observation before the next step writes the scratch)
+            new["cost"], res["cost"] = res["cost"], new["cost"]
+            vals = {**res, "delay": self.d}
+        else:
+            vals = self._close(tl.nonspilled, self.k, copy=False, w=w_frame)
+            blend(res["cost"], vals["cost"], tl.nonspilled)
+            np.copyto(res["delay"], self.d)  # every closed period's d is committed
+            vals = res
         self.w, self._w_frame = w_frame, w_prev  # every loop's period in flight now has this frame's noise
         self._ring_frame_noise(w_frame)
-        if P == T:  # nothing spills
-            np.copyto(res["cost"], vals["cost"])
-            np.copyto(self._res8, reg8[1:3])
-        else:
-            blend(res["cost"], vals["cost"], tl.nonspilled)
-            blend(self._res8, reg8[1:3], tl.nonspilled, trailing=False)
-        np.copyto(res["delay"], self.d)  # every closed period's d is committed
         if steady:  # every loop closed a period
             closed = self._all_closed
         else:
             closed = np.logical_or(carry, tl.nonspilled.mask, out=self._closed)
             self._res_i8 *= closed
-        np.copyto(self.since, tl.since_end)
+        if not self._since_at_end:
+            np.copyto(self.since, tl.since_end)
+            self._since_at_end = True
         self._heads_in_record = True
         if self.record_slots:
             self._recorder.record(slice(0, T), att[:, :, 0], alone[:, :, 0], cnt[:, 0], cnt[:, 0] >= 2)
@@ -1026,7 +1063,7 @@ class NetworkEngine:
                     got *= closed
             return tuple(v.T for v in counts)
 
-        return self._result(closed, res, _Details(per_loop, lambda: self._stage_totals(tl, att, cnt)))
+        return self._result(closed, vals, _Details(per_loop, lambda: self._stage_totals(tl, att, cnt)))
 
     def _start_batched(self, group: Mask, dec: np.ndarray) -> None:
         """Batched asynchronous sample: the loops in ``group`` start a period with decisions
@@ -1110,25 +1147,97 @@ class NetworkEngine:
 
     # ------------------------------------------------------------------ closing a period
 
-    def _close_values(self, period: int, w: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    def _close_values(
+        self,
+        period: int,
+        w: np.ndarray | None = None,
+        w_old: np.ndarray | None = None,
+        regs: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]:
         """Observer, controller, cost and plant update of the period in flight, for all loops.
 
         Args:
             period: the period index ``k`` being closed (it picks the ring-buffer slot of
-                ``w_{k-F}``; every loop closing together shares it).
+                ``w_{k-F}``; every loop closing together shares it), unless ``w_old`` gives
+                ``w_{k-F}`` per loop.
+            w: the periods' noise (default :attr:`w`).
+            regs: ``(3, M, N)`` uint8 event, delivered and busy count per loop (default the
+                registers of the periods in flight).
 
         Returns the next state (``x``, ``eps``, ``s``, ``d``, ``outcome``, ``busy``) and the
         period's ``cost`` in preallocated buffers, without touching the engine's state.
         """
         b = self._buf
         F = self.F
-        w_old = self._ring[(period + 1) % (F + 1)] if F is not None and F > 1 else None
+        if w_old is None and F is not None and F > 1:
+            w_old = self._ring[(period + 1) % (F + 1)]
         w = self.w if w is None else w
-        self.plant.close(b, self.x, self.eps, self.s, self.d, w, w_old, self.delivered, self.event)
+        if regs is None:
+            event, delivered, busy_count = self.event, self.delivered, self.busy_count
+        else:
+            event, delivered, busy_count = regs[0].view(bool), regs[1].view(bool), regs[2]
+        self.plant.close(b, self.x, self.eps, self.s, self.d, w, w_old, delivered, event)
         busy = b["busy"]
         if not self.synchronous:  # synchronous mode derives it from the slot record on demand
-            np.multiply(self.busy_count, np.float32(1.0 / self.R), out=busy)
+            np.multiply(busy_count, np.float32(1.0 / self.R), out=busy)
         return b  # its keys x, eps, s, d, outcome, busy, cost (and work arrays)
+
+    def _close_scratch(
+        self,
+        mask: np.ndarray | None,
+        period: int,
+        w: np.ndarray | None = None,
+        w_old: np.ndarray | None = None,
+        regs: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]:
+        """:meth:`_close_values` (same arguments) into the scratch buffers, with the divergence
+        check of the loops in ``mask`` (None: all): a loop found out of bounds is flagged as
+        diverged at ``period + 1``, and every diverged loop's scratch state is its current one.
+        The engine's state is unchanged."""
+        new = self._close_values(period, w, w_old, regs)
+        v = self._check_flat  # (the check of _within_bound, inline)
+        if self._any_diverged or not v @ v < self.divergence_bound:
+            self._guard(new, mask, period)
+        return new
+
+    def _swap_async_state(self) -> None:
+        """Asynchronous mode: the scratch of the last close (every loop's) becomes the state, and
+        the state the scratch (no copy)."""
+        b = self._buf
+        self._planes, self._scratch_planes = self._scratch_planes, self._planes
+        b["block"], self._state_block = self._state_block, b["block"]
+        self._scratch_flat, self._state_flat = self._state_flat, self._scratch_flat
+        self._set_check_flat()
+        b["x"], self.x = self.x, b["x"]
+        b["eps"], self.eps = self.eps, b["eps"]
+        b["s"], self.s = self.s, b["s"]
+        b["d"], self.d = self.d, b["d"]
+        b["outcome"], self.last_outcome = self.last_outcome, b["outcome"]
+        b["busy"], self.last_busy = self.last_busy, b["busy"]
+
+    def _phase2_observation(self, spilled: Mask) -> Observation:
+        """The observation of a batched frame's second decision point, while the closes of the
+        spilled loops are in the scratch buffers: theirs from there, every other loop's its last
+        closed values (what :meth:`_observation` shows after a committed close); each field is
+        assembled when first read."""
+        b, out = self._buf, self._view_planes.arrays
+        sources = (
+            ("pred_error", b["s"], self.s, out["block"][2]),
+            ("est_error", b["eps"], self.eps, out["block"][1]),
+            ("delay", b["d"], self.d, out["d"]),
+            ("outcome", b["outcome"], self.last_outcome, out["outcome"]),
+            ("busy", b["busy"], self.last_busy, out["busy"]),
+        )
+
+        def field(new: np.ndarray, old: np.ndarray, dst: np.ndarray) -> Callable[[], np.ndarray]:
+            def make() -> np.ndarray:
+                view = select(dst, new, old, spilled)
+                return view.transpose(1, 0, 2) if view.ndim == 3 else view.T
+
+            return make
+
+        fields = {name: field(new, old, dst) for name, new, old, dst in sources}
+        return Observation(self.spec, rng=self.rng, step=self.k, fields=fields)
 
     def _close(
         self, mask: Mask | None, period: int, copy: bool = True, w: np.ndarray | None = None
@@ -1139,10 +1248,7 @@ class NetworkEngine:
         are the engine's own registers and buffers, valid until they change.
         """
         w = self.w if w is None else w  # the closing periods' noise
-        new = self._close_values(period, w)
-        v = self._check_flat  # (the check of _within_bound, inline)
-        if self._any_diverged or not v @ v < self.divergence_bound:
-            self._guard(new, None if mask is None else mask.mask, period)
+        new = self._close_scratch(None if mask is None else mask.mask, period, w)
         if mask is None:
             # swap the state with the scratch buffers (no copy)
             b = self._buf

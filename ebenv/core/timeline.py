@@ -52,7 +52,8 @@ class Timeline:
         any_spilled: some loop spills.
         since_end: ``(M, N)`` slots from the loop's sample to the end of the frame, ``T - o``.
         draw_slots: ``(T,)`` the slots in which some loop is in its window (random numbers are
-            drawn for those only) once every spilled loop has a period in flight.
+            drawn for those only) once every spilled loop has a period in flight; ``n_draw``
+            how many.
         phase2: the slot ``T - R + 1`` of the second decision point, or ``None`` when
             ``T < 2R - 2`` (then the engine steps slot by slot).
     """
@@ -84,6 +85,7 @@ class Timeline:
         self.n_spilled = int(spilled.sum())
         self.since_end = (T - offsets).astype(np.int64)
         self.draw_slots = self.window.any(axis=(1, 2))
+        self.n_draw = int(np.count_nonzero(self.draw_slots))
         self.phase2: int | None = T - R + 1 if T >= 2 * R - 2 else None
 
     @property
