@@ -380,6 +380,9 @@ class NetworkEngine:
         self.w = np.zeros((M, N, n))  # the noise of the period in flight
         self.since = np.full((M, N), R, dtype=np.int64)  # slots since the sample (>= R: idle)
         self._since_at_end = False  # since is the timeline's since_end (a batched frame's end)
+        #: the squared norm summed over the state's checked part (x, eps and, F > 1, s) when known
+        #: (set by a batched frame's end), for the divergence bound of a phase-2 preview
+        self._state_sq: float | None = None
         self._busy_from_record = False  # sync: last_busy is to be derived from the slot record
         self._allocate()
         self._diverged = np.zeros((M, N), dtype=bool)
@@ -554,6 +557,7 @@ class NetworkEngine:
             reg[:, sel] = 0
         self.since[:, sel] = R
         self._since_at_end = False
+        self._state_sq = None
         self._diverged[:, sel] = False
         self._diverged_at[:, sel] = -1
         self._any_diverged = bool(self._diverged.any())
@@ -597,11 +601,14 @@ class NetworkEngine:
         v = self._scratch_flat
         self._check_flat = v if self.plant.check_s else v[: 2 * (v.size // 3)]
 
-    def _guard(self, new: dict[str, np.ndarray], mask: np.ndarray | None, period: int) -> None:
+    def _guard(
+        self, new: dict[str, np.ndarray], mask: np.ndarray | None, period: int, earlier: np.ndarray | None = None
+    ) -> None:
         """Flag loops whose new state is out of bounds and keep every diverged loop frozen.
 
-        ``new`` holds the next state of the closing loops (``mask``; None: all); for diverged
-        loops it is overwritten with their current (last in-bound) state. Called only when
+        ``new`` holds the next state of the closing loops (``mask``; None: all) of period
+        ``period`` (``period - 1`` for the loops in ``earlier``); for diverged loops it is
+        overwritten with their current (last in-bound) state. Called only when
         :meth:`_within_bound` fails or some loop has diverged.
         """
         arrays = (new["x"], new["eps"], new["s"]) if self.plant.check_s else (new["x"], new["eps"])
@@ -611,7 +618,7 @@ class NetworkEngine:
         fresh = bad & ~self._diverged
         if fresh.any():
             self._diverged |= fresh
-            self._diverged_at[fresh] = period + 1
+            self._diverged_at[fresh] = period + 1 if earlier is None else (period + 1) - earlier[fresh]
             self._any_diverged = True
         if not self._any_diverged:
             return
@@ -991,10 +998,9 @@ class NetworkEngine:
                 np.logical_xor(self.event, active, out=self.delivered)  # (active: event not yet delivered)
                 # the event, delivered and busy count of the spilled periods that end here
                 np.multiply(reg8[1:4], carry.view(np.uint8), out=res8)
-                if steady:  # every spilled loop closes: into the scratch, committed at the frame end
-                    self._close_scratch(tl.spilled.mask, self.k - 1, w_prev)
-                    if fixed is None:
-                        dec = self._decide(decisions(self._phase2_observation(tl.spilled)), copy=False)
+                if steady:  # every spilled loop closes, committed with the others at the frame end
+                    if fixed is None:  # (the decision sees the close, computed when read)
+                        dec = self._decide(decisions(self._phase2_observation(tl.spilled, w_prev)), copy=False)
                 elif carry.any():  # the spilled periods of the last frame have ended: close them
                     vals = self._close(Mask(carry), self.k - 1, copy=False, w=w_prev)
                     np.multiply(vals["cost"], carry, out=res["cost"])
@@ -1027,8 +1033,9 @@ class NetworkEngine:
                     ring = self._ring
                     w_old = select(self._w_old, ring[(self.k + 1) % (F + 1)], ring[self.k % (F + 1)], tl.nonspilled)
                 blend(w_prev, w_frame, tl.nonspilled)  # (w_prev is not read again: it is the next frame's buffer)
-            new = self._close_scratch(None, self.k, w_prev if P < T else w_frame, w_old, res8)
+            new = self._close_scratch(None, self.k, w_prev if P < T else w_frame, w_old, res8, tl.spilled.mask)
             self._swap_async_state()
+            self._state_sq = self._scratch_sq
             # the result keeps this close's cost, the scratch gets the other buffer (a provisional
             # observation before the next step writes the scratch)
             new["cost"], res["cost"] = res["cost"], new["cost"]
@@ -1189,15 +1196,18 @@ class NetworkEngine:
         w: np.ndarray | None = None,
         w_old: np.ndarray | None = None,
         regs: np.ndarray | None = None,
+        earlier: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
         """:meth:`_close_values` (same arguments) into the scratch buffers, with the divergence
         check of the loops in ``mask`` (None: all): a loop found out of bounds is flagged as
-        diverged at ``period + 1``, and every diverged loop's scratch state is its current one.
-        The engine's state is unchanged."""
+        diverged at ``period + 1`` (``period`` for the loops in ``earlier``), and every diverged
+        loop's scratch state is its current one. The engine's state is unchanged; the squared
+        norm summed over the checked scratch is left in ``_scratch_sq``."""
         new = self._close_values(period, w, w_old, regs)
         v = self._check_flat  # (the check of _within_bound, inline)
-        if self._any_diverged or not v @ v < self.divergence_bound:
-            self._guard(new, mask, period)
+        self._scratch_sq = sq = v @ v
+        if self._any_diverged or not sq < self.divergence_bound:
+            self._guard(new, mask, period, earlier)
         return new
 
     def _swap_async_state(self) -> None:
@@ -1215,12 +1225,33 @@ class NetworkEngine:
         b["outcome"], self.last_outcome = self.last_outcome, b["outcome"]
         b["busy"], self.last_busy = self.last_busy, b["busy"]
 
-    def _phase2_observation(self, spilled: Mask) -> Observation:
-        """The observation of a batched frame's second decision point, while the closes of the
-        spilled loops are in the scratch buffers: theirs from there, every other loop's its last
-        closed values (what :meth:`_observation` shows after a committed close); each field is
-        assembled when first read."""
+    def _phase2_observation(self, spilled: Mask, w_prev: np.ndarray) -> Observation:
+        """The observation of a steady batched frame's second decision point: the spilled loops'
+        values after the close of their period (noise ``w_prev``), every other loop's its last
+        closed values (what :meth:`_observation` shows after a committed close).
+
+        Each field is computed when first read: the close of every loop into the scratch (with
+        its divergence check), or for the scheduler input alone just its part of the close
+        when no loop can leave the divergence bound in it (:meth:`_preview_safe`)."""
         b, out = self._buf, self._view_planes.arrays
+        period = self.k - 1
+        done = {"close": False, "s": False}
+
+        def close() -> None:
+            if not done["close"]:
+                self._close_scratch(spilled.mask, period, w_prev)
+                done["close"] = done["s"] = True
+
+        def scheduler_input() -> None:
+            if done["s"]:
+                return
+            F = self.F
+            w_old = self._ring[(period + 1) % (F + 1)] if F is not None and F > 1 else None
+            if self._preview_safe(w_prev, w_old):
+                self.plant.close(b, self.x, self.eps, self.s, self.d, w_prev, w_old, self.delivered, self.event, True)
+                done["s"] = True
+            else:
+                close()
         sources = (
             ("pred_error", b["s"], self.s, out["block"][2]),
             ("est_error", b["eps"], self.eps, out["block"][1]),
@@ -1229,15 +1260,35 @@ class NetworkEngine:
             ("busy", b["busy"], self.last_busy, out["busy"]),
         )
 
-        def field(new: np.ndarray, old: np.ndarray, dst: np.ndarray) -> Callable[[], np.ndarray]:
+        def field(
+            compute: Callable[[], None], new: np.ndarray, old: np.ndarray, dst: np.ndarray
+        ) -> Callable[[], np.ndarray]:
             def make() -> np.ndarray:
+                compute()
                 view = select(dst, new, old, spilled)
                 return view.transpose(1, 0, 2) if view.ndim == 3 else view.T
 
             return make
 
-        fields = {name: field(new, old, dst) for name, new, old, dst in sources}
+        fields = {
+            name: field(scheduler_input if name == "pred_error" else close, new, old, dst)
+            for name, new, old, dst in sources
+        }
         return Observation(self.spec, rng=self.rng, step=self.k, fields=fields)
+
+    def _preview_safe(self, w: np.ndarray, w_old: np.ndarray | None) -> bool:
+        """Whether no loop can leave the divergence bound in a close from the state with noise
+        ``w`` and ``w_{k-F}`` ``w_old`` (then nothing is frozen and the parts of the close are
+        its values): no loop has diverged, and :attr:`Plant.growth` times the squared norms of
+        the state (known after a batched frame), ``w`` and ``w_old`` is below the bound."""
+        if self._any_diverged or self._state_sq is None:
+            return False
+        v = w.reshape(-1)
+        total = self._state_sq + v @ v
+        if w_old is not None:
+            v = w_old.reshape(-1)
+            total += v @ v
+        return bool(total * self.plant.growth < self.divergence_bound)
 
     def _close(
         self, mask: Mask | None, period: int, copy: bool = True, w: np.ndarray | None = None
@@ -1249,6 +1300,7 @@ class NetworkEngine:
         """
         w = self.w if w is None else w  # the closing periods' noise
         new = self._close_scratch(None if mask is None else mask.mask, period, w)
+        self._state_sq = None
         if mask is None:
             # swap the state with the scratch buffers (no copy)
             b = self._buf

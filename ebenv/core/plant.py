@@ -62,6 +62,7 @@ class Plant:
         AF: ``A^F`` per loop (``A`` when ``F`` is None).
         scalar: every loop is scalar (``n = m = 1``): elementwise arithmetic.
         check_s: ``s`` can differ from ``eps`` and ``w`` (``F > 1``) and is checked for divergence.
+        growth: a bound on how much one close can grow the squared norms (see :meth:`_growth`).
     """
 
     def __init__(self, config: NetworkConfig) -> None:
@@ -81,6 +82,8 @@ class Plant:
         self.check_s = self.F is not None and self.F > 1  # otherwise s is eps or w
         self.scalar = n == 1 and m == 1
         self.has_q2 = bool(np.any(self.Q2 != 0))
+        with np.errstate(over="ignore", invalid="ignore"):
+            self.growth = self._growth()
         self.bind(1)
 
     def bind(self, N: int) -> None:
@@ -101,6 +104,15 @@ class Plant:
         self._A, self._B, self._neg_L = const(self.A), const(self.B), const(-self.L)
         self._q1, self._q2, self._AF = const(self.Q1), const(self.Q2), const(self.AF)
         self._Wf = const(self.Wf)
+
+    def _growth(self) -> float:
+        """A factor ``g`` with ``|x'|^2, |eps'|^2, |s'|^2 <= g (|x|^2 + |eps|^2 + |s|^2 + |w|^2 +
+        |w_old|^2)`` for one loop's close (:meth:`close`), whatever its outcome: ``4 c^2`` with
+        ``c = max(|A| + |B| |L|, |A^F|, 1)`` (spectral norms, largest over the loops; each new
+        vector is a sum of at most three terms ``c |.|``, and ``(p + q + r)^2 <= 3 (p^2 + q^2 + r^2)``;
+        4 instead of 3 covers rounding). Infinite when ``A^F`` is not finite."""
+        c = max(_norm(self.A) + _norm(self.B) * _norm(self.L), _norm(self.AF), 1.0)
+        return 4.0 * c * c if np.isfinite(c) else float("inf")
 
     def overflow_safe(self, bound: float) -> bool:
         """Whether one period from states with squared norms below ``bound`` stays far from
@@ -149,6 +161,7 @@ class Plant:
         w_old: np.ndarray | None,
         delivered: np.ndarray,
         event: np.ndarray,
+        only_s: bool = False,
     ) -> None:
         """The closing of every loop's period, into ``buf`` (``x``, ``eps``, ``s``, ``d``,
         ``outcome``, ``cost``; work arrays ``keep``, ``post``, ``tmp``, ``full``, ``keepi``
@@ -158,15 +171,20 @@ class Plant:
             x, eps, s: ``(M, N, n)`` state, prior estimation error, scheduler input.
             d: ``(M, N)`` delay ``d_{k-1}``. w: ``(M, N, n)`` the period's noise ``w_k``.
             w_old: ``w_{k-F}`` (used when ``F > 1``). delivered, event: ``(M, N)`` booleans.
+            only_s: compute only the next scheduler input ``s`` (the same values, bit for bit,
+                as the whole close's; the other outputs are left as they are).
         """
         b = buf
         keep = np.logical_not(delivered, out=b["keep"])
+        if only_s and not self.scalar:
+            self._scheduler_input(b, eps, s, d, w, w_old, keep)
+            return
         if self.scalar:
             x0, e0, s0, w0 = x[..., 0], eps[..., 0], s[..., 0], w[..., 0]
             M, N = x0.shape
             rows = max(1, _CHUNK // N)
             if self._whole or rows >= M:
-                self._close_scalar(b, x0, e0, s0, d, w0, w_old, keep)
+                self._close_scalar(b, x0, e0, s0, d, w0, w_old, keep, only_s=only_s)
             else:  # large batches: blocks of loops (rows) whose ~20 passes stay in cache
                 for a in range(0, M, rows):
                     r = slice(a, a + rows)
@@ -180,7 +198,10 @@ class Plant:
                         None if w_old is None else w_old[r],
                         keep[r],
                         r,
+                        only_s,
                     )
+            if only_s:
+                return
         else:
             keep3 = keep[..., None]
             post = np.multiply(eps, keep3, out=b["post"])  # posterior estimation error xtilde_k
@@ -192,23 +213,10 @@ class Plant:
             cost[...] = self.quad(self.Q1, x)
             if self.has_q2:
                 cost += self.quad(self.Q2, u)
-            F = self.F
-            s_next = b["s"]
-            if F is None:
-                s_next[...] = eps_next
-            elif F == 1:
-                s_next[...] = w
+            if self.F is None:
+                b["s"][...] = eps_next
             else:
-                assert w_old is not None
-                full = np.greater_equal(d, F - 1, out=b["full"])
-                full &= keep
-                tmp = b["tmp"]
-                s_next[...] = self.mat(self.A, s)
-                tmp[...] = self.mat(self.AF, w_old)
-                tmp *= full[..., None]
-                s_next -= tmp
-                s_next *= keep3  # a delivery restarts the window: s_{k+1} = w_k
-                s_next += w
+                self._scheduler_input(b, eps, s, d, w, w_old, keep)
         d_next = np.add(d, _ONE, out=b["d"])
         if self._whole:  # (small batches: a same-type product is faster than a cast one)
             np.copyto(b["keepi"], keep)
@@ -218,6 +226,37 @@ class Plant:
         delivered8 = delivered.view(np.int8)
         outcome = np.add(delivered8, delivered8, out=b["outcome"])  # 2 delivered - event:
         outcome -= event.view(np.int8)  # 1 delivered, -1 event lost, 0 no event
+
+    def _scheduler_input(
+        self,
+        b: dict[str, np.ndarray],
+        eps: np.ndarray,
+        s: np.ndarray,
+        d: np.ndarray,
+        w: np.ndarray,
+        w_old: np.ndarray | None,
+        keep: np.ndarray,
+    ) -> None:
+        """The next scheduler input ``s`` of :meth:`close` for loops of any dimension, into
+        ``b["s"]`` (``F = None``: ``eps'``, computed here when ``b["eps"]`` may not hold it)."""
+        F = self.F
+        s_next = b["s"]
+        if F is None:
+            post = np.multiply(eps, keep[..., None], out=b["post"])
+            s_next[...] = self.mat(self.A, post) + w
+        elif F == 1:
+            s_next[...] = w
+        else:
+            assert w_old is not None
+            full = np.greater_equal(d, F - 1, out=b["full"])
+            full &= keep
+            tmp = b["tmp"]
+            s_next[...] = self.mat(self.A, s)
+            tmp[...] = self.mat(self.AF, w_old)
+            tmp *= full[..., None]
+            s_next -= tmp
+            s_next *= keep[..., None]  # a delivery restarts the window: s_{k+1} = w_k
+            s_next += w
 
     def _close_scalar(
         self,
@@ -230,16 +269,29 @@ class Plant:
         w_old: np.ndarray | None,
         keep: np.ndarray,
         rows: slice = slice(None),
+        only_s: bool = False,
     ) -> None:
         """:meth:`close` of scalar loops on ``(M, N)`` arrays (elementwise, with the constants of
         :meth:`bind` and, for small batches, float 0/1 factors instead of booleans: the same
         products, bit for bit). The arrays may be the block ``rows`` of the loops (the constants'
-        rows)."""
+        rows). With ``only_s`` only the next scheduler input (the same operations)."""
         if self._whole:  # small batches: same-type products (faster than casting a boolean)
             keepf = b["keepf"]
             np.copyto(keepf, keep)  # (not delivered) as 0.0 / 1.0
         else:  # large batches: the cast inside the product costs less than a pass over memory
             keepf = keep
+        F = self.F
+        if only_s:
+            s_next = b["s"][..., 0]
+            if F is None:  # eps' as below
+                post = np.multiply(eps, keepf, out=b["post"][..., 0])
+                np.multiply(self._A[rows], post, out=s_next)
+                s_next += w
+            elif F == 1:
+                np.copyto(s_next, w)
+            else:
+                self._scheduler_scalar(b, s, d, w, w_old, keep, keepf, s_next, b["tmp"][..., 0], rows)
+            return
         post = np.multiply(eps, keepf, out=b["post"][..., 0])  # posterior estimation error xtilde_k
         tmp = np.subtract(x, post, out=b["tmp"][..., 0])  # xhat_{k|k}
         tmp *= self._neg_L[rows]  # u_k
@@ -253,23 +305,39 @@ class Plant:
         x_next += tmp
         eps_next = np.multiply(self._A[rows], post, out=b["eps"][..., 0])
         eps_next += w
-        F = self.F
         s_next = b["s"][..., 0]
         if F is None:
             np.copyto(s_next, eps_next)
         elif F == 1:
             np.copyto(s_next, w)
         else:
-            assert w_old is not None
-            full = np.greater_equal(d, self._F_minus_1, out=b["full"])  # the window is full
-            full &= keep
-            fullf = full
-            if self._whole:
-                fullf = b["fullf"]
-                np.copyto(fullf, full)  # as 0.0 / 1.0
-            np.multiply(self._A[rows], s, out=s_next)
-            np.multiply(self._AF[rows], w_old[..., 0], out=tmp)
-            tmp *= fullf
-            s_next -= tmp
-            s_next *= keepf  # a delivery restarts the window: s_{k+1} = w_k
-            s_next += w
+            self._scheduler_scalar(b, s, d, w, w_old, keep, keepf, s_next, tmp, rows)
+
+    def _scheduler_scalar(
+        self,
+        b: dict[str, np.ndarray],
+        s: np.ndarray,
+        d: np.ndarray,
+        w: np.ndarray,
+        w_old: np.ndarray | None,
+        keep: np.ndarray,
+        keepf: np.ndarray,
+        s_next: np.ndarray,
+        tmp: np.ndarray,
+        rows: slice,
+    ) -> None:
+        """The scheduler input of :meth:`_close_scalar` with memory ``F > 1``, into ``s_next``
+        (``tmp``: a work array of its shape)."""
+        assert w_old is not None
+        full = np.greater_equal(d, self._F_minus_1, out=b["full"])  # the window is full
+        full &= keep
+        fullf = full
+        if self._whole:
+            fullf = b["fullf"]
+            np.copyto(fullf, full)  # as 0.0 / 1.0
+        np.multiply(self._A[rows], s, out=s_next)
+        np.multiply(self._AF[rows], w_old[..., 0], out=tmp)
+        tmp *= fullf
+        s_next -= tmp
+        s_next *= keepf  # a delivery restarts the window: s_{k+1} = w_k
+        s_next += w
