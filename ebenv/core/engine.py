@@ -233,6 +233,100 @@ def offset_batchable(decisions: object) -> bool:
     return bool(getattr(decisions, "offset_batchable", False))
 
 
+class _SteadyKit:
+    """Views and widened masks of a steady batched asynchronous frame, per timeline (what the
+    frame would otherwise rebuild with a dozen small calls each time, which dominates small batches).
+
+    Attributes:
+        ns8, ns8_inv, sp8, sp8_inv: ``(M, N)`` uint8 all-ones where a loop does not spill (does),
+            and the complements; ns64: ``(M, N, 1)`` uint64 all-ones where it does not spill.
+        sp_u8: ``(M, N)`` uint8 1 where a loop spills.
+        halves: per half of the two-frame record: ``(att, alone, cnt, att_u8)`` and the busy-count
+            operands ``(cnt (slots, 1, N), att_u8, work bool, work uint8, window uint8)`` of the
+            frame's slots ``0 .. P-1`` and ``P .. T-1`` (None where empty).
+        tmp8, tmp8x3, tmp64: ``(M, N)`` and ``(3, M, N)`` uint8, ``(M, N, n)`` uint64 work.
+    """
+
+    def __init__(self, engine: NetworkEngine, tl: Timeline) -> None:
+        T = engine.frame
+        P = tl.phase2 if tl.any_spilled else T
+        assert P is not None
+        self.ns8, self.ns8_inv = tl.nonspilled.bits(1), tl.nonspilled.bits(1, invert=True)
+        self.sp8, self.sp8_inv = tl.spilled.bits(1), tl.spilled.bits(1, invert=True)
+        self.ns64 = tl.nonspilled.bits(8, trailing=True)
+        self.sp_u8 = tl.spilled.mask.view(np.uint8)
+        self.tmp8 = np.empty(self.ns8.shape, dtype=np.uint8)
+        self.tmp8x3 = np.empty((3, *self.ns8.shape), dtype=np.uint8)
+        self.tmp64 = np.empty(engine._w_frame.shape, dtype=np.uint64)
+        win = tl.window.view(np.uint8)
+        work = engine._work_u8
+        self.halves = []
+        for cur in range(2):
+            att, alone, cnt = engine._rec_att[cur], engine._rec_alone[cur], engine._rec_cnt[cur]
+            att_u8 = att.view(np.uint8)
+            busy = []
+            for sl in (slice(0, P), slice(P, T)):
+                if sl.stop <= sl.start:
+                    busy.append(None)
+                    continue
+                busy.append((cnt[sl][:, None, :], att_u8[sl], work[sl].view(bool), work[sl], win[sl]))
+            self.halves.append(((att, alone, cnt, att_u8), busy))
+
+
+class _Phase2Fields:
+    """The fields of :meth:`NetworkEngine._phase2_observation`, each computed when first read:
+    the spilled loops' values from the scratch of their close (computed once; for the scheduler
+    input alone, its part of the close when :meth:`NetworkEngine._preview_safe`), the other loops'
+    from the state, assembled in the engine's view buffers."""
+
+    __slots__ = ("engine", "spilled", "w_prev", "closed", "has_s")
+
+    def __init__(self, engine: NetworkEngine, spilled: Mask, w_prev: np.ndarray) -> None:
+        self.engine, self.spilled, self.w_prev = engine, spilled, w_prev
+        self.closed = self.has_s = False
+
+    def _close(self) -> None:
+        if not self.closed:
+            self.engine._close_scratch(self.spilled.mask, self.engine.k - 1, self.w_prev)
+            self.closed = self.has_s = True
+
+    def _compose(self, new: np.ndarray, old: np.ndarray, dst: np.ndarray) -> np.ndarray:
+        view = select(dst, new, old, self.spilled)
+        return view.transpose(1, 0, 2) if view.ndim == 3 else view.T
+
+    def pred_error(self) -> np.ndarray:
+        e = self.engine
+        if not self.has_s:
+            F = e.F
+            w_old = e._ring[e.k % (F + 1)] if F is not None and F > 1 else None  # w_{k-1-F}
+            if e._preview_safe(self.w_prev, w_old):
+                e.plant.close(e._buf, e.x, e.eps, e.s, e.d, self.w_prev, w_old, e.delivered, e.event, True)
+                self.has_s = True
+            else:
+                self._close()
+        return self._compose(e._buf["s"], e.s, e._view_planes.arrays["block"][2])
+
+    def est_error(self) -> np.ndarray:
+        self._close()
+        e = self.engine
+        return self._compose(e._buf["eps"], e.eps, e._view_planes.arrays["block"][1])
+
+    def delay(self) -> np.ndarray:
+        self._close()
+        e = self.engine
+        return self._compose(e._buf["d"], e.d, e._view_planes.arrays["d"])
+
+    def outcome(self) -> np.ndarray:
+        self._close()
+        e = self.engine
+        return self._compose(e._buf["outcome"], e.last_outcome, e._view_planes.arrays["outcome"])
+
+    def busy(self) -> np.ndarray:
+        self._close()
+        e = self.engine
+        return self._compose(e._buf["busy"], e.last_busy, e._view_planes.arrays["busy"])
+
+
 class NetworkEngine:
     """N independent copies of a network, stepped together one frame at a time.
 
@@ -450,6 +544,10 @@ class NetworkEngine:
             # decision point's observation (laid out like the state)
             self._w_old = np.empty((M, N, n)) if self.F is not None and self.F > 1 else None
             self._view_planes = self._new_planes()
+            # (N, M) views of the state for a batched frame's observation, per state buffer (the
+            # state and a close's scratch swap buffers)
+            self._state_obs_views: dict[int, dict[str, np.ndarray]] = {}
+            self._eq1 = np.empty((N,), dtype=bool)  # a slot's count == 1
             self._pre = np.empty((T, M, N), dtype=bool)  # would transmit if still contending
             self._u_frame = np.empty((T, 2, M, N) if self.p_loss > 0 else (T, M, N), dtype=np.float32)
             self._kept = np.empty((T, M, N), dtype=bool) if self.p_loss > 0 else None
@@ -494,6 +592,7 @@ class NetworkEngine:
         for group in self._groups:
             group.any = bool(group.mask.any())
         self._timeline = Timeline(self.offsets, self.frame, self.R, self._p_alpha)
+        self._kit: _SteadyKit | None = None  # built by the first steady batched frame
 
     def _reseed(self, seed: int) -> None:
         """Reseed :attr:`rng` in place (the same object), as ``default_rng(seed)`` would start."""
@@ -641,6 +740,17 @@ class NetworkEngine:
     def _observation(self, provisional: bool) -> Observation:
         """The observation; without ``provisional`` loops in flight show their last closed
         values (exact for every loop that is not in flight, which is all a batched decision reads)."""
+        if not provisional and self._planes is not None:  # (asynchronous: the state's views, kept per buffer)
+            views = self._state_obs_views.get(id(self._planes))
+            if views is None:
+                views = self._state_obs_views[id(self._planes)] = {
+                    "pred_error": self.s.transpose(1, 0, 2),
+                    "est_error": self.eps.transpose(1, 0, 2),
+                    "delay": self.d.T,
+                    "outcome": self.last_outcome.T,
+                    "busy": self.last_busy.T,
+                }
+            return Observation(self.spec, rng=self.rng, step=self.k, fields=dict(views))
         fields = {
             "pred_error": self.s,
             "est_error": self.eps,
@@ -981,45 +1091,74 @@ class NetworkEngine:
             pre &= window
         heads_in_record = self._heads_in_record  # where the first stages of the carried periods are
         cur = self._rec_cur = 1 - self._rec_cur  # this frame's half of the two-frame record
-        self._att, self._alone, self._cnt = self._rec_att[cur], self._rec_alone[cur], self._rec_cnt[cur]
-        att, alone, cnt = self._att, self._alone, self._cnt
+        if steady:
+            kit = self._kit
+            if kit is None:
+                kit = self._kit = _SteadyKit(self, tl)
+            (att, alone, cnt, att_u8), busy = kit.halves[cur]
+        else:
+            att, alone, cnt = self._rec_att[cur], self._rec_alone[cur], self._rec_cnt[cur]
+        self._att, self._alone, self._cnt = att, alone, cnt
         res, reg8, active = self._res, self._reg8, self.active
-        res8 = self._res8
+        res8, busy_count, cnt_dtype, eq1 = self._res8, self.busy_count, self._cnt_dtype, self._eq1
         # every period that closes in this frame was decided with today's d (a loop's d changes
         # only when its own period closes)
         np.copyto(res["decision_delay"], self.d)
         # phase 1: every loop that does not spill samples (its last period closed in the last frame)
         dec = fixed if fixed is not None else self._decide(decisions, provisional=False, copy=False)
-        self._start_batched(tl.nonspilled, dec)
+        if steady:  # (_start_batched with the kit's masks)
+            reg8[0:4] &= kit.ns8_inv  # active, event, delivered, busy count
+            reg8[0:2] |= np.bitwise_and(dec.view(np.uint8), kit.ns8, out=kit.tmp8)
+        else:
+            self._start_batched(tl.nonspilled, dec)
         P = tl.phase2 if tl.any_spilled else T
         for s in range(T):
             if s == P:
-                self._count_busy(0, P, window)
+                if steady:  # (_count_busy with the kit's views)
+                    cnt_b, att_b, work_b, work8, win8 = busy[0]
+                    np.greater(cnt_b, att_b, out=work_b)
+                    work8 &= win8
+                    busy_count += np.add.reduce(work8, axis=0, dtype=np.uint8, out=kit.tmp8)
+                else:
+                    self._count_busy(0, P, window)
                 np.logical_xor(self.event, active, out=self.delivered)  # (active: event not yet delivered)
                 # the event, delivered and busy count of the spilled periods that end here
-                np.multiply(reg8[1:4], carry.view(np.uint8), out=res8)
+                np.multiply(reg8[1:4], kit.sp_u8 if steady else carry.view(np.uint8), out=res8)
                 if steady:  # every spilled loop closes, committed with the others at the frame end
                     if fixed is None:  # (the decision sees the close, computed when read)
                         dec = self._decide(decisions(self._phase2_observation(tl.spilled, w_prev)), copy=False)
-                elif carry.any():  # the spilled periods of the last frame have ended: close them
-                    vals = self._close(Mask(carry), self.k - 1, copy=False, w=w_prev)
-                    np.multiply(vals["cost"], carry, out=res["cost"])
+                    reg8[0:4] &= kit.sp8_inv
+                    reg8[0:2] |= np.bitwise_and(dec.view(np.uint8), kit.sp8, out=kit.tmp8)
                 else:
-                    res["cost"].fill(0)
-                if not steady and fixed is None:
-                    dec = self._decide(decisions, provisional=False, copy=False)
-                self._start_batched(tl.spilled, dec)
+                    if carry.any():  # the spilled periods of the last frame have ended: close them
+                        vals = self._close(Mask(carry), self.k - 1, copy=False, w=w_prev)
+                        np.multiply(vals["cost"], carry, out=res["cost"])
+                    else:
+                        res["cost"].fill(0)
+                    if fixed is None:
+                        dec = self._decide(decisions, provisional=False, copy=False)
+                    self._start_batched(tl.spilled, dec)
             a = np.logical_and(pre[s], active, out=att[s])
-            c = np.add.reduce(a.view(np.uint8), axis=0, dtype=self._cnt_dtype, out=cnt[s])
-            al = np.logical_and(a, c == 1, out=alone[s])
+            c = np.add.reduce(a.view(np.uint8), axis=0, dtype=cnt_dtype, out=cnt[s])
+            al = np.logical_and(a, np.equal(c, 1, out=eq1), out=alone[s])
             if kept is not None:
                 al &= kept[s]
             active ^= al
-        self._count_busy(P if P < T else 0, T, window)
+        if steady:
+            cnt_b, att_b, work_b, work8, win8 = busy[1] if P < T else busy[0]
+            np.greater(cnt_b, att_b, out=work_b)
+            work8 &= win8
+            busy_count += np.add.reduce(work8, axis=0, dtype=np.uint8, out=kit.tmp8)
+        else:
+            self._count_busy(P if P < T else 0, T, window)
         # every period that does not spill ends in this frame
         np.logical_xor(self.event, active, out=self.delivered)
         if P == T:  # nothing spills
             np.copyto(res8, reg8[1:4])
+        elif steady:  # (blend with the kit's mask)
+            tmp = np.bitwise_xor(res8, reg8[1:4], out=kit.tmp8x3)
+            tmp &= kit.ns8
+            res8 ^= tmp
         else:
             blend(res8, reg8[1:4], tl.nonspilled, trailing=False)
         if steady:
@@ -1029,10 +1168,19 @@ class NetworkEngine:
             F = self.F
             w_old = None
             if P < T:
-                if F is not None and F > 1:
+                ns64, tmp64 = kit.ns64, kit.tmp64
+                if F is not None and F > 1:  # w_{k-F} of the others, w_{k-1-F} of the spilled loops
                     ring = self._ring
-                    w_old = select(self._w_old, ring[(self.k + 1) % (F + 1)], ring[self.k % (F + 1)], tl.nonspilled)
-                blend(w_prev, w_frame, tl.nonspilled)  # (w_prev is not read again: it is the next frame's buffer)
+                    w_old = self._w_old
+                    a64, b64 = ring[(self.k + 1) % (F + 1)].view(np.uint64), ring[self.k % (F + 1)].view(np.uint64)
+                    o64 = np.bitwise_xor(a64, b64, out=w_old.view(np.uint64))
+                    o64 &= ns64
+                    o64 ^= b64
+                # (w_prev is not read again: it is the next frame's buffer)
+                d64 = w_prev.view(np.uint64)
+                tmp = np.bitwise_xor(d64, w_frame.view(np.uint64), out=tmp64)
+                tmp &= ns64
+                d64 ^= tmp
             new = self._close_scratch(None, self.k, w_prev if P < T else w_frame, w_old, res8, tl.spilled.mask)
             self._swap_async_state()
             self._state_sq = self._scratch_sq
@@ -1230,49 +1378,17 @@ class NetworkEngine:
         values after the close of their period (noise ``w_prev``), every other loop's its last
         closed values (what :meth:`_observation` shows after a committed close).
 
-        Each field is computed when first read: the close of every loop into the scratch (with
-        its divergence check), or for the scheduler input alone just its part of the close
-        when no loop can leave the divergence bound in it (:meth:`_preview_safe`)."""
-        b, out = self._buf, self._view_planes.arrays
-        period = self.k - 1
-        done = {"close": False, "s": False}
-
-        def close() -> None:
-            if not done["close"]:
-                self._close_scratch(spilled.mask, period, w_prev)
-                done["close"] = done["s"] = True
-
-        def scheduler_input() -> None:
-            if done["s"]:
-                return
-            F = self.F
-            w_old = self._ring[(period + 1) % (F + 1)] if F is not None and F > 1 else None
-            if self._preview_safe(w_prev, w_old):
-                self.plant.close(b, self.x, self.eps, self.s, self.d, w_prev, w_old, self.delivered, self.event, True)
-                done["s"] = True
-            else:
-                close()
-        sources = (
-            ("pred_error", b["s"], self.s, out["block"][2]),
-            ("est_error", b["eps"], self.eps, out["block"][1]),
-            ("delay", b["d"], self.d, out["d"]),
-            ("outcome", b["outcome"], self.last_outcome, out["outcome"]),
-            ("busy", b["busy"], self.last_busy, out["busy"]),
-        )
-
-        def field(
-            compute: Callable[[], None], new: np.ndarray, old: np.ndarray, dst: np.ndarray
-        ) -> Callable[[], np.ndarray]:
-            def make() -> np.ndarray:
-                compute()
-                view = select(dst, new, old, spilled)
-                return view.transpose(1, 0, 2) if view.ndim == 3 else view.T
-
-            return make
-
+        Each field is computed when first read (see :class:`_Phase2Fields`): the close of every
+        loop into the scratch (with its divergence check), or for the scheduler input alone just
+        its part of the close when no loop can leave the divergence bound in it
+        (:meth:`_preview_safe`)."""
+        p = _Phase2Fields(self, spilled, w_prev)
         fields = {
-            name: field(scheduler_input if name == "pred_error" else close, new, old, dst)
-            for name, new, old, dst in sources
+            "pred_error": p.pred_error,
+            "est_error": p.est_error,
+            "delay": p.delay,
+            "outcome": p.outcome,
+            "busy": p.busy,
         }
         return Observation(self.spec, rng=self.rng, step=self.k, fields=fields)
 
