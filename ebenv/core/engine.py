@@ -38,7 +38,18 @@ switch between them from one frame to the next. Every buffer is allocated at res
 Asynchronous bookkeeping. The state (``x``, ``eps``, ``s``, ``d``, last outcome and busy
 fraction) lives in one :class:`~ebenv.core.blend.Planes` buffer, laid out like the scratch
 planes a close computes, so that one masked copy (:func:`~ebenv.core.blend.blend_planes`)
-commits the closing loops. The batched frame keeps only what the simulation needs eagerly (who
+commits the closing loops. In a *steady* batched frame (every spilled loop has a period in
+flight, i.e. every frame after the first of a run of batched frames) every loop closes a
+period: the spilled ones the period of the last frame, whose attempts ended before ``phase2``,
+the others this frame's. Their values are computed in one close at the frame end (each loop
+with its own period's noise, ``w_{k-F}``, event, delivery and busy count), and the scratch of
+that close becomes the state (the buffers swap: no masked copy). The phase-2 decision sees the
+spilled loops' closed values all the same: its observation computes them when a field is first
+read (the close of every loop into the scratch; for the scheduler input alone only its part of
+the close, when the state's squared norm, known after a steady frame, times
+:attr:`~ebenv.core.plant.Plant.growth` shows that no loop can leave the divergence bound in it);
+array decisions read nothing there. A loop that diverges in its phase-2 close is flagged with
+that period. The batched frame keeps only what the simulation needs eagerly (who
 is still contending, the busy slots; a delivery is an event no longer contending, ``event xor
 active``); the slot records of its last two frames stay, and a period's attempts, collisions
 and delivery slot, like the per-stage totals, are derived from them when a
@@ -1047,6 +1058,12 @@ class NetworkEngine:
         totals are derived from the two-frame slot record on first access (see
         :meth:`_period_counts`). The decision delay of every period closing in the frame is
         ``d`` at the frame start (a loop's ``d`` changes only when its own period closes).
+
+        A steady frame (see :mod:`ebenv.core.engine`) closes every loop in one close at its end
+        and swaps the state with that close's scratch, with the masks and views of its
+        :class:`_SteadyKit`; the phase-2 observation is :meth:`_phase2_observation`. Other
+        frames (the first after a reset or a slot-by-slot frame) commit the spilled loops'
+        close at ``phase2`` and the others' at the end with masked copies.
         """
         R, T = self.R, self.frame
         tl = self._timeline
