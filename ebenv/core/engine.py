@@ -310,7 +310,7 @@ class _Phase2Fields:
         if not self.has_s:
             F = e.F
             w_old = e._ring[e.k % (F + 1)] if F is not None and F > 1 else None  # w_{k-1-F}
-            if e._preview_safe(self.w_prev, w_old):
+            if e._preview_safe(self.w_prev, w_old, e.k - 1):
                 e.plant.close(e._buf, e.x, e.eps, e.s, e.d, self.w_prev, w_old, e.delivered, e.event, True)
                 self.has_s = True
             else:
@@ -488,6 +488,7 @@ class NetworkEngine:
         #: the squared norm summed over the state's checked part (x, eps and, F > 1, s) when known
         #: (set by a batched frame's end), for the divergence bound of a phase-2 preview
         self._state_sq: float | None = None
+        self._noise_sums: dict[int, float] = {}  # |w|^2 of a frame's noise, by frame (see _preview_safe)
         self._busy_from_record = False  # sync: last_busy is to be derived from the slot record
         self._allocate()
         self._diverged = np.zeros((M, N), dtype=bool)
@@ -668,6 +669,7 @@ class NetworkEngine:
         self.since[:, sel] = R
         self._since_at_end = False
         self._state_sq = None
+        self._noise_sums.clear()
         self._diverged[:, sel] = False
         self._diverged_at[:, sel] = -1
         self._any_diverged = bool(self._diverged.any())
@@ -1409,19 +1411,34 @@ class NetworkEngine:
         }
         return Observation(self.spec, rng=self.rng, step=self.k, fields=fields)
 
-    def _preview_safe(self, w: np.ndarray, w_old: np.ndarray | None) -> bool:
+    def _preview_safe(self, w: np.ndarray, w_old: np.ndarray | None, period: int | None = None) -> bool:
         """Whether no loop can leave the divergence bound in a close from the state with noise
         ``w`` and ``w_{k-F}`` ``w_old`` (then nothing is frozen and the parts of the close are
         its values): no loop has diverged, and :attr:`Plant.growth` times the squared norms of
-        the state (known after a batched frame), ``w`` and ``w_old`` is below the bound."""
+        the state (known after a batched frame), ``w`` and ``w_old`` is below the bound.
+
+        With ``period`` (the closing period ``k``: ``w`` is frame ``k``'s noise, ``w_old`` frame
+        ``k - F``'s) the noise norms are kept per frame, so that each is computed once."""
         if self._any_diverged or self._state_sq is None:
             return False
-        v = w.reshape(-1)
-        total = self._state_sq + v @ v
+        total = self._state_sq + self._noise_sq(w, period)
         if w_old is not None:
-            v = w_old.reshape(-1)
-            total += v @ v
+            total += self._noise_sq(w_old, None if period is None else period - self.F)
         return bool(total * self.plant.growth < self.divergence_bound)
+
+    def _noise_sq(self, w: np.ndarray, frame: int | None) -> float:
+        """``|w|^2`` summed over every loop, kept per frame index (cleared by every reset)."""
+        sums = self._noise_sums
+        sq = None if frame is None else sums.get(frame)
+        if sq is None:
+            v = w.reshape(-1)
+            sq = float(v @ v)
+            if frame is not None:
+                if len(sums) > 2 * ((self.F or 0) + 2):
+                    for old in [j for j in sums if j < frame - (self.F or 0) - 1]:
+                        del sums[old]
+                sums[frame] = sq
+        return sq
 
     def _close(
         self, mask: Mask | None, period: int, copy: bool = True, w: np.ndarray | None = None
