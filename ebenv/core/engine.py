@@ -255,6 +255,8 @@ class _SteadyKit:
         halves: per half of the two-frame record: ``(att, alone, cnt, att_u8)`` and the busy-count
             operands ``(cnt (slots, 1, N), att_u8, work bool, work uint8, window uint8)`` of the
             frame's slots ``0 .. P-1`` and ``P .. T-1`` (None where empty).
+        slots: per half, per slot of the frame: the views ``(pre, att, att as uint8, cnt, alone,
+            kept or None)`` of its contention.
         tmp8, tmp8x3, tmp64: ``(M, N)`` and ``(3, M, N)`` uint8, ``(M, N, n)`` uint64 work.
     """
 
@@ -271,7 +273,9 @@ class _SteadyKit:
         self.tmp64 = np.empty(engine._w_frame.shape, dtype=np.uint64)
         win = tl.window.view(np.uint8)
         work = engine._work_u8
+        pre, kept = engine._pre, engine._kept
         self.halves = []
+        self.slots = []
         for cur in range(2):
             att, alone, cnt = engine._rec_att[cur], engine._rec_alone[cur], engine._rec_cnt[cur]
             att_u8 = att.view(np.uint8)
@@ -282,6 +286,9 @@ class _SteadyKit:
                     continue
                 busy.append((cnt[sl][:, None, :], att_u8[sl], work[sl].view(bool), work[sl], win[sl]))
             self.halves.append(((att, alone, cnt, att_u8), busy))
+            self.slots.append(
+                [(pre[s], att[s], att_u8[s], cnt[s], alone[s], None if kept is None else kept[s]) for s in range(T)]
+            )
 
 
 class _Phase2Fields:
@@ -1131,7 +1138,15 @@ class NetworkEngine:
         else:
             self._start_batched(tl.nonspilled, dec)
         P = tl.phase2 if tl.any_spilled else T
-        for s in range(T):
+        if steady:
+            slots = kit.slots[cur]
+        else:
+            slots = [
+                (pre[s], att[s], att[s].view(np.uint8), cnt[s], alone[s], None if kept is None else kept[s])
+                for s in range(T)
+            ]
+        logical_and, add_reduce, equal = np.logical_and, np.add.reduce, np.equal
+        for s, (pre_s, att_s, att8_s, cnt_s, alone_s, kept_s) in enumerate(slots):
             if s == P:
                 if steady:  # (_count_busy with the kit's views)
                     cnt_b, att_b, work_b, work8, win8 = busy[0]
@@ -1157,11 +1172,11 @@ class NetworkEngine:
                     if fixed is None:
                         dec = self._decide(decisions, provisional=False, copy=False)
                     self._start_batched(tl.spilled, dec)
-            a = np.logical_and(pre[s], active, out=att[s])
-            c = np.add.reduce(a.view(np.uint8), axis=0, dtype=cnt_dtype, out=cnt[s])
-            al = np.logical_and(a, np.equal(c, 1, out=eq1), out=alone[s])
-            if kept is not None:
-                al &= kept[s]
+            logical_and(pre_s, active, out=att_s)
+            c = add_reduce(att8_s, axis=0, dtype=cnt_dtype, out=cnt_s)
+            al = logical_and(att_s, equal(c, 1, out=eq1), out=alone_s)
+            if kept_s is not None:
+                al &= kept_s
             active ^= al
         if steady:
             cnt_b, att_b, work_b, work8, win8 = busy[1] if P < T else busy[0]
