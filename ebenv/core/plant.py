@@ -110,7 +110,10 @@ class Plant:
         |w_old|^2)`` for one loop's close (:meth:`close`), whatever its outcome: ``4 c^2`` with
         ``c = max(|A| + |B| |L|, |A^F|, 1)`` (spectral norms, largest over the loops; each new
         vector is a sum of at most three terms ``c |.|``, and ``(p + q + r)^2 <= 3 (p^2 + q^2 + r^2)``;
-        4 instead of 3 covers rounding). Infinite when ``A^F`` is not finite."""
+        4 instead of 3 covers rounding). Infinite when a matrix is not finite."""
+        mats = (self.A, self.B, self.L, self.AF)
+        if not all(np.isfinite(m).all() for m in mats):
+            return float("inf")
         c = max(_norm(self.A) + _norm(self.B) * _norm(self.L), _norm(self.AF), 1.0)
         return 4.0 * c * c if np.isfinite(c) else float("inf")
 
