@@ -39,7 +39,18 @@ switch between them from one frame to the next. Every buffer is allocated at res
 Asynchronous bookkeeping. The state (``x``, ``eps``, ``s``, ``d``, last outcome and busy
 fraction) lives in one :class:`~ebenv.core.blend.Planes` buffer, laid out like the scratch
 planes a close computes, so that one masked copy (:func:`~ebenv.core.blend.blend_planes`)
-commits the closing loops. The batched frame keeps only what the simulation needs eagerly (who
+commits the closing loops. In a *steady* batched frame (every spilled loop has a period in
+flight, i.e. every frame after the first of a run of batched frames) every loop closes a
+period: the spilled ones the period of the last frame, whose attempts ended before ``phase2``,
+the others this frame's. Their values are computed in one close at the frame end (each loop
+with its own period's noise, ``w_{k-F}``, event, delivery and busy count), and the scratch of
+that close becomes the state (the buffers swap: no masked copy). The phase-2 decision sees the
+spilled loops' closed values all the same: its observation computes them when a field is first
+read (the close of every loop into the scratch; for the scheduler input alone only its part of
+the close, when the state's squared norm, known after a steady frame, times
+:attr:`~ebenv.core.plant.Plant.growth` shows that no loop can leave the divergence bound in it);
+array decisions read nothing there. A loop that diverges in its phase-2 close is flagged with
+that period. The batched frame keeps only what the simulation needs eagerly (who
 is still contending, the busy slots; a delivery is an event no longer contending, ``event xor
 active``); the slot records of its last two frames stay, and a period's attempts, collisions
 and delivery slot, like the per-stage totals, are derived from them when a
@@ -76,7 +87,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ebenv.config import NetworkConfig
-from ebenv.core.blend import Mask, Planes, blend, blend_planes, clear
+from ebenv.core.blend import Mask, Planes, blend, blend_planes, clear, select
 from ebenv.core.contention import contend, record_details
 from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.core.plant import Plant
@@ -236,6 +247,107 @@ def offset_batchable(decisions: object) -> bool:
     return bool(getattr(decisions, "offset_batchable", False))
 
 
+class _SteadyKit:
+    """Views and widened masks of a steady batched asynchronous frame, per timeline (what the
+    frame would otherwise rebuild with a dozen small calls each time, which dominates small batches).
+
+    Attributes:
+        ns8, ns8_inv, sp8, sp8_inv: ``(M, N)`` uint8 all-ones where a loop does not spill (does),
+            and the complements; ns64: ``(M, N, 1)`` uint64 all-ones where it does not spill.
+        sp_u8: ``(M, N)`` uint8 1 where a loop spills.
+        halves: per half of the two-frame record: ``(att, alone, cnt, att_u8)`` and the busy-count
+            operands ``(cnt (slots, 1, N), att_u8, work bool, work uint8, window uint8)`` of the
+            frame's slots ``0 .. P-1`` and ``P .. T-1`` (None where empty).
+        slots: per half, per slot of the frame: the views ``(pre, att, att as uint8, cnt, alone,
+            kept or None)`` of its contention.
+        tmp8, tmp8x3, tmp64: ``(M, N)`` and ``(3, M, N)`` uint8, ``(M, N, n)`` uint64 work.
+    """
+
+    def __init__(self, engine: NetworkEngine, tl: Timeline) -> None:
+        T = engine.frame
+        P = tl.phase2 if tl.any_spilled else T
+        assert P is not None
+        self.ns8, self.ns8_inv = tl.nonspilled.bits(1), tl.nonspilled.bits(1, invert=True)
+        self.sp8, self.sp8_inv = tl.spilled.bits(1), tl.spilled.bits(1, invert=True)
+        self.ns64 = tl.nonspilled.bits(8, trailing=True)
+        self.sp_u8 = tl.spilled.mask.view(np.uint8)
+        self.tmp8 = np.empty(self.ns8.shape, dtype=np.uint8)
+        self.tmp8x3 = np.empty((3, *self.ns8.shape), dtype=np.uint8)
+        self.tmp64 = np.empty(engine._w_frame.shape, dtype=np.uint64)
+        win = tl.window.view(np.uint8)
+        work = engine._work_u8
+        pre, kept = engine._pre, engine._kept
+        self.halves = []
+        self.slots = []
+        for cur in range(2):
+            att, alone, cnt = engine._rec_att[cur], engine._rec_alone[cur], engine._rec_cnt[cur]
+            att_u8 = att.view(np.uint8)
+            busy = []
+            for sl in (slice(0, P), slice(P, T)):
+                if sl.stop <= sl.start:
+                    busy.append(None)
+                    continue
+                busy.append((cnt[sl][:, None, :], att_u8[sl], work[sl].view(bool), work[sl], win[sl]))
+            self.halves.append(((att, alone, cnt, att_u8), busy))
+            self.slots.append(
+                [(pre[s], att[s], att_u8[s], cnt[s], alone[s], None if kept is None else kept[s]) for s in range(T)]
+            )
+
+
+class _Phase2Fields:
+    """The fields of :meth:`NetworkEngine._phase2_observation`, each computed when first read:
+    the spilled loops' values from the scratch of their close (computed once; for the scheduler
+    input alone, its part of the close when :meth:`NetworkEngine._preview_safe`), the other loops'
+    from the state, assembled in the engine's view buffers."""
+
+    __slots__ = ("engine", "spilled", "w_prev", "closed", "has_s")
+
+    def __init__(self, engine: NetworkEngine, spilled: Mask, w_prev: np.ndarray) -> None:
+        self.engine, self.spilled, self.w_prev = engine, spilled, w_prev
+        self.closed = self.has_s = False
+
+    def _close(self) -> None:
+        if not self.closed:
+            self.engine._close_scratch(self.spilled.mask, self.engine.k - 1, self.w_prev)
+            self.closed = self.has_s = True
+
+    def _compose(self, new: np.ndarray, old: np.ndarray, dst: np.ndarray) -> np.ndarray:
+        view = select(dst, new, old, self.spilled)
+        return view.transpose(1, 0, 2) if view.ndim == 3 else view.T
+
+    def pred_error(self) -> np.ndarray:
+        e = self.engine
+        if not self.has_s:
+            F = e.F
+            w_old = e._ring[e.k % (F + 1)] if F is not None and F > 1 else None  # w_{k-1-F}
+            if e._preview_safe(self.w_prev, w_old, e.k - 1):
+                e.plant.close(e._buf, e.x, e.eps, e.s, e.d, self.w_prev, w_old, e.delivered, e.event, True)
+                self.has_s = True
+            else:
+                self._close()
+        return self._compose(e._buf["s"], e.s, e._view_planes.arrays["block"][2])
+
+    def est_error(self) -> np.ndarray:
+        self._close()
+        e = self.engine
+        return self._compose(e._buf["eps"], e.eps, e._view_planes.arrays["block"][1])
+
+    def delay(self) -> np.ndarray:
+        self._close()
+        e = self.engine
+        return self._compose(e._buf["d"], e.d, e._view_planes.arrays["d"])
+
+    def outcome(self) -> np.ndarray:
+        self._close()
+        e = self.engine
+        return self._compose(e._buf["outcome"], e.last_outcome, e._view_planes.arrays["outcome"])
+
+    def busy(self) -> np.ndarray:
+        self._close()
+        e = self.engine
+        return self._compose(e._buf["busy"], e.last_busy, e._view_planes.arrays["busy"])
+
+
 class NetworkEngine:
     """N independent copies of a network, stepped together one frame at a time.
 
@@ -383,17 +495,22 @@ class NetworkEngine:
             self._ring = np.zeros((F + 1, M, N, n))
             self._ring[F] = x0  # slot of period -1: x_0 plays the role of w_{-1}
         # registers of the period in flight
-        # the byte registers live in one block (rows: active, event, delivered, attempts,
-        # collisions, delivery_slot, busy_count), so that one masked copy covers several of them
+        # the byte registers live in one block (rows: active, event, delivered, busy_count,
+        # attempts, collisions, delivery_slot), so that one masked copy covers several of them
         # in the asynchronous frames
         self._reg8 = reg8 = np.zeros((7, M, N), dtype=np.uint8)
         self.active = reg8[0].view(bool)
         self.event = reg8[1].view(bool)
         self.delivered = reg8[2].view(bool)
-        self.attempts, self.collisions, self.delivery_slot, self.busy_count = reg8[3], reg8[4], reg8[5], reg8[6]
+        self.busy_count, self.attempts, self.collisions, self.delivery_slot = reg8[3], reg8[4], reg8[5], reg8[6]
         self.decision_delay = np.zeros((M, N), dtype=np.int64)  # (the slot-by-slot asynchronous frames)
         self.w = np.zeros((M, N, n))  # the noise of the period in flight
         self.since = np.full((M, N), R, dtype=np.int64)  # slots since the sample (>= R: idle)
+        self._since_at_end = False  # since is the timeline's since_end (a batched frame's end)
+        #: the squared norm summed over the state's checked part (x, eps and, F > 1, s) when known
+        #: (set by a batched frame's end), for the divergence bound of a phase-2 preview
+        self._state_sq: float | None = None
+        self._noise_sums: dict[int, float] = {}  # |w|^2 of a frame's noise, by frame (see _preview_safe)
         self._busy_from_record = False  # sync: last_busy is to be derived from the slot record
         self._allocate()
         self._diverged = np.zeros((M, N), dtype=bool)
@@ -459,6 +576,14 @@ class NetworkEngine:
             self._timeline: Timeline | None = None
         else:
             self._w_frame = np.empty((M, N, n))
+            # w_{k-F} of every loop closing at a batched frame's end (F > 1), and the second
+            # decision point's observation (laid out like the state)
+            self._w_old = np.empty((M, N, n)) if self.F is not None and self.F > 1 else None
+            self._view_planes = self._new_planes()
+            # (N, M) views of the state for a batched frame's observation, per state buffer (the
+            # state and a close's scratch swap buffers)
+            self._state_obs_views: dict[int, dict[str, np.ndarray]] = {}
+            self._eq1 = np.empty((N,), dtype=bool)  # a slot's count == 1
             self._pre = np.empty((T, M, N), dtype=bool)  # would transmit if still contending
             self._u_frame = np.empty((T, 2, M, N) if self.p_loss > 0 else (T, M, N), dtype=np.float32)
             self._kept = np.empty((T, M, N), dtype=bool) if self.p_loss > 0 else None
@@ -469,9 +594,10 @@ class NetworkEngine:
             self._all_closed = np.ones((M, N), dtype=bool)  # StepResult.closed of a steady frame
             self._all_closed.flags.writeable = False
             self._att, self._alone, self._cnt = self._rec_att[0], self._rec_alone[0], self._rec_cnt[0]
-            # the batched frame's results, laid out like their sources: rows event, delivered of
-            # the byte registers, and the int64 pair (decision_delay, delay)
-            self._res8 = res8 = np.zeros((2, M, N), dtype=np.uint8)
+            # the batched frame's results, laid out like their sources: rows event, delivered (and
+            # busy_count, an input of the close) of the byte registers, and the int64 pair
+            # (decision_delay, delay)
+            self._res8 = res8 = np.zeros((3, M, N), dtype=np.uint8)
             self._res_i8 = res_i8 = np.zeros((2, M, N), dtype=np.int64)
             self._res = {
                 "cost": np.zeros((M, N)),
@@ -502,6 +628,7 @@ class NetworkEngine:
         for group in self._groups:
             group.any = bool(group.mask.any())
         self._timeline = Timeline(self.offsets, self.frame, self.R, self._p_alpha)
+        self._kit: _SteadyKit | None = None  # built by the first steady batched frame
 
     def _reseed(self, seed: int) -> None:
         """Reseed :attr:`rng` in place (the same object), as ``default_rng(seed)`` would start."""
@@ -564,6 +691,9 @@ class NetworkEngine:
         ):
             reg[:, sel] = 0
         self.since[:, sel] = R
+        self._since_at_end = False
+        self._state_sq = None
+        self._noise_sums.clear()
         self._diverged[:, sel] = False
         self._diverged_at[:, sel] = -1
         self._any_diverged = bool(self._diverged.any())
@@ -607,11 +737,14 @@ class NetworkEngine:
         v = self._scratch_flat
         self._check_flat = v if self.plant.check_s else v[: 2 * (v.size // 3)]
 
-    def _guard(self, new: dict[str, np.ndarray], mask: np.ndarray | None, period: int) -> None:
+    def _guard(
+        self, new: dict[str, np.ndarray], mask: np.ndarray | None, period: int, earlier: np.ndarray | None = None
+    ) -> None:
         """Flag loops whose new state is out of bounds and keep every diverged loop frozen.
 
-        ``new`` holds the next state of the closing loops (``mask``; None: all); for diverged
-        loops it is overwritten with their current (last in-bound) state. Called only when
+        ``new`` holds the next state of the closing loops (``mask``; None: all) of period
+        ``period`` (``period - 1`` for the loops in ``earlier``); for diverged loops it is
+        overwritten with their current (last in-bound) state. Called only when
         :meth:`_within_bound` fails or some loop has diverged.
         """
         arrays = (new["x"], new["eps"], new["s"]) if self.plant.check_s else (new["x"], new["eps"])
@@ -621,7 +754,7 @@ class NetworkEngine:
         fresh = bad & ~self._diverged
         if fresh.any():
             self._diverged |= fresh
-            self._diverged_at[fresh] = period + 1
+            self._diverged_at[fresh] = period + 1 if earlier is None else (period + 1) - earlier[fresh]
             self._any_diverged = True
         if not self._any_diverged:
             return
@@ -644,6 +777,17 @@ class NetworkEngine:
     def _observation(self, provisional: bool) -> Observation:
         """The observation; without ``provisional`` loops in flight show their last closed
         values (exact for every loop that is not in flight, which is all a batched decision reads)."""
+        if not provisional and self._planes is not None:  # (asynchronous: the state's views, kept per buffer)
+            views = self._state_obs_views.get(id(self._planes))
+            if views is None:
+                views = self._state_obs_views[id(self._planes)] = {
+                    "pred_error": self.s.transpose(1, 0, 2),
+                    "est_error": self.eps.transpose(1, 0, 2),
+                    "delay": self.d.T,
+                    "outcome": self.last_outcome.T,
+                    "busy": self.last_busy.T,
+                }
+            return Observation(self.spec, rng=self.rng, step=self.k, fields=dict(views))
         fields = {
             "pred_error": self.s,
             "est_error": self.eps,
@@ -796,7 +940,7 @@ class NetworkEngine:
         the frame's noise ``w_frame`` (None: the batched frame keeps the noise and ``since``
         itself)."""
         blend(self._reg8[0:2], dec.view(np.uint8), group, trailing=False)  # active, event
-        clear(self._reg8[2:], group, trailing=False)  # delivered .. busy_count
+        clear(self._reg8[2:], group, trailing=False)  # delivered .. delivery_slot
         if self._persist is not None:
             blend(self._persist, self._p_new, group, trailing=False)
         if w_frame is not None:
@@ -936,6 +1080,7 @@ class NetworkEngine:
                             closed_vals[key] = np.zeros_like(val)
                         blend(closed_vals[key], val, closing_mask)
             self.since += 1
+        self._since_at_end = False
         self._ring_frame_noise(w_frame)
         if not closed_vals:
             zero = np.zeros((M, N))
@@ -965,6 +1110,12 @@ class NetworkEngine:
         totals are derived from the two-frame slot record on first access (see
         :meth:`_period_counts`). The decision delay of every period closing in the frame is
         ``d`` at the frame start (a loop's ``d`` changes only when its own period closes).
+
+        A steady frame (see :mod:`ebenv.core.engine`) closes every loop in one close at its end
+        and swaps the state with that close's scratch, with the masks and views of its
+        :class:`_SteadyKit`; the phase-2 observation is :meth:`_phase2_observation`. Other
+        frames (the first after a reset or a slot-by-slot frame) commit the spilled loops'
+        close at ``phase2`` and the others' at the end with masked copies.
         """
         R, T = self.R, self.frame
         tl = self._timeline
@@ -972,12 +1123,15 @@ class NetworkEngine:
         fixed = None if callable(decisions) else self._decide(decisions, copy=False)
         w_prev = self.w  # the noise of the periods in flight (started in the last frame)
         w_frame = self.plant.gauss(self.rng, self._Wf, self._w_frame)
-        carry = np.less(self.since, R, out=self._carry)  # spilled loops with a period in flight
-        carry &= tl.spilled.mask
-        steady = int(np.count_nonzero(carry)) == tl.n_spilled
+        if self._since_at_end:  # (after a batched frame every spilled loop has a period in flight)
+            carry, steady = tl.spilled.mask, True
+        else:
+            carry = np.less(self.since, R, out=self._carry)  # spilled loops with a period in flight
+            carry &= tl.spilled.mask
+            steady = int(np.count_nonzero(carry)) == tl.n_spilled
         window = tl.window if steady else tl.frame_window(carry, self._window)
         draw = tl.draw_slots if steady else window.any(axis=(1, 2))
-        n_draw = int(np.count_nonzero(draw))
+        n_draw = tl.n_draw if steady else int(np.count_nonzero(draw))
         pre, kept = self._pre, self._kept
         if n_draw:
             if n_draw == T:
@@ -1006,54 +1160,126 @@ class NetworkEngine:
             pre &= window
         heads_in_record = self._heads_in_record  # where the first stages of the carried periods are
         cur = self._rec_cur = 1 - self._rec_cur  # this frame's half of the two-frame record
-        self._att, self._alone, self._cnt = self._rec_att[cur], self._rec_alone[cur], self._rec_cnt[cur]
-        att, alone, cnt = self._att, self._alone, self._cnt
+        if steady:
+            kit = self._kit
+            if kit is None:
+                kit = self._kit = _SteadyKit(self, tl)
+            (att, alone, cnt, att_u8), busy = kit.halves[cur]
+        else:
+            att, alone, cnt = self._rec_att[cur], self._rec_alone[cur], self._rec_cnt[cur]
+        self._att, self._alone, self._cnt = att, alone, cnt
         res, reg8, active = self._res, self._reg8, self.active
+        res8, busy_count, cnt_dtype, eq1 = self._res8, self.busy_count, self._cnt_dtype, self._eq1
         # every period that closes in this frame was decided with today's d (a loop's d changes
         # only when its own period closes)
         np.copyto(res["decision_delay"], self.d)
         # phase 1: every loop that does not spill samples (its last period closed in the last frame)
         dec = fixed if fixed is not None else self._decide(decisions, provisional=False, copy=False)
-        self._start_batched(tl.nonspilled, dec)
+        if steady:  # (_start_batched with the kit's masks)
+            reg8[0:4] &= kit.ns8_inv  # active, event, delivered, busy count
+            reg8[0:2] |= np.bitwise_and(dec.view(np.uint8), kit.ns8, out=kit.tmp8)
+        else:
+            self._start_batched(tl.nonspilled, dec)
         P = tl.phase2 if tl.any_spilled else T
-        for s in range(T):
+        if steady:
+            slots = kit.slots[cur]
+        else:
+            slots = [
+                (pre[s], att[s], att[s].view(np.uint8), cnt[s], alone[s], None if kept is None else kept[s])
+                for s in range(T)
+            ]
+        logical_and, add_reduce, equal = np.logical_and, np.add.reduce, np.equal
+        for s, (pre_s, att_s, att8_s, cnt_s, alone_s, kept_s) in enumerate(slots):
             if s == P:
-                self._count_busy(0, P, window)
-                if carry.any():  # the spilled periods of the last frame have ended: close them
-                    np.logical_xor(self.event, active, out=self.delivered)  # (active: event not yet delivered)
-                    vals = self._close(tl.spilled if steady else Mask(carry), self.k - 1, copy=False, w=w_prev)
-                    np.multiply(vals["cost"], carry, out=res["cost"])
-                    np.multiply(reg8[1:3], carry.view(np.uint8), out=self._res8)  # event, delivered
+                if steady:  # (_count_busy with the kit's views)
+                    cnt_b, att_b, work_b, work8, win8 = busy[0]
+                    np.greater(cnt_b, att_b, out=work_b)
+                    work8 &= win8
+                    busy_count += np.add.reduce(work8, axis=0, dtype=np.uint8, out=kit.tmp8)
                 else:
-                    res["cost"].fill(0)
-                    self._res8.fill(0)
-                dec = fixed if fixed is not None else self._decide(decisions, provisional=False, copy=False)
-                self._start_batched(tl.spilled, dec)
-            a = np.logical_and(pre[s], active, out=att[s])
-            c = np.add.reduce(a.view(np.uint8), axis=0, dtype=self._cnt_dtype, out=cnt[s])
-            al = np.logical_and(a, c == 1, out=alone[s])
-            if kept is not None:
-                al &= kept[s]
+                    self._count_busy(0, P, window)
+                np.logical_xor(self.event, active, out=self.delivered)  # (active: event not yet delivered)
+                # the event, delivered and busy count of the spilled periods that end here
+                np.multiply(reg8[1:4], kit.sp_u8 if steady else carry.view(np.uint8), out=res8)
+                if steady:  # every spilled loop closes, committed with the others at the frame end
+                    if fixed is None:  # (the decision sees the close, computed when read)
+                        dec = self._decide(decisions(self._phase2_observation(tl.spilled, w_prev)), copy=False)
+                    reg8[0:4] &= kit.sp8_inv
+                    reg8[0:2] |= np.bitwise_and(dec.view(np.uint8), kit.sp8, out=kit.tmp8)
+                else:
+                    if carry.any():  # the spilled periods of the last frame have ended: close them
+                        vals = self._close(Mask(carry), self.k - 1, copy=False, w=w_prev)
+                        np.multiply(vals["cost"], carry, out=res["cost"])
+                    else:
+                        res["cost"].fill(0)
+                    if fixed is None:
+                        dec = self._decide(decisions, provisional=False, copy=False)
+                    self._start_batched(tl.spilled, dec)
+            logical_and(pre_s, active, out=att_s)
+            c = add_reduce(att8_s, axis=0, dtype=cnt_dtype, out=cnt_s)
+            al = logical_and(att_s, equal(c, 1, out=eq1), out=alone_s)
+            if kept_s is not None:
+                al &= kept_s
             active ^= al
-        self._count_busy(P if P < T else 0, T, window)
+        if steady:
+            cnt_b, att_b, work_b, work8, win8 = busy[1] if P < T else busy[0]
+            np.greater(cnt_b, att_b, out=work_b)
+            work8 &= win8
+            busy_count += np.add.reduce(work8, axis=0, dtype=np.uint8, out=kit.tmp8)
+        else:
+            self._count_busy(P if P < T else 0, T, window)
         # every period that does not spill ends in this frame
         np.logical_xor(self.event, active, out=self.delivered)
-        vals = self._close(tl.nonspilled, self.k, copy=False, w=w_frame)
+        if P == T:  # nothing spills
+            np.copyto(res8, reg8[1:4])
+        elif steady:  # (blend with the kit's mask)
+            tmp = np.bitwise_xor(res8, reg8[1:4], out=kit.tmp8x3)
+            tmp &= kit.ns8
+            res8 ^= tmp
+        else:
+            blend(res8, reg8[1:4], tl.nonspilled, trailing=False)
+        if steady:
+            # every loop closes a period: the spilled ones the period of the last frame (its noise
+            # w_prev, w_{k-1-F}), the others this frame's (w_frame, w_{k-F}), in one close whose
+            # scratch becomes the state (no masked copy)
+            F = self.F
+            w_old = None
+            if P < T:
+                ns64, tmp64 = kit.ns64, kit.tmp64
+                if F is not None and F > 1:  # w_{k-F} of the others, w_{k-1-F} of the spilled loops
+                    ring = self._ring
+                    w_old = self._w_old
+                    a64, b64 = ring[(self.k + 1) % (F + 1)].view(np.uint64), ring[self.k % (F + 1)].view(np.uint64)
+                    o64 = np.bitwise_xor(a64, b64, out=w_old.view(np.uint64))
+                    o64 &= ns64
+                    o64 ^= b64
+                # (w_prev is not read again: it is the next frame's buffer)
+                d64 = w_prev.view(np.uint64)
+                tmp = np.bitwise_xor(d64, w_frame.view(np.uint64), out=tmp64)
+                tmp &= ns64
+                d64 ^= tmp
+            new = self._close_scratch(None, self.k, w_prev if P < T else w_frame, w_old, res8, tl.spilled.mask)
+            self._swap_async_state()
+            self._state_sq = self._scratch_sq
+            # the result keeps this close's cost, the scratch gets the other buffer (a provisional
+            # observation before the next step writes the scratch)
+            new["cost"], res["cost"] = res["cost"], new["cost"]
+            vals = {**res, "delay": self.d}
+        else:
+            vals = self._close(tl.nonspilled, self.k, copy=False, w=w_frame)
+            blend(res["cost"], vals["cost"], tl.nonspilled)
+            np.copyto(res["delay"], self.d)  # every closed period's d is committed
+            vals = res
         self.w, self._w_frame = w_frame, w_prev  # every loop's period in flight now has this frame's noise
         self._ring_frame_noise(w_frame)
-        if P == T:  # nothing spills
-            np.copyto(res["cost"], vals["cost"])
-            np.copyto(self._res8, reg8[1:3])
-        else:
-            blend(res["cost"], vals["cost"], tl.nonspilled)
-            blend(self._res8, reg8[1:3], tl.nonspilled, trailing=False)
-        np.copyto(res["delay"], self.d)  # every closed period's d is committed
         if steady:  # every loop closed a period
             closed = self._all_closed
         else:
             closed = np.logical_or(carry, tl.nonspilled.mask, out=self._closed)
             self._res_i8 *= closed
-        np.copyto(self.since, tl.since_end)
+        if not self._since_at_end:
+            np.copyto(self.since, tl.since_end)
+            self._since_at_end = True
         self._heads_in_record = True
         if self.record_slots:
             self._recorder.record(slice(0, T), att[:, :, 0], alone[:, :, 0], cnt[:, 0], cnt[:, 0] >= 2)
@@ -1069,7 +1295,7 @@ class NetworkEngine:
                     got *= closed
             return tuple(v.T for v in counts)
 
-        return self._result(closed, res, _Details(per_loop, lambda: self._stage_totals(tl, att, cnt)))
+        return self._result(closed, vals, _Details(per_loop, lambda: self._stage_totals(tl, att, cnt)))
 
     def _start_batched(self, group: Mask, dec: np.ndarray) -> None:
         """Batched asynchronous sample: the loops in ``group`` start a period with decisions
@@ -1153,25 +1379,124 @@ class NetworkEngine:
 
     # ------------------------------------------------------------------ closing a period
 
-    def _close_values(self, period: int, w: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    def _close_values(
+        self,
+        period: int,
+        w: np.ndarray | None = None,
+        w_old: np.ndarray | None = None,
+        regs: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]:
         """Observer, controller, cost and plant update of the period in flight, for all loops.
 
         Args:
             period: the period index ``k`` being closed (it picks the ring-buffer slot of
-                ``w_{k-F}``; every loop closing together shares it).
+                ``w_{k-F}``; every loop closing together shares it), unless ``w_old`` gives
+                ``w_{k-F}`` per loop.
+            w: the periods' noise (default :attr:`w`).
+            regs: ``(3, M, N)`` uint8 event, delivered and busy count per loop (default the
+                registers of the periods in flight).
 
         Returns the next state (``x``, ``eps``, ``s``, ``d``, ``outcome``, ``busy``) and the
         period's ``cost`` in preallocated buffers, without touching the engine's state.
         """
         b = self._buf
         F = self.F
-        w_old = self._ring[(period + 1) % (F + 1)] if F is not None and F > 1 else None
+        if w_old is None and F is not None and F > 1:
+            w_old = self._ring[(period + 1) % (F + 1)]
         w = self.w if w is None else w
-        self.plant.close(b, self.x, self.eps, self.s, self.d, w, w_old, self.delivered, self.event)
+        if regs is None:
+            event, delivered, busy_count = self.event, self.delivered, self.busy_count
+        else:
+            event, delivered, busy_count = regs[0].view(bool), regs[1].view(bool), regs[2]
+        self.plant.close(b, self.x, self.eps, self.s, self.d, w, w_old, delivered, event)
         busy = b["busy"]
         if not self.synchronous:  # synchronous mode derives it from the slot record on demand
-            np.multiply(self.busy_count, np.float32(1.0 / self.R), out=busy)
+            np.multiply(busy_count, np.float32(1.0 / self.R), out=busy)
         return b  # its keys x, eps, s, d, outcome, busy, cost (and work arrays)
+
+    def _close_scratch(
+        self,
+        mask: np.ndarray | None,
+        period: int,
+        w: np.ndarray | None = None,
+        w_old: np.ndarray | None = None,
+        regs: np.ndarray | None = None,
+        earlier: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]:
+        """:meth:`_close_values` (same arguments) into the scratch buffers, with the divergence
+        check of the loops in ``mask`` (None: all): a loop found out of bounds is flagged as
+        diverged at ``period + 1`` (``period`` for the loops in ``earlier``), and every diverged
+        loop's scratch state is its current one. The engine's state is unchanged; the squared
+        norm summed over the checked scratch is left in ``_scratch_sq``."""
+        new = self._close_values(period, w, w_old, regs)
+        v = self._check_flat  # (the check of _within_bound, inline)
+        self._scratch_sq = sq = v @ v
+        if self._any_diverged or not sq < self.divergence_bound:
+            self._guard(new, mask, period, earlier)
+        return new
+
+    def _swap_async_state(self) -> None:
+        """Asynchronous mode: the scratch of the last close (every loop's) becomes the state, and
+        the state the scratch (no copy)."""
+        b = self._buf
+        self._planes, self._scratch_planes = self._scratch_planes, self._planes
+        b["block"], self._state_block = self._state_block, b["block"]
+        self._scratch_flat, self._state_flat = self._state_flat, self._scratch_flat
+        self._set_check_flat()
+        b["x"], self.x = self.x, b["x"]
+        b["eps"], self.eps = self.eps, b["eps"]
+        b["s"], self.s = self.s, b["s"]
+        b["d"], self.d = self.d, b["d"]
+        b["outcome"], self.last_outcome = self.last_outcome, b["outcome"]
+        b["busy"], self.last_busy = self.last_busy, b["busy"]
+
+    def _phase2_observation(self, spilled: Mask, w_prev: np.ndarray) -> Observation:
+        """The observation of a steady batched frame's second decision point: the spilled loops'
+        values after the close of their period (noise ``w_prev``), every other loop's its last
+        closed values (what :meth:`_observation` shows after a committed close).
+
+        Each field is computed when first read (see :class:`_Phase2Fields`): the close of every
+        loop into the scratch (with its divergence check), or for the scheduler input alone just
+        its part of the close when no loop can leave the divergence bound in it
+        (:meth:`_preview_safe`)."""
+        p = _Phase2Fields(self, spilled, w_prev)
+        fields = {
+            "pred_error": p.pred_error,
+            "est_error": p.est_error,
+            "delay": p.delay,
+            "outcome": p.outcome,
+            "busy": p.busy,
+        }
+        return Observation(self.spec, rng=self.rng, step=self.k, fields=fields)
+
+    def _preview_safe(self, w: np.ndarray, w_old: np.ndarray | None, period: int | None = None) -> bool:
+        """Whether no loop can leave the divergence bound in a close from the state with noise
+        ``w`` and ``w_{k-F}`` ``w_old`` (then nothing is frozen and the parts of the close are
+        its values): no loop has diverged, and :attr:`Plant.growth` times the squared norms of
+        the state (known after a batched frame), ``w`` and ``w_old`` is below the bound.
+
+        With ``period`` (the closing period ``k``: ``w`` is frame ``k``'s noise, ``w_old`` frame
+        ``k - F``'s) the noise norms are kept per frame, so that each is computed once."""
+        if self._any_diverged or self._state_sq is None:
+            return False
+        total = self._state_sq + self._noise_sq(w, period)
+        if w_old is not None:
+            total += self._noise_sq(w_old, None if period is None else period - self.F)
+        return bool(total * self.plant.growth < self.divergence_bound)
+
+    def _noise_sq(self, w: np.ndarray, frame: int | None) -> float:
+        """``|w|^2`` summed over every loop, kept per frame index (cleared by every reset)."""
+        sums = self._noise_sums
+        sq = None if frame is None else sums.get(frame)
+        if sq is None:
+            v = w.reshape(-1)
+            sq = float(v @ v)
+            if frame is not None:
+                if len(sums) > 2 * ((self.F or 0) + 2):
+                    for old in [j for j in sums if j < frame - (self.F or 0) - 1]:
+                        del sums[old]
+                sums[frame] = sq
+        return sq
 
     def _close(
         self, mask: Mask | None, period: int, copy: bool = True, w: np.ndarray | None = None
@@ -1182,10 +1507,8 @@ class NetworkEngine:
         are the engine's own registers and buffers, valid until they change.
         """
         w = self.w if w is None else w  # the closing periods' noise
-        new = self._close_values(period, w)
-        v = self._check_flat  # (the check of _within_bound, inline)
-        if self._any_diverged or not v @ v < self.divergence_bound:
-            self._guard(new, None if mask is None else mask.mask, period)
+        new = self._close_scratch(None if mask is None else mask.mask, period, w)
+        self._state_sq = None
         if mask is None:
             # swap the state with the scratch buffers (no copy)
             b = self._buf
