@@ -283,7 +283,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     for step, (name, folder, steps, mode, what) in enumerate(
         [
             ("PPO trigger (demo)", "ppo", args.steps, "event", "PPO trigger"),
-            ("PPO access (demo)", "ppo_access", args.access_steps, "priority", "PPO access policy (priority mode)"),
+            ("PPO access (demo)", "ppo_access", args.access_steps, "priority", "PPO access policy in priority mode"),
         ],
         start=2,
     ):

@@ -109,7 +109,7 @@ def test_train_evaluate_compare(tmp_path):
 
 def test_demo_runs_the_tour(tmp_path):
     pytest.importorskip("stable_baselines3")
-    code, out, err = ebenv("demo", "--steps", 1280, "--out", tmp_path, timeout=600)
+    code, out, err = ebenv("demo", "--steps", 1280, "--access-steps", 1280, "--out", tmp_path, timeout=600)
     assert code == 0, err
     assert (tmp_path / "reproduce" / "report.md").is_file() and (tmp_path / "compare" / "table.md").is_file()
     assert str(tmp_path) in out
