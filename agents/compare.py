@@ -137,6 +137,7 @@ class Row:
             "reliability": s.reliability,
             "reliability_ci": s.ci["reliability"],
             "event_rate": s.event_rate,
+            "event_rate_ci": s.ci["event_rate"],
             "mean_delay": s.mean_delay,
             "analytic_lqg_cost": None if a is None or a.lqg_cost is None else float(a.lqg_cost),
             "analytic_reliability": None if a is None else float(a.reliability),
@@ -477,7 +478,7 @@ def _with_ci(value: float, half: float, digits: int) -> str:
 
 def markdown_table(comp: Comparison) -> str:
     lines = [
-        "| policy | parameters | LQG cost ± 95% CI | reliability ± 95% CI | event rate | mean delay "
+        "| policy | parameters | LQG cost ± 95% CI | reliability ± 95% CI | event rate ± 95% CI | mean delay "
         "| analytic cost | analytic reliability |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -487,8 +488,8 @@ def markdown_table(comp: Comparison) -> str:
         ar = "" if r["analytic_reliability"] is None else f"{r['analytic_reliability']:.4f}"
         lines.append(
             f"| {r['policy']} | {r['params']} | {_with_ci(r['lqg_cost'], r['lqg_cost_ci'], 3)} "
-            f"| {_with_ci(r['reliability'], r['reliability_ci'], 4)} | {r['event_rate']:.3f} "
-            f"| {r['mean_delay']:.2f} | {ac} | {ar} |"
+            f"| {_with_ci(r['reliability'], r['reliability_ci'], 4)} "
+            f"| {_with_ci(r['event_rate'], r['event_rate_ci'], 3)} | {r['mean_delay']:.2f} | {ac} | {ar} |"
         )
     for row in comp.rows:
         if row.seeds:
