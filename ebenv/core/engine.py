@@ -256,11 +256,19 @@ class _SteadyKit:
             and the complements; ns64: ``(M, N, 1)`` uint64 all-ones where it does not spill.
         sp_u8: ``(M, N)`` uint8 1 where a loop spills.
         halves: per half of the two-frame record: ``(att, alone, cnt, att_u8)`` and the busy-count
-            operands ``(cnt (slots, 1, N), att_u8, work bool, work uint8, window uint8)`` of the
-            frame's slots ``0 .. P-1`` and ``P .. T-1`` (None where empty).
+            operands ``(cnt (slots, 1, N), att_u8, work bool, work uint8, window uint8, rows)`` of
+            the frame's slots ``0 .. P-1`` and ``P .. T-1`` (None where empty; ``rows``: the
+            ``(M, N)`` rows of work uint8 when there are at most two slots, added one by one,
+            else None: one sum over the slots).
         slots: per half, per slot of the frame: the views ``(pre, att, att as uint8, cnt, alone,
             kept or None)`` of its contention.
         tmp8, tmp8x3, tmp64: ``(M, N)`` and ``(3, M, N)`` uint8, ``(M, N, n)`` uint64 work.
+        starting, deciding, registers: the rows active .. busy count, active and event, event ..
+            busy count of the byte registers.
+        regs: the close's event, delivered (bool) and busy count, views of the frame's results.
+        w64: the two noise buffers (the frame's and the periods' in flight, which swap every
+            frame) as uint64, by ``id``; ring64, w_old64: the noise ring and ``w_{k-F}`` as uint64
+            (None without memory ``F > 1``).
     """
 
     def __init__(self, engine: NetworkEngine, tl: Timeline) -> None:
@@ -274,6 +282,14 @@ class _SteadyKit:
         self.tmp8 = np.empty(self.ns8.shape, dtype=np.uint8)
         self.tmp8x3 = np.empty((3, *self.ns8.shape), dtype=np.uint8)
         self.tmp64 = np.empty(engine._w_frame.shape, dtype=np.uint64)
+        reg8, res8 = engine._reg8, engine._res8
+        self.starting, self.deciding, self.registers = reg8[0:4], reg8[0:2], reg8[1:4]
+        self.regs = (res8[0].view(bool), res8[1].view(bool), res8[2])
+        self.w64 = {id(w): w.view(np.uint64) for w in (engine.w, engine._w_frame)}
+        F = engine.F
+        memory = F is not None and F > 1
+        self.ring64 = engine._ring.view(np.uint64) if memory else None
+        self.w_old64 = engine._w_old.view(np.uint64) if memory else None
         win = tl.window.view(np.uint8)
         work = engine._work_u8
         pre, kept = engine._pre, engine._kept
@@ -287,7 +303,8 @@ class _SteadyKit:
                 if sl.stop <= sl.start:
                     busy.append(None)
                     continue
-                busy.append((cnt[sl][:, None, :], att_u8[sl], work[sl].view(bool), work[sl], win[sl]))
+                rows = tuple(work[sl]) if sl.stop - sl.start <= 2 else None
+                busy.append((cnt[sl][:, None, :], att_u8[sl], work[sl].view(bool), work[sl], win[sl], rows))
             self.halves.append(((att, alone, cnt, att_u8), busy))
             self.slots.append(
                 [(pre[s], att[s], att_u8[s], cnt[s], alone[s], None if kept is None else kept[s]) for s in range(T)]
@@ -522,6 +539,7 @@ class NetworkEngine:
         """Every work buffer of a step, allocated once per reset (no allocation per frame)."""
         M, N, n, R, T = self.M, self.N, self.n, self.R, self.frame
         persistence = self.access == "persistence"
+        self._busy_scale = np.float32(1.0 / R)  # busy fraction per busy slot
         # persistence access: the decided per-attempt probabilities (R, M, N), and (asynchronous)
         # those of each loop's period in flight
         self._p_new = np.zeros((R, M, N), dtype=np.float32) if persistence else None
@@ -1169,15 +1187,15 @@ class NetworkEngine:
             att, alone, cnt = self._rec_att[cur], self._rec_alone[cur], self._rec_cnt[cur]
         self._att, self._alone, self._cnt = att, alone, cnt
         res, reg8, active = self._res, self._reg8, self.active
-        res8, busy_count, cnt_dtype, eq1 = self._res8, self.busy_count, self._cnt_dtype, self._eq1
+        res8, cnt_dtype, eq1 = self._res8, self._cnt_dtype, self._eq1
         # every period that closes in this frame was decided with today's d (a loop's d changes
         # only when its own period closes)
         np.copyto(res["decision_delay"], self.d)
         # phase 1: every loop that does not spill samples (its last period closed in the last frame)
         dec = fixed if fixed is not None else self._decide(decisions, provisional=False, copy=False)
         if steady:  # (_start_batched with the kit's masks)
-            reg8[0:4] &= kit.ns8_inv  # active, event, delivered, busy count
-            reg8[0:2] |= np.bitwise_and(dec.view(np.uint8), kit.ns8, out=kit.tmp8)
+            kit.starting &= kit.ns8_inv  # active, event, delivered, busy count
+            kit.deciding |= np.bitwise_and(dec.view(np.uint8), kit.ns8, out=kit.tmp8)
         else:
             self._start_batched(tl.nonspilled, dec)
         P = tl.phase2 if tl.any_spilled else T
@@ -1191,21 +1209,21 @@ class NetworkEngine:
         logical_and, add_reduce, equal = np.logical_and, np.add.reduce, np.equal
         for s, (pre_s, att_s, att8_s, cnt_s, alone_s, kept_s) in enumerate(slots):
             if s == P:
-                if steady:  # (_count_busy with the kit's views)
-                    cnt_b, att_b, work_b, work8, win8 = busy[0]
-                    np.greater(cnt_b, att_b, out=work_b)
-                    work8 &= win8
-                    busy_count += np.add.reduce(work8, axis=0, dtype=np.uint8, out=kit.tmp8)
+                if steady:
+                    self._count_busy_kit(busy[0], kit.tmp8)
                 else:
                     self._count_busy(0, P, window)
                 np.logical_xor(self.event, active, out=self.delivered)  # (active: event not yet delivered)
                 # the event, delivered and busy count of the spilled periods that end here
-                np.multiply(reg8[1:4], kit.sp_u8 if steady else carry.view(np.uint8), out=res8)
+                if steady:
+                    np.multiply(kit.registers, kit.sp_u8, out=res8)
+                else:
+                    np.multiply(reg8[1:4], carry.view(np.uint8), out=res8)
                 if steady:  # every spilled loop closes, committed with the others at the frame end
                     if fixed is None:  # (the decision sees the close, computed when read)
                         dec = self._decide(decisions(self._phase2_observation(tl.spilled, w_prev)), copy=False)
-                    reg8[0:4] &= kit.sp8_inv
-                    reg8[0:2] |= np.bitwise_and(dec.view(np.uint8), kit.sp8, out=kit.tmp8)
+                    kit.starting &= kit.sp8_inv
+                    kit.deciding |= np.bitwise_and(dec.view(np.uint8), kit.sp8, out=kit.tmp8)
                 else:
                     if carry.any():  # the spilled periods of the last frame have ended: close them
                         vals = self._close(Mask(carry), self.k - 1, copy=False, w=w_prev)
@@ -1222,10 +1240,7 @@ class NetworkEngine:
                 al &= kept_s
             active ^= al
         if steady:
-            cnt_b, att_b, work_b, work8, win8 = busy[1] if P < T else busy[0]
-            np.greater(cnt_b, att_b, out=work_b)
-            work8 &= win8
-            busy_count += np.add.reduce(work8, axis=0, dtype=np.uint8, out=kit.tmp8)
+            self._count_busy_kit(busy[1] if P < T else busy[0], kit.tmp8)
         else:
             self._count_busy(P if P < T else 0, T, window)
         # every period that does not spill ends in this frame
@@ -1233,7 +1248,7 @@ class NetworkEngine:
         if P == T:  # nothing spills
             np.copyto(res8, reg8[1:4])
         elif steady:  # (blend with the kit's mask)
-            tmp = np.bitwise_xor(res8, reg8[1:4], out=kit.tmp8x3)
+            tmp = np.bitwise_xor(res8, kit.registers, out=kit.tmp8x3)
             tmp &= kit.ns8
             res8 ^= tmp
         else:
@@ -1246,19 +1261,20 @@ class NetworkEngine:
             w_old = None
             if P < T:
                 ns64, tmp64 = kit.ns64, kit.tmp64
-                if F is not None and F > 1:  # w_{k-F} of the others, w_{k-1-F} of the spilled loops
-                    ring = self._ring
+                ring64 = kit.ring64
+                if ring64 is not None:  # w_{k-F} of the others, w_{k-1-F} of the spilled loops
                     w_old = self._w_old
-                    a64, b64 = ring[(self.k + 1) % (F + 1)].view(np.uint64), ring[self.k % (F + 1)].view(np.uint64)
-                    o64 = np.bitwise_xor(a64, b64, out=w_old.view(np.uint64))
+                    a64, b64 = ring64[(self.k + 1) % (F + 1)], ring64[self.k % (F + 1)]
+                    o64 = np.bitwise_xor(a64, b64, out=kit.w_old64)
                     o64 &= ns64
                     o64 ^= b64
                 # (w_prev is not read again: it is the next frame's buffer)
-                d64 = w_prev.view(np.uint64)
-                tmp = np.bitwise_xor(d64, w_frame.view(np.uint64), out=tmp64)
+                w64 = kit.w64
+                d64 = w64[id(w_prev)]
+                tmp = np.bitwise_xor(d64, w64[id(w_frame)], out=tmp64)
                 tmp &= ns64
                 d64 ^= tmp
-            new = self._close_scratch(None, self.k, w_prev if P < T else w_frame, w_old, res8, tl.spilled.mask)
+            new = self._close_scratch(None, self.k, w_prev if P < T else w_frame, w_old, kit.regs, tl.spilled.mask)
             self._swap_async_state()
             self._state_sq = self._scratch_sq
             # the result keeps this close's cost, the scratch gets the other buffer (a provisional
@@ -1363,6 +1379,19 @@ class NetworkEngine:
         work &= window[sl].view(np.uint8)
         self.busy_count += np.add.reduce(work, axis=0, dtype=np.uint8)
 
+    def _count_busy_kit(self, operands: tuple, out: np.ndarray) -> None:
+        """:meth:`_count_busy` of a steady frame's slots with the views of its :class:`_SteadyKit`
+        (``operands``: a half's busy-count operands; ``out``: ``(M, N)`` uint8 work)."""
+        cnt_b, att_b, work_b, work8, win8, rows = operands
+        np.greater(cnt_b, att_b, out=work_b)
+        work8 &= win8
+        busy_count = self.busy_count
+        if rows is None:
+            busy_count += np.add.reduce(work8, axis=0, dtype=np.uint8, out=out)
+        else:  # (one or two slots: cheaper added one by one than summed)
+            for row in rows:
+                busy_count += row
+
     def _result(self, closed: np.ndarray | None, vals: dict[str, np.ndarray], details: dict) -> StepResult:
         """The frame's :class:`StepResult`; ``details`` holds (or, a :class:`_Details`, computes
         on first access) its per-loop ``(N, M)`` attempts, collisions, delivery slots and
@@ -1384,7 +1413,7 @@ class NetworkEngine:
         period: int,
         w: np.ndarray | None = None,
         w_old: np.ndarray | None = None,
-        regs: np.ndarray | None = None,
+        regs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> dict[str, np.ndarray]:
         """Observer, controller, cost and plant update of the period in flight, for all loops.
 
@@ -1393,8 +1422,8 @@ class NetworkEngine:
                 ``w_{k-F}``; every loop closing together shares it), unless ``w_old`` gives
                 ``w_{k-F}`` per loop.
             w: the periods' noise (default :attr:`w`).
-            regs: ``(3, M, N)`` uint8 event, delivered and busy count per loop (default the
-                registers of the periods in flight).
+            regs: event, delivered (bool ``(M, N)``) and busy count (uint8 ``(M, N)``) per loop
+                (default the registers of the periods in flight).
 
         Returns the next state (``x``, ``eps``, ``s``, ``d``, ``outcome``, ``busy``) and the
         period's ``cost`` in preallocated buffers, without touching the engine's state.
@@ -1404,14 +1433,10 @@ class NetworkEngine:
         if w_old is None and F is not None and F > 1:
             w_old = self._ring[(period + 1) % (F + 1)]
         w = self.w if w is None else w
-        if regs is None:
-            event, delivered, busy_count = self.event, self.delivered, self.busy_count
-        else:
-            event, delivered, busy_count = regs[0].view(bool), regs[1].view(bool), regs[2]
+        event, delivered, busy_count = (self.event, self.delivered, self.busy_count) if regs is None else regs
         self.plant.close(b, self.x, self.eps, self.s, self.d, w, w_old, delivered, event)
-        busy = b["busy"]
         if not self.synchronous:  # synchronous mode derives it from the slot record on demand
-            np.multiply(busy_count, np.float32(1.0 / self.R), out=busy)
+            np.multiply(busy_count, self._busy_scale, out=b["busy"])
         return b  # its keys x, eps, s, d, outcome, busy, cost (and work arrays)
 
     def _close_scratch(
@@ -1420,7 +1445,7 @@ class NetworkEngine:
         period: int,
         w: np.ndarray | None = None,
         w_old: np.ndarray | None = None,
-        regs: np.ndarray | None = None,
+        regs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
         earlier: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
         """:meth:`_close_values` (same arguments) into the scratch buffers, with the divergence

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -122,6 +121,10 @@ class Observation:
         self.step = step
         self._array = array
         self._fields = fields or {}
+        # (plain properties cache these two: functools.cached_property takes a lock on every
+        # first access before Python 3.12, which costs as much as the computation itself here)
+        self._memory_index: np.ndarray | None = None
+        self._pred_error_sq: np.ndarray | None = None
 
     @classmethod
     def from_array(
@@ -213,17 +216,25 @@ class Observation:
         """``(N, M)`` fraction of the last period's slots sensed busy."""
         return self._field("busy")
 
-    @cached_property
+    @property
     def memory_index(self) -> np.ndarray:
-        """``(N, M)`` memory index ``m = min(d_{k-1}, F)``."""
-        F = self.spec.memory
-        return self.delay if F is None else np.minimum(self.delay, F)
+        """``(N, M)`` memory index ``m = min(d_{k-1}, F)`` (computed once)."""
+        m = self._memory_index
+        if m is None:
+            F = self.spec.memory
+            m = self._memory_index = self.delay if F is None else np.minimum(self.delay, F)
+        return m
 
-    @cached_property
+    @property
     def pred_error_sq(self) -> np.ndarray:
-        """``(N, M)`` squared norm of the prediction error ``|x_k - xhat_{F,k}|^2``."""
-        e = self.pred_error
-        if e.shape[-1] == 1:
-            e0 = e[..., 0]
-            return e0 * e0
-        return np.einsum("...i,...i->...", e, e)
+        """``(N, M)`` squared norm of the prediction error ``|x_k - xhat_{F,k}|^2`` (computed once)."""
+        sq = self._pred_error_sq
+        if sq is None:
+            e = self.pred_error
+            if e.shape[-1] == 1:
+                e0 = e[..., 0]
+                sq = e0 * e0
+            else:
+                sq = np.einsum("...i,...i->...", e, e)
+            self._pred_error_sq = sq
+        return sq
