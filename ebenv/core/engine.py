@@ -269,6 +269,10 @@ class _SteadyKit:
         w64: the two noise buffers (the frame's and the periods' in flight, which swap every
             frame) as uint64, by ``id``; ring64, w_old64: the noise ring and ``w_{k-F}`` as uint64
             (None without memory ``F > 1``).
+        s64, pred64, pred_view, sp64: the phase-2 scheduler input (see :class:`_Phase2Fields`): by
+            ``id`` of the state's planes, its ``s`` and the scratch's as uint64; the view buffer
+            of the composed values as uint64 and as the ``(N, M, n)`` field; the spilled loops'
+            ``(M, N, 1)`` uint64 mask.
     """
 
     def __init__(self, engine: NetworkEngine, tl: Timeline) -> None:
@@ -290,6 +294,15 @@ class _SteadyKit:
         memory = F is not None and F > 1
         self.ring64 = engine._ring.view(np.uint64) if memory else None
         self.w_old64 = engine._w_old.view(np.uint64) if memory else None
+        planes, scratch = engine._planes, engine._scratch_planes
+        assert planes is not None and scratch is not None
+        self.s64 = {
+            id(a): (a.arrays["block"][2].view(np.uint64), b.arrays["block"][2].view(np.uint64))
+            for a, b in ((planes, scratch), (scratch, planes))
+        }
+        pred = engine._view_planes.arrays["block"][2]
+        self.pred64, self.pred_view = pred.view(np.uint64), pred.transpose(1, 0, 2)
+        self.sp64 = tl.spilled.bits(8, trailing=True)
         win = tl.window.view(np.uint8)
         work = engine._work_u8
         pre, kept = engine._pre, engine._kept
@@ -342,7 +355,15 @@ class _Phase2Fields:
                 self.has_s = True
             else:
                 self._close()
-        return self._compose(e._buf["s"], e.s, e._view_planes.arrays["block"][2])
+        kit = e._kit
+        pair = None if kit is None else kit.s64.get(id(e._planes))
+        if pair is None:
+            return self._compose(e._buf["s"], e.s, e._view_planes.arrays["block"][2])
+        old64, new64 = pair  # (the select of _compose with the steady frame's views)
+        out = np.bitwise_xor(new64, old64, out=kit.pred64)
+        out &= kit.sp64
+        out ^= old64
+        return kit.pred_view
 
     def est_error(self) -> np.ndarray:
         self._close()
