@@ -1,5 +1,6 @@
 """The engine's parts: batched and slot-by-slot asynchronous frames agree bit for bit, slot
-codes, bit blends, the timeline, ObservationSpec.from_config, observation() is pure."""
+codes, bit blends, the timeline, ObservationSpec.from_config, observation() is pure, the derived
+observation fields are computed once."""
 
 import dataclasses
 
@@ -8,7 +9,7 @@ import pytest
 
 import ebenv
 from ebenv import ChannelConfig, LoopConfig, NetworkConfig, NetworkEngine
-from ebenv.core import ObservationSpec, SlotCode
+from ebenv.core import Observation, ObservationSpec, SlotCode
 from ebenv.core.blend import Mask, blend, clear
 from ebenv.core.engine import offset_batchable
 from ebenv.core.timeline import Timeline
@@ -204,3 +205,19 @@ def test_sync_contention_slot_by_slot(p_loss):
     assert np.array_equal(det["busy_count"], (cnt[:, None, :] > att).sum(axis=0))
     slot = np.where(alone.any(axis=0), np.argmax(alone, axis=0) + 1, 0)
     assert np.array_equal(det["delivery_slot"], slot)
+
+
+@pytest.mark.parametrize("n,memory", [(1, 3), (2, None)])
+def test_observation_derived_fields_are_computed_once(n, memory):
+    """pred_error_sq and memory_index are their definitions, computed on first access and then the
+    same array (a trigger reading them twice pays once)."""
+    spec = ObservationSpec(n=n, memory=memory, R=2)
+    arr = np.random.default_rng(3).standard_normal((4, 3, spec.size)).astype(np.float32)
+    arr[..., spec.delay] = np.abs(arr[..., spec.delay])
+    obs = Observation.from_array(arr, spec)
+    sq = obs.pred_error_sq
+    assert sq is obs.pred_error_sq
+    np.testing.assert_allclose(sq, (arr[..., :n].astype(np.float64) ** 2).sum(-1), rtol=1e-6)
+    m = obs.memory_index
+    assert m is obs.memory_index
+    assert np.array_equal(m, obs.delay if memory is None else np.minimum(obs.delay, memory))
