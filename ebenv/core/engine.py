@@ -254,7 +254,6 @@ class _SteadyKit:
     Attributes:
         ns8, ns8_inv, sp8, sp8_inv: ``(M, N)`` uint8 all-ones where a loop does not spill (does),
             and the complements; ns64: ``(M, N, 1)`` uint64 all-ones where it does not spill.
-        sp_u8: ``(M, N)`` uint8 1 where a loop spills.
         halves: per half of the two-frame record: ``(att, alone, cnt, att_u8)`` and the busy-count
             operands ``(cnt (slots, 1, N), att_u8, work bool, work uint8, window uint8, rows)`` of
             the frame's slots ``0 .. P-1`` and ``P .. T-1`` (None where empty; ``rows``: the
@@ -282,7 +281,6 @@ class _SteadyKit:
         self.ns8, self.ns8_inv = tl.nonspilled.bits(1), tl.nonspilled.bits(1, invert=True)
         self.sp8, self.sp8_inv = tl.spilled.bits(1), tl.spilled.bits(1, invert=True)
         self.ns64 = tl.nonspilled.bits(8, trailing=True)
-        self.sp_u8 = tl.spilled.mask.view(np.uint8)
         self.tmp8 = np.empty(self.ns8.shape, dtype=np.uint8)
         self.tmp8x3 = np.empty((3, *self.ns8.shape), dtype=np.uint8)
         self.tmp64 = np.empty(engine._w_frame.shape, dtype=np.uint64)
@@ -1236,8 +1234,8 @@ class NetworkEngine:
                     self._count_busy(0, P, window)
                 np.logical_xor(self.event, active, out=self.delivered)  # (active: event not yet delivered)
                 # the event, delivered and busy count of the spilled periods that end here
-                if steady:
-                    np.multiply(kit.registers, kit.sp_u8, out=res8)
+                if steady:  # (the other loops' rows are overwritten at the frame end)
+                    np.copyto(res8, kit.registers)
                 else:
                     np.multiply(reg8[1:4], carry.view(np.uint8), out=res8)
                 if steady:  # every spilled loop closes, committed with the others at the frame end
