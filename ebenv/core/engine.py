@@ -1294,7 +1294,7 @@ class NetworkEngine:
                 tmp &= ns64
                 d64 ^= tmp
             new = self._close_scratch(None, self.k, w_prev if P < T else w_frame, w_old, kit.regs, tl.spilled.mask)
-            self._swap_async_state()
+            self._swap_state()
             self._state_sq = self._scratch_sq
             # the result keeps this close's cost, the scratch gets the other buffer (a provisional
             # observation before the next step writes the scratch)
@@ -1479,11 +1479,11 @@ class NetworkEngine:
             self._guard(new, mask, period, earlier)
         return new
 
-    def _swap_async_state(self) -> None:
-        """Asynchronous mode: the scratch of the last close (every loop's) becomes the state, and
-        the state the scratch (no copy)."""
+    def _swap_state(self) -> None:
+        """The scratch of the last close (every loop's) becomes the state, and the state the
+        scratch (no copy); asynchronous mode also swaps the planes and the busy fraction (which
+        synchronous mode derives from the slot record)."""
         b = self._buf
-        self._planes, self._scratch_planes = self._scratch_planes, self._planes
         b["block"], self._state_block = self._state_block, b["block"]
         self._scratch_flat, self._state_flat = self._state_flat, self._scratch_flat
         self._set_check_flat()
@@ -1492,7 +1492,9 @@ class NetworkEngine:
         b["s"], self.s = self.s, b["s"]
         b["d"], self.d = self.d, b["d"]
         b["outcome"], self.last_outcome = self.last_outcome, b["outcome"]
-        b["busy"], self.last_busy = self.last_busy, b["busy"]
+        if not self.synchronous:
+            self._planes, self._scratch_planes = self._scratch_planes, self._planes
+            b["busy"], self.last_busy = self.last_busy, b["busy"]
 
     def _phase2_observation(self, spilled: Mask, w_prev: np.ndarray) -> Observation:
         """The observation of a steady batched frame's second decision point: the spilled loops'
@@ -1554,16 +1556,8 @@ class NetworkEngine:
         new = self._close_scratch(None if mask is None else mask.mask, period, w)
         self._state_sq = None
         if mask is None:
-            # swap the state with the scratch buffers (no copy)
+            self._swap_state()
             b = self._buf
-            b["block"], self._state_block = self._state_block, b["block"]
-            self._scratch_flat, self._state_flat = self._state_flat, self._scratch_flat
-            self._set_check_flat()
-            b["x"], self.x = self.x, b["x"]
-            b["eps"], self.eps = self.eps, b["eps"]
-            b["s"], self.s = self.s, b["s"]
-            b["d"], self.d = self.d, b["d"]
-            b["outcome"], self.last_outcome = self.last_outcome, b["outcome"]
             period_cost = b["cost"]
             delay = self.d
             decision_delay = b["d"]  # the d before the close: valid until the next close

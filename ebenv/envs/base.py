@@ -22,7 +22,7 @@ no ``__init__``, listed before the framework's base class) and calls
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium
@@ -221,17 +221,29 @@ def check_priority_levels(levels: Any) -> tuple[float, ...]:
             "priority_levels must be a sequence of finite numbers, strictly increasing "
             f"(e.g. {list(DEFAULT_PRIORITY_LEVELS)}), got {levels!r}"
         )
+    return _increasing("priority_levels", levels, check_float, "priority class")
+
+
+def _increasing(name: str, values: Sequence[Any], check_one: Callable[[str, Any], Any], what: str) -> tuple[float, ...]:
+    """``values`` as a tuple of floats, each checked by ``check_one(f"{name}[i]", value)``, at
+    least one and strictly increasing, else ``InvalidInputError`` naming ``name`` (``what``: one
+    value, for the message about an empty sequence)."""
     out: list[float] = []
-    for i, v in enumerate(levels):
-        v = check_float(f"priority_levels[{i}]", v)
+    for i, v in enumerate(values):
+        v = check_one(f"{name}[{i}]", v)
         if out and not v > out[-1]:
-            raise InvalidInputError(
-                f"priority_levels must be strictly increasing, got {v!r} after {out[-1]!r} at index {i}"
-            )
+            raise InvalidInputError(f"{name} must be strictly increasing, got {v!r} after {out[-1]!r} at index {i}")
         out.append(float(v))
     if not out:
-        raise InvalidInputError("priority_levels must hold at least one priority class, got an empty sequence")
+        raise InvalidInputError(f"{name} must hold at least one {what}, got an empty sequence")
     return tuple(out)
+
+
+def _persistence_level(name: str, v: Any) -> Any:
+    """One scalar persistence level: a number in ``(0, 1]``, else ``InvalidInputError`` naming ``name``."""
+    if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating) or not 0 < v <= 1:
+        raise InvalidInputError(f"{name} must be a number in (0, 1], got {v!r}")
+    return v
 
 
 def _is_profile(value: Any) -> bool:
@@ -275,18 +287,7 @@ def check_persistence_levels(levels: Any, R: int | None = None) -> tuple[Any, ..
         )
     if any(_is_profile(v) for v in levels):
         return _check_profiles(list(levels), R)
-    out: list[float] = []
-    for i, v in enumerate(levels):
-        if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating) or not 0 < v <= 1:
-            raise InvalidInputError(f"persistence_levels[{i}] must be a number in (0, 1], got {v!r}")
-        if out and not v > out[-1]:
-            raise InvalidInputError(
-                f"persistence_levels must be strictly increasing, got {v!r} after {out[-1]!r} at index {i}"
-            )
-        out.append(float(v))
-    if not out:
-        raise InvalidInputError("persistence_levels must hold at least one level in (0, 1], got an empty sequence")
-    return tuple(out)
+    return _increasing("persistence_levels", levels, _persistence_level, "level in (0, 1]")
 
 
 def _check_profiles(items: list[Any], R: int | None) -> tuple[tuple[float, ...], ...]:
