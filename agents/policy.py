@@ -23,12 +23,11 @@ from ebenv.config import NetworkConfig
 from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.envs.base import (
     ACTION_MODES,
+    ActionMap,
     check_persistence_levels,
     check_priority_levels,
     is_profile_set,
     levels_to_json,
-    priority_bounds,
-    priority_cut,
 )
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import loads_json
@@ -361,14 +360,12 @@ class LearnedPriority(LearnedAccess):
         name: str = "PPO priority",
     ) -> None:
         LearnedTrigger.__init__(self, policy, spec, deterministic=deterministic, name=name)
-        self.continuous = levels is None
-        if self.continuous:
-            self.levels: tuple[float, ...] | None = None
-            self.table = None
-            self.bounds, self.cut = priority_bounds(spec.R), priority_cut(spec.R)
-        else:
-            self.levels = check_priority_levels(levels)
-            self.table = np.array([-np.inf, *self.levels])
+        #: what an action means: the environments' own map, so the two cannot drift apart
+        self._map = ActionMap("priority", R=spec.R, priority_levels=levels)
+        self.continuous = self._map.continuous
+        self.levels: tuple[float, ...] | None = None if self.continuous else self._map.levels
+        self.table = self._map.table
+        self.bounds, self.cut = self._map.bounds, self._map.cut
         #: only the deterministic continuous model draws nothing (classes draw their jitter)
         self.needs_rng = not (self.continuous and deterministic)
 
@@ -403,8 +400,7 @@ class LearnedPriority(LearnedAccess):
 
     def priorities(self, actions: np.ndarray) -> np.ndarray:
         """Continuous actions as the environments send them: clipped to the bounds, ``-inf`` below the cut."""
-        a = np.clip(np.asarray(actions, dtype=np.float64), *self.bounds)
-        return np.where(a < self.cut, -np.inf, a)
+        return self._map.priorities(np.clip(np.asarray(actions, dtype=np.float64), *self.bounds))
 
     def __call__(self, obs: Observation) -> np.ndarray:
         if self.continuous:
@@ -413,7 +409,7 @@ class LearnedPriority(LearnedAccess):
             actions = mean if self.deterministic else mean + std * obs.rng.standard_normal(mean.shape)
             return self.priorities(actions)
         actions = self.choose(obs)
-        return self.table[actions] + obs.rng.random(actions.shape)
+        return self._map.priorities(actions, obs.rng.random(actions.shape))
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -528,7 +528,7 @@ def priority_policy_kwargs(policy_kwargs: Mapping[str, Any], spec: ObservationSp
     The extractor appends ``log(|e|^2 + floor)`` of the prediction and the estimation error to
     the observation: a priority is naturally a log of the error's cost, and without it PPO's
     continuous priority policy on ``paper_network`` let a few networks run away (4.7 +- 2.3
-    LQG cost after 20M agent-steps; 1.82 with it, level with the tuned
+    LQG cost after 20M agent-steps; 1.82 with it, 2% above the tuned
     :class:`~ebenv.triggers.ErrorSplitting` rule's 1.79). SB3 saves the class and its arguments with
     the model; :mod:`agents.features` is importable, so the model reloads in a fresh process.
     """

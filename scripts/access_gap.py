@@ -77,6 +77,11 @@ def measure(cfg: Any, policy: Any, n_networks: int, n_periods: int, burn_in: int
     }
 
 
+def _cell(value: float) -> str:
+    """A table cell; the delivery choice of a policy that delivered nothing is undefined."""
+    return f"{value:.3f}" if np.isfinite(value) else "n/a (no deliveries)"
+
+
 def _parse(spec: str) -> tuple[str, str]:
     name, sep, value = spec.partition("=")
     if not sep or not name or not value:
@@ -91,7 +96,10 @@ def _rule(text: str, cfg: Any) -> Any:
     if cls_name not in triggers.__all__:
         raise SystemExit(f"error: --rule {text!r}: unknown trigger class; use one of {', '.join(triggers.__all__)}")
     cls = getattr(triggers, cls_name)
-    values = [float(v) for v in args.split(",")] if args.strip() else []
+    try:
+        values = [float(v) for v in args.split(",")] if args.strip() else []
+    except ValueError:
+        raise SystemExit(f"error: --rule {text!r}: arguments must be numbers separated by commas") from None
     params = [n for n in inspect.signature(cls).parameters if n != "config"]
     kwargs = dict(zip(params, values, strict=False))
     if len(values) > len(params):
@@ -131,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| policy | " + " | ".join(keys) + " |")
     print("|---|" + "---:|" * len(keys))
     for name, m in rows:
-        print(f"| {name} | " + " | ".join(f"{m[k]:.3f}" for k in keys) + " |")
+        print(f"| {name} | " + " | ".join(_cell(m[k]) for k in keys) + " |")
     return 0
 
 

@@ -41,6 +41,9 @@ from ebenv.envs.checks import (
     level_action,
     level_actions,
     neutral_info,
+    priority_action,
+    priority_actions,
+    priority_text,
 )
 from ebenv.envs.render import SlotLog, ansi_line, timeline_image
 from ebenv.errors import InvalidInputError
@@ -482,7 +485,7 @@ class ActionMap:
     def describe(self) -> str:
         """What one action must be, for error messages: ``0 or 1``, ``an integer in [0, K]``, ..."""
         if self.bounds is not None:
-            return f"a finite priority in [{self.bounds[0]:g}, {self.bounds[1]:g}] (silent below {self.cut:g})"
+            return priority_text(self.bounds, self.cut)
         return f"an integer in [0, {len(self.levels)}]" if self.levels else "0 or 1"
 
     def check(self, value: Any, name: str) -> Any:
@@ -490,51 +493,20 @@ class ActionMap:
         (continuous priorities) a float: a finite number, a scalar or a shape-``(1,)`` array,
         inside :attr:`bounds`."""
         if self.bounds is not None:
-            return self._check_priority(value, name)
+            return priority_action(value, self.bounds, self.cut, name)
         if self.levels:
             return level_action(value, len(self.levels), name, what=f"{self.mode} level")
         return int(binary_action(value, name))
-
-    def _check_priority(self, value: Any, name: str) -> float:
-        low, high = self.bounds
-        arr = value if isinstance(value, np.ndarray) else None
-        if arr is None and isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool):
-            arr = np.asarray(value)
-        if arr is None or arr.dtype.kind not in "iuf" or arr.shape not in ((), (1,)):
-            raise InvalidInputError(
-                f"{name} must be {self.describe()}: a number or an array of shape (1,), got {_describe_value(value)}"
-            )
-        v = float(arr.reshape(()))
-        if not low <= v <= high:  # NaN fails too
-            raise InvalidInputError(f"{name} must be {self.describe()}, got {v!r}")
-        return v
 
     def checks(self, actions: Any, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:
         """A batch of actions of exactly ``shape``: bools (event), int64 level indices, or (continuous
         priorities) float64 priorities, given as ``shape`` or ``shape + (1,)``, finite and inside
         :attr:`bounds` (the first offending index is named)."""
-        if self.bounds is None:
-            if self.levels:
-                return level_actions(actions, shape, len(self.levels), name)
-            return binary_actions(actions, shape, name)
-        low, high = self.bounds
-        arr = np.asarray(actions)
-        if arr.dtype.kind not in "iuf":
-            raise InvalidInputError(
-                f"{name} must be finite priorities in [{low:g}, {high:g}], got dtype {arr.dtype} "
-                f"in {_describe_value(actions)}"
-            )
-        if arr.shape not in (shape, (*shape, 1)):
-            raise InvalidInputError(f"{name} must have shape {shape} or {(*shape, 1)}, got shape {arr.shape}")
-        out = arr.astype(np.float64).reshape(shape)
-        bad = ~((out >= low) & (out <= high))  # NaN is bad too
-        if bad.any():
-            i = tuple(int(v) for v in np.argwhere(bad)[0])
-            where = i[0] if len(i) == 1 else i
-            raise InvalidInputError(
-                f"{name} must be finite priorities in [{low:g}, {high:g}], got {float(out[i])!r} at index {where}"
-            )
-        return out
+        if self.bounds is not None:
+            return priority_actions(actions, shape, self.bounds, name)
+        if self.levels:
+            return level_actions(actions, shape, len(self.levels), name)
+        return binary_actions(actions, shape, name)
 
     def priorities(self, actions: Any, u: Any = None) -> np.ndarray:
         """The priorities of checked ``actions`` (priority mode, float64): continuous, the actions
@@ -556,7 +528,7 @@ class ActionMap:
             if rng is None:
                 raise InvalidInputError("action_mode='priority' draws each class's jitter: pass rng= (the engine's)")
             actions = np.asarray(actions)
-            return self.table[actions] + rng.random(actions.shape)
+            return self.priorities(actions, rng.random(actions.shape))
         return self.table[actions] if self.levels else actions
 
     def persistence(self, actions: np.ndarray) -> np.ndarray:
@@ -569,15 +541,6 @@ class ActionMap:
         if self.continuous:
             return self.priorities(actions)
         return self._chosen[np.asarray(actions, dtype=np.int64)]
-
-
-def _describe_value(value: Any) -> str:
-    """``value`` for an error message: its repr (shortened) and, unless plain, its type or shape."""
-    text = repr(value)
-    text = text if len(text) <= 60 else text[:57] + "..."
-    if isinstance(value, np.ndarray):
-        return f"{text} (shape {value.shape}, dtype {value.dtype})"
-    return f"{text} ({type(value).__name__})"
 
 
 def check_render_mode(render_mode: str | None, modes: tuple[str, ...] = RENDER_MODES) -> str | None:

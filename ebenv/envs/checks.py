@@ -5,7 +5,8 @@ One rule for actions everywhere: an action is ``0`` or ``1`` given as an integer
 ``nan``, strings and other objects are rejected with a :class:`ValueError` that names the
 agent or environment index and the value. In ``action_mode="persistence"`` and
 ``"priority"`` the same rule admits the integers ``0 .. K`` (``K`` persistence levels or
-priority classes; :func:`level_action`, :func:`level_actions`).
+priority classes; :func:`level_action`, :func:`level_actions`); the continuous priority
+action is a finite number inside its bounds (:func:`priority_action`, :func:`priority_actions`).
 """
 
 from __future__ import annotations
@@ -31,6 +32,9 @@ __all__ = [
     "level_action",
     "level_actions",
     "neutral_info",
+    "priority_action",
+    "priority_actions",
+    "priority_text",
     "reset_offsets",
 ]
 
@@ -164,6 +168,72 @@ def level_actions(actions: Any, shape: tuple[int, ...], K: int, name: str = "act
         i = tuple(int(v) for v in np.argwhere(bad)[0])
         where = i[0] if len(i) == 1 else i
         raise InvalidInputError(f"{name} must be integers in [0, {K}], got {arr[i].item()!r} at index {where}")
+    return out
+
+
+def priority_text(bounds: tuple[float, float], cut: float) -> str:
+    """What one continuous priority action must be, for error messages."""
+    return f"a finite priority in [{bounds[0]:g}, {bounds[1]:g}] (silent below {cut:g})"
+
+
+def _describe_value(value: Any) -> str:
+    """``value`` for an error message: its repr (shortened) and, unless plain, its type or shape."""
+    text = repr(value)
+    text = text if len(text) <= 60 else text[:57] + "..."
+    if isinstance(value, np.ndarray):
+        return f"{text} (shape {value.shape}, dtype {value.dtype})"
+    return f"{text} ({type(value).__name__})"
+
+
+def priority_action(value: Any, bounds: tuple[float, float], cut: float, name: str) -> float:
+    """One continuous priority action (``action_mode="priority"``, no classes) as a float: a
+    finite number, a scalar or a shape-``(1,)`` array, inside ``bounds``.
+
+    Raises:
+        ValueError: anything else, naming ``name``, the allowed range and the value.
+    """
+    low, high = bounds
+    arr = value if isinstance(value, np.ndarray) else None
+    if arr is None and isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool):
+        arr = np.asarray(value)
+    if arr is None or arr.dtype.kind not in "iuf" or arr.shape not in ((), (1,)):
+        raise InvalidInputError(
+            f"{name} must be {priority_text(bounds, cut)}: a number or an array of shape (1,), "
+            f"got {_describe_value(value)}"
+        )
+    v = float(arr.reshape(()))
+    if not low <= v <= high:  # NaN fails too
+        raise InvalidInputError(f"{name} must be {priority_text(bounds, cut)}, got {v!r}")
+    return v
+
+
+def priority_actions(
+    actions: Any, shape: tuple[int, ...], bounds: tuple[float, float], name: str = "actions"
+) -> np.ndarray:
+    """A batch of continuous priority actions of ``shape`` (or ``shape + (1,)``) as a float64
+    array of ``shape`` (a new array), finite and inside ``bounds``.
+
+    Raises:
+        ValueError: a non-numeric dtype, a wrong shape, or a value outside ``bounds`` (NaN
+            included), naming the first offending index.
+    """
+    low, high = bounds
+    arr = np.asarray(actions)
+    if arr.dtype.kind not in "iuf":
+        raise InvalidInputError(
+            f"{name} must be finite priorities in [{low:g}, {high:g}], got dtype {arr.dtype} "
+            f"in {_describe_value(actions)}"
+        )
+    if arr.shape not in (shape, (*shape, 1)):
+        raise InvalidInputError(f"{name} must have shape {shape} or {(*shape, 1)}, got shape {arr.shape}")
+    out = arr.astype(np.float64).reshape(shape)
+    bad = ~((out >= low) & (out <= high))  # NaN is bad too
+    if bad.any():
+        i = tuple(int(v) for v in np.argwhere(bad)[0])
+        where = i[0] if len(i) == 1 else i
+        raise InvalidInputError(
+            f"{name} must be finite priorities in [{low:g}, {high:g}], got {float(out[i])!r} at index {where}"
+        )
     return out
 
 
