@@ -232,6 +232,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.grid:
         return _cmd_grid(args)
     given = (("--workers", args.workers), ("--method", args.method), ("--backend", args.backend))
+    given += (("--policies", args.policies),)
     plotting = (("--plot", args.plot or None), ("--x", args.x), ("--facet", args.facet), ("--hue", args.hue))
     extra = [opt for opt, val in (*given, ("--address", args.address), *plotting) if val is not None]
     if extra:
@@ -311,11 +312,42 @@ def _grid_plots(args: argparse.Namespace, axes: dict[str, list[Any]], config: An
     except InvalidInputError as exc:
         raise UsageError(f"--plot: {exc}") from None
     stages = max([r for r in axes.get("R", []) if isinstance(r, int)] or [config.channel.R])
-    metrics = grid_metrics(grid_columns(args.method or "both", stages), list(axes))
+    if args.policies is not None:
+        from ebenv.policies import parse_policies, policy_columns
+
+        columns = policy_columns(parse_policies(args.policies))
+    else:
+        columns = grid_columns(args.method or "both", stages)
+    metrics = grid_metrics(columns, list(axes))
     for metric in args.plot:
         if metric not in metrics:
             raise UsageError(f"--plot {metric!r}: not a metric of this sweep; choose one of {', '.join(metrics)}")
     return [{"metric": m, "x": x, "facet": facet, "hue": hue} for m in dict.fromkeys(args.plot)]
+
+
+def _policy_names() -> list[str]:
+    """The names ``--policies`` takes (:data:`ebenv.policies.POLICIES`)."""
+    from ebenv.policies import POLICIES
+
+    return list(POLICIES)
+
+
+def _grid_policies(args: argparse.Namespace, axes: dict[str, list[Any]]) -> tuple[str, ...] | None:
+    """The ``--policies a,b,c`` names, checked; they exclude ``--grid delta=...`` and ``--method``."""
+    if args.policies is None:
+        return None
+    from ebenv.errors import InvalidInputError
+    from ebenv.policies import parse_policies
+
+    try:
+        names = parse_policies(args.policies)
+    except InvalidInputError as exc:
+        raise UsageError(f"--policies: {exc}") from None
+    if "delta" in axes:
+        raise UsageError("--policies and --grid delta=... exclude each other: each policy tunes its own parameters")
+    if args.method is not None:
+        raise UsageError("--method goes without --policies: each policy is evaluated by its own method")
+    return names
 
 
 def _cmd_grid(args: argparse.Namespace) -> int:
@@ -328,6 +360,7 @@ def _cmd_grid(args: argparse.Namespace) -> int:
     if args.address is not None and args.backend != "ray":
         raise UsageError("--address is a Ray cluster's address: it goes with --backend ray")
     axes = _grid_axes(args.grid)
+    policies = _grid_policies(args, axes)
     config = load_config(args)
     plots = _grid_plots(args, axes, config)
     out = out_dir(args.out) if args.out else None
@@ -349,10 +382,11 @@ def _cmd_grid(args: argparse.Namespace) -> int:
                 backend=args.backend,
                 address=args.address,
                 progress=show_progress(args),
+                policies=policies,
             )
             files = res.write(out, plots=plots) if out is not None else []
     except InvalidInputError as exc:
-        if str(exc).startswith("grid axis"):
+        if str(exc).startswith(("grid axis", "grid point")):
             raise UsageError(f"--grid: {exc}") from None
         raise
     if args.json:
@@ -484,6 +518,13 @@ def build_parser(plugins: Iterable[Callable[[Any], None]] | None = None) -> argp
         metavar="NAME=VALUES",
         help="a grid axis instead of --deltas (repeatable): NAME one of M, R, p_alpha, T, p_loss, memory, A, W, "
         "delta, seed; VALUES a,b,c or START:STOP:COUNT (inclusive). Example: --grid M=5,10 --grid delta=0:8:17",
+    )
+    p.add_argument(
+        "--policies",
+        default=None,
+        metavar="NAMES",
+        help="with --grid: tune and evaluate these policies at every point instead of the threshold, a list "
+        "a,b,c of " + ", ".join(_policy_names()) + " (docs/regimes.md); not with --grid delta=... or --method",
     )
     p.add_argument(
         "--method",

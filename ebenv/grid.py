@@ -253,6 +253,8 @@ class PointTask:
         n_networks, n_periods, burn_in: the Monte-Carlo budget.
         sim_seed: the simulation seed (:func:`point_seed`).
         contention: the analysis' busy-channel model.
+        policies: the policies to tune and evaluate at the point (:mod:`ebenv.policies`)
+            instead of ``Threshold(delta)``; empty: the threshold.
     """
 
     key: str
@@ -265,6 +267,7 @@ class PointTask:
     burn_in: int
     sim_seed: int
     contention: str = "auto"
+    policies: tuple[str, ...] = ()
 
 
 def _analysis_metrics(config: NetworkConfig, delta: float, contention: str) -> dict[str, Any]:
@@ -321,6 +324,19 @@ def evaluate_point(task: PointTask) -> dict[str, Any]:
     """
     config = NetworkConfig.from_dict(task.config)
     row: dict[str, Any] = dict(task.params)
+    if task.policies:
+        from ebenv.policies import policy_metrics
+
+        row["sim_seed"] = task.sim_seed
+        row |= policy_metrics(
+            config,
+            task.policies,
+            n_networks=task.n_networks,
+            n_periods=task.n_periods,
+            burn_in=task.burn_in,
+            seed=task.sim_seed,
+        )
+        return loads_json(dumps_json(row, indent=None))
     if task.method in ("both", "simulation"):
         row["sim_seed"] = task.sim_seed
     if task.method in ("both", "analysis"):
@@ -595,7 +611,9 @@ def _settings(base: NetworkConfig, method: str, budget: dict[str, int], delta: f
     }
 
 
-def _tasks(base: NetworkConfig, axes: dict[str, list[Any]], settings: dict[str, Any]) -> list[PointTask]:
+def _tasks(
+    base: NetworkConfig, axes: dict[str, list[Any]], settings: dict[str, Any], policies: tuple[str, ...] = ()
+) -> list[PointTask]:
     """Every point of the grid as a task, in grid order; all validated before any work."""
     n = math.prod(len(v) for v in axes.values())
     if n > MAX_POINTS:
@@ -604,6 +622,8 @@ def _tasks(base: NetworkConfig, axes: dict[str, list[Any]], settings: dict[str, 
     for combo in itertools.product(*axes.values()):
         params = dict(zip(axes, combo, strict=True))
         config = _point_config(base, params)
+        if policies:
+            _check_point_policies(config, params, policies)
         tasks.append(
             PointTask(
                 key=point_key(params),
@@ -616,9 +636,37 @@ def _tasks(base: NetworkConfig, axes: dict[str, list[Any]], settings: dict[str, 
                 burn_in=settings["burn_in"],
                 sim_seed=point_seed(settings["seed"], params, settings["shared_random_numbers"]),
                 contention=settings["contention"],
+                policies=policies,
             )
         )
     return tasks
+
+
+def _check_point_policies(config: NetworkConfig, params: Mapping[str, Any], policies: Sequence[str]) -> None:
+    """Refuse a point where a named policy cannot run; the message names the point."""
+    from ebenv.policies import check_point
+
+    try:
+        check_point(config, policies)
+    except InvalidInputError as exc:
+        shown = ", ".join(f"{k}={v!r}" for k, v in params.items())
+        raise InvalidInputError(f"grid point {shown}: {exc}") from None
+
+
+def _checked_policies(policies: Sequence[str] | None, axes: Mapping[str, Any], method: str) -> tuple[str, ...]:
+    """The named policies, checked (``()`` without); they exclude the ``delta`` axis and ``method``."""
+    if policies is None:
+        return ()
+    from ebenv.policies import check_policies
+
+    names = check_policies(policies)
+    if "delta" in axes:
+        raise InvalidInputError(
+            "the delta axis and policies exclude each other: each policy tunes its own parameters at every point"
+        )
+    if method != "both":
+        raise InvalidInputError(f"policies are evaluated by their own methods; method={method!r} goes without them")
+    return names
 
 
 def grid(
@@ -639,6 +687,7 @@ def grid(
     address: str | None = None,
     progress: bool = False,
     on_point: Callable[[str, dict[str, Any]], None] | None = None,
+    policies: Sequence[str] | None = None,
 ) -> GridResult:
     """Evaluate ``base`` under ``Threshold(delta)`` at every point of the grid ``axes``.
 
@@ -664,6 +713,11 @@ def grid(
         progress: draw a tqdm bar (points done, points/s, time left).
         on_point: called as ``on_point(key, row)`` after each point this run evaluates and
             stores; an exception it raises stops the sweep, the stored points kept.
+        policies: names from :data:`ebenv.policies.POLICIES` (``"threshold"``,
+            ``"round-robin"``, ``"bound"``, ...): every point tunes and evaluates each of them
+            instead of ``Threshold(delta)`` (:func:`ebenv.policies.policy_metrics`: its
+            ``<policy>_*`` columns and the best decentralized policy). Excludes the ``delta``
+            axis and a ``method`` other than ``"both"``. ``None`` (default): the threshold.
 
     Raises:
         InvalidInputError: a bad axis, value or setting (before any work), or an ``out``
@@ -675,7 +729,10 @@ def grid(
     )
     backend, workers = check_backend(backend, workers, address)
     canon = _check_axes(axes)
-    tasks = _tasks(base, canon, settings)
+    named = _checked_policies(policies, canon, settings["method"])
+    if named:
+        settings["policies"] = list(named)
+    tasks = _tasks(base, canon, settings, named)
     store = _Store(Path(out), settings) if out is not None else None
     rows: dict[str, dict[str, Any]] = {}
     if store is not None:
