@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from ebenv.config import NetworkConfig
-from ebenv.core.engine import DIVERGENCE_BOUND, DivergenceWarning, NetworkEngine
+from ebenv.core.engine import DIVERGENCE_BOUND, SLOT_OUTCOMES, DivergenceWarning, NetworkEngine
 from ebenv.core.observation import Observation
 from ebenv.core.stats import RunningStats
 from ebenv.errors import InvalidInputError
@@ -18,7 +18,7 @@ from ebenv.outputs import dumps_json, plain
 from ebenv.triggers import access_of
 from ebenv.validation import check_int
 
-__all__ = ["SimulationResult", "simulate"]
+__all__ = ["SLOT_OUTCOMES", "SimulationResult", "simulate"]
 
 Trigger = Callable[[Observation], np.ndarray]
 
@@ -42,6 +42,15 @@ class SimulationResult:
             ``inf`` (half-width NaN) for a loop that diverged in any network, and then for the
             network mean too.
         event_rate: fraction of samples that were events; ``event_rate_per_loop``.
+        deliveries_per_period: the throughput: mean deliveries per period (frame) in one
+            network, summed over its loops (at most ``R`` synchronous; ``M`` times the
+            reliability when every loop closes a period every frame).
+        slot_outcomes: ``(4,)`` fractions of the channel's slots that were delivered (one
+            sender, no loss), collided (two or more), lost (one sender, lost; 0 without
+            ``p_loss``) and idle, in the order of :data:`SLOT_OUTCOMES`; they sum to 1
+            (:meth:`slot_fraction` by name). The slots are the ``R`` of every frame
+            (synchronous) or the ``T`` slots of every frame (asynchronous: slots in which no
+            loop's window is open are idle).
         diverged: some loop diverged in some network (a :class:`DivergenceWarning` was issued).
         diverged_per_loop: ``(M,)`` bools: loop ``j`` diverged in at least one network.
         diverged_at: ``(M,)`` first period (counted from the start, burn-in included) at which
@@ -59,6 +68,8 @@ class SimulationResult:
     lqg_cost_per_loop: np.ndarray
     event_rate: float
     event_rate_per_loop: np.ndarray
+    deliveries_per_period: float = float("nan")
+    slot_outcomes: np.ndarray = field(default_factory=lambda: np.full(len(SLOT_OUTCOMES), np.nan))
     diverged: bool = False
     diverged_per_loop: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     diverged_at: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -69,6 +80,14 @@ class SimulationResult:
     burn_in: int = 0
     seed: int | None = None
     trigger: str = ""
+
+    def slot_fraction(self, outcome: str) -> tuple[float, float]:
+        """The fraction of slots with ``outcome`` (one of :data:`SLOT_OUTCOMES`) and its 95% half-width."""
+        i = SLOT_OUTCOMES.index(outcome) if outcome in SLOT_OUTCOMES else None
+        if i is None:
+            raise InvalidInputError(f"unknown slot outcome {outcome!r}; choose one of {', '.join(SLOT_OUTCOMES)}")
+        half = np.asarray(self.ci.get("slot_outcomes", np.full(len(SLOT_OUTCOMES), np.nan)), dtype=float)
+        return float(np.asarray(self.slot_outcomes)[i]), float(half[i])
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary: every statistic, its ``ci`` half-width and the run settings."""
@@ -158,6 +177,8 @@ def simulate(
         lqg_cost_per_loop=val["lqg_cost_per_loop"],
         event_rate=val["event_rate"],
         event_rate_per_loop=val["event_rate_per_loop"],
+        deliveries_per_period=val["deliveries_per_period"],
+        slot_outcomes=val["slot_outcomes"],
         diverged=bool(div_per_loop.any()),
         diverged_per_loop=div_per_loop,
         diverged_at=div_at,

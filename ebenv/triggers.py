@@ -33,12 +33,27 @@ rule                                transmits, in every attempt of the period, w
                                     ``r``-th largest error cost: a collision-free schedule of
                                     the ``min(R, M)`` worst loops. *Not* a decentralized
                                     policy (it needs every loop's error): a lower reference
+``RoundRobin(config, weights)``     probability 1 in the slots the static cyclic schedule
+                                    gives the loop (period ``k``, slot ``r``: the
+                                    ``(kR + r)``-th entry of a cycle of the loops, each
+                                    ``weights[j]`` times); a schedule, no event
+``MaxAgeFirst(config)``             probability 1 in attempt ``i`` for the loop with the
+                                    ``i``-th largest age (periods since its last delivery),
+                                    ties in a cyclic order; needs the ACKs every sensor hears
 ``ErrorSplitting(config, ..)``      priority ``log(c / first) / log(ratio)`` when the error
                                     cost ``c = eps' G eps > delta`` (silent otherwise; after a
                                     failure, silent with probability ``1 - retry``): the
                                     splitting protocol serves the largest costs first
                                     (``access = "priority"``, synchronous networks)
 ==================================  =======================================================
+
+Information. Every policy says what it decides from in :attr:`Trigger.information`:
+``"static"`` (nothing but the period index: ``Periodic``, ``Always``, ``Never``, ``Random``,
+``RoundRobin``), ``"own"`` (its own loop's errors, ACKs and sensed busy slots: ``Threshold``,
+``EventProbability``, ``ErrorThreshold``, ``ErrorPersistence``), ``"broadcast"`` (also what
+every sensor hears: the gateway's ACKs of every loop, ``MaxAgeFirst``; the slot outcomes
+that set the splitting window, ``ErrorSplitting``) or ``"central"`` (every loop's state:
+``CentralizedScheduler``, a reference). :attr:`Trigger.decentralized` follows from it.
 
 Randomness. Randomised triggers (``EventProbability``, ``Random``, ``ErrorSplitting`` with
 ``retry < 1``) draw from ``Observation.rng``: inside the engine (``simulate``, the single-loop env's other loops) that
@@ -73,12 +88,17 @@ __all__ = [
     "ErrorSplitting",
     "ErrorThreshold",
     "EventProbability",
+    "INFORMATION",
+    "MaxAgeFirst",
     "Never",
     "Periodic",
     "Random",
+    "RoundRobin",
     "Threshold",
     "Trigger",
     "access_of",
+    "information_of",
+    "smooth_weighted_cycle",
 ]
 
 #: the triggers :meth:`Trigger.analysis_model` describes
@@ -92,13 +112,18 @@ class AnalysisModel:
     Attributes:
         kind: ``"threshold"`` (an event when ``|x - xhat_F|^2 > values[m]``),
             ``"probability"`` (an event with probability ``values[m]``, independent of the
-            state), ``"always"`` or ``"never"`` (``values`` is ``(1.0,)`` / ``(0.0,)``).
+            state), ``"always"`` or ``"never"`` (``values`` is ``(1.0,)`` / ``(0.0,)``), or
+            ``"schedule"``: a static schedule of dedicated slots (:attr:`schedule`), which
+            :func:`ebenv.analyze` evaluates in closed form (``ebenv.analysis.schedule``).
         values: one value per memory index ``m = 0, 1, ..``; the last one repeats for larger
             indices.
     """
 
-    kind: Literal["threshold", "probability", "always", "never"]
+    kind: Literal["threshold", "probability", "always", "never", "schedule"]
     values: tuple[float, ...]
+    #: ``kind == "schedule"``: the static schedule's cycle, one row per period of the cycle and
+    #: one loop index per slot of the period (``-1``: the slot is left idle); ``values`` is empty
+    schedule: tuple[tuple[int, ...], ...] | None = None
 
 
 def _per_memory(name: str, value: float | Sequence[float], low: float, high: float | None) -> tuple[float, ...]:
@@ -127,6 +152,26 @@ def _lookup(values: tuple[float, ...], memory_index: np.ndarray) -> np.ndarray |
     return table[np.minimum(memory_index, len(values) - 1)]
 
 
+#: The values of :attr:`Trigger.information`, from the least to the most a policy knows.
+INFORMATION = ("static", "own", "broadcast", "central")
+
+
+class _Decentralized:
+    """:attr:`Trigger.decentralized`, derived from ``information`` on the class and on instances."""
+
+    def __get__(self, obj: Any, owner: type) -> bool:
+        return (owner if obj is None else obj).information != "central"
+
+
+def information_of(policy: Callable[..., Any]) -> str:
+    """What ``policy`` decides from (:attr:`Trigger.information`); ``"own"`` for a callable that
+    does not say (a plain function of the observation is assumed to read its own loop's views)."""
+    info = getattr(policy, "information", "own")
+    if info not in INFORMATION:
+        raise InvalidInputError(f"{policy!r}.information must be one of {', '.join(INFORMATION)}, got {info!r}")
+    return info
+
+
 def access_of(policy: Callable[..., Any]) -> str:
     """What ``policy`` returns: its :attr:`Trigger.access` for a :class:`Trigger`, and
     ``"event"`` (booleans) for any other callable, such as a plain function of the observation.
@@ -152,14 +197,19 @@ class Trigger:
             ``(N, M)`` or ``(N, M, R)`` (all zero: no event), see
             :class:`~ebenv.core.engine.NetworkEngine`'s ``access``. :func:`ebenv.simulate`
             builds its engine with this mode.
-        decentralized: each loop decides from its own observation only (False for
-            :class:`CentralizedScheduler`, a reference that is not a realisable policy).
+        information: what the policy decides from, one of :data:`INFORMATION`:
+            ``"static"`` (the period index at most), ``"own"`` (its own loop's errors, ACKs
+            and sensed busy slots; the default), ``"broadcast"`` (also what every sensor
+            hears: the gateway's ACKs of every loop and the slot outcomes), ``"central"``
+            (every loop's state: a reference, not a policy the sensors can run).
+        decentralized: ``information != "central"`` (False for :class:`CentralizedScheduler`).
     """
 
     needs_rng: bool = False
     needs_step: bool = False
     access: str = "event"
-    decentralized: bool = True
+    information: str = "own"
+    decentralized = _Decentralized()
 
     def __call__(self, obs: Observation) -> np.ndarray:
         raise NotImplementedError
@@ -277,6 +327,7 @@ class Random(Trigger):
     """Memoryless random trigger: an event with probability ``p`` at every sample."""
 
     needs_rng = True
+    information = "static"
 
     def __init__(self, p: float) -> None:
         self.p = _per_memory("Random.p", p, 0.0, 1.0)[0]
@@ -296,6 +347,7 @@ class Periodic(Trigger):
     """
 
     needs_step = True
+    information = "static"
 
     def __init__(self, period: int, phase: int = 0, stagger: bool = False) -> None:
         if isinstance(period, bool) or not isinstance(period, int | np.integer) or period < 1:
@@ -319,6 +371,8 @@ class Periodic(Trigger):
 class Always(Trigger):
     """Every sample is an event (time-triggered at every period)."""
 
+    information = "static"
+
     def __call__(self, obs: Observation) -> np.ndarray:
         return np.ones(obs.shape, dtype=bool)
 
@@ -328,6 +382,8 @@ class Always(Trigger):
 
 class Never(Trigger):
     """No sample is ever an event (open loop on the model)."""
+
+    information = "static"
 
     def __call__(self, obs: Observation) -> np.ndarray:
         return np.zeros(obs.shape, dtype=bool)
@@ -532,7 +588,7 @@ class CentralizedScheduler(Trigger):
     """
 
     access = "persistence"
-    decentralized = False
+    information = "central"
 
     def __init__(self, config: NetworkConfig) -> None:
         self._cost = _ErrorCost(
@@ -560,6 +616,203 @@ class CentralizedScheduler(Trigger):
 
     def to_dict(self) -> dict[str, Any]:
         return {"trigger": "CentralizedScheduler", "M": self.M, "R": self.R, "decentralized": False}
+
+
+def smooth_weighted_cycle(weights: Sequence[int]) -> tuple[int, ...]:
+    """The smooth weighted round robin cycle of ``weights`` (non-negative integers, not all 0):
+    ``sum(weights)`` entries in which loop ``j`` appears ``weights[j]`` times, as evenly spread
+    as the weights allow.
+
+    Each step every loop's credit grows by its weight, the loop with the largest credit is
+    next (the lowest index among equal credits) and its credit falls by the total. Equal
+    weights give ``0, 1, .., M - 1``.
+    """
+    w = [int(v) for v in weights]
+    total = sum(w)
+    credit = [0] * len(w)
+    out = []
+    for _ in range(total):
+        credit = [c + v for c, v in zip(credit, w, strict=True)]
+        j = max(range(len(w)), key=lambda i: (credit[i], -i))
+        credit[j] -= total
+        out.append(j)
+    return tuple(out)
+
+
+def _check_weights(name: str, weights: Any, M: int) -> tuple[int, ...]:
+    """``M`` non-negative integer shares, not all 0, else a one-line error naming ``name``."""
+    try:
+        values = list(np.asarray(weights, dtype=object).ravel()) if np.ndim(weights) == 1 else None
+    except Exception:  # noqa: BLE001 - anything that is not a sequence is reported below
+        values = None
+    if values is None:
+        raise InvalidInputError(f"{name} must be a sequence of M = {M} non-negative integers, got {weights!r}")
+    if len(values) != M:
+        raise InvalidInputError(f"{name} must have one share per loop (M = {M}), got {len(values)}")
+    out = []
+    for i, v in enumerate(values):
+        ok = not isinstance(v, bool | np.bool_)
+        try:
+            f = float(v) if ok else math.nan
+        except (TypeError, ValueError):
+            f = math.nan
+        if not (math.isfinite(f) and f >= 0 and f == int(f)):
+            raise InvalidInputError(f"{name}[{i}] must be a non-negative integer, got {v!r}")
+        out.append(int(f))
+    if sum(out) == 0:
+        raise InvalidInputError(f"{name} must give at least one loop a share > 0, got {out}")
+    return tuple(out)
+
+
+class _Schedule(Trigger):
+    """A schedule of dedicated slots on a synchronous network (``access = "persistence"``):
+    probability 1 in the slots a loop owns this period, 0 elsewhere, so no slot ever collides.
+
+    In the environments' persistence action mode a schedule's decisions are actions over the
+    profiles :attr:`profiles` (every non-empty set of the period's slots): :meth:`actions`
+    turns an ``(N, M, R)`` decision into ``(N, M)`` actions, ``a = sum of 2^r`` over the slots
+    ``r`` the loop owns (0: silent), the index of its profile plus one, e.g.
+    ``ebenv.parallel_env(cfg, action_mode="persistence", persistence_levels=rr.profiles)``.
+    """
+
+    access = "persistence"
+
+    def __init__(self, config: NetworkConfig, why: str) -> None:
+        from ebenv.config import NetworkConfig
+
+        name = type(self).__name__
+        if not isinstance(config, NetworkConfig):
+            raise InvalidInputError(f"{name}.config must be a NetworkConfig, got {type(config).__name__}")
+        if not config.channel.synchronous:
+            raise InvalidInputError(f"{name} needs a synchronous network (channel.T unset): {why}")
+        self.M, self.R = config.M, config.channel.R
+
+    def check(self, obs: Observation) -> None:
+        if obs.shape[1] != self.M or obs.spec.R != self.R:
+            raise InvalidInputError(
+                f"{type(self).__name__} was built for M = {self.M} loops and R = {self.R} attempts, "
+                f"got observations of M = {obs.shape[1]}, R = {obs.spec.R}"
+            )
+
+    @property
+    def profiles(self) -> tuple[tuple[float, ...], ...]:
+        """The ``2^R - 1`` per-attempt profiles of dedicated slots: profile ``a - 1`` has
+        probability 1 in the slots ``r`` whose bit ``2^r`` is set in ``a``."""
+        return tuple(tuple(float((a >> r) & 1) for r in range(self.R)) for a in range(1, 2**self.R))
+
+    def actions(self, decisions: np.ndarray) -> np.ndarray:
+        """``(N, M, R)`` (or ``(M, R)``) decisions of this schedule as persistence-mode actions
+        over :attr:`profiles` (int64, 0: silent)."""
+        d = np.asarray(decisions)
+        bits = (1 << np.arange(self.R, dtype=np.int64)).astype(np.int64)
+        return ((d > 0.5).astype(np.int64) * bits).sum(axis=-1)
+
+
+class RoundRobin(_Schedule):
+    """A static cyclic schedule of dedicated slots: in period ``k`` slot ``r`` belongs to loop
+    ``cycle[(k R + r) mod S]``, which transmits there with probability 1 (all other
+    probabilities are 0, so nothing ever collides; with packet loss a dedicated attempt
+    delivers with probability ``1 - p_loss``).
+
+    ``cycle`` is :func:`smooth_weighted_cycle` of the service shares ``weights`` (length
+    ``S = sum(weights)``; loop ``j`` owns ``weights[j]`` of every ``S`` slots, evenly spread).
+    Equal shares (the default) give the plain round robin, slot ``r`` of period ``k`` to loop
+    ``(k R + r) mod M``. Tune the shares of a heterogeneous network with
+    :func:`ebenv.baselines.tune_round_robin`.
+
+    It knows nothing but the period index (:attr:`information` ``"static"``): every sensor
+    follows the same table. :func:`ebenv.analyze` gives its exact cost
+    (``analyze(cfg, trigger=RoundRobin(cfg))``, closed form over the service intervals).
+
+    Args:
+        config: the network (synchronous only).
+        weights: one non-negative integer share per loop, not all 0 (default: all 1).
+
+    Raises:
+        InvalidInputError: bad ``weights``, or an asynchronous network: there each loop's
+            ``R`` attempts fall in slots set by its own sampling offset, drawn per network and
+            not in the observation, so a slot of the frame cannot be dedicated to one loop.
+    """
+
+    needs_step = True
+    information = "static"
+
+    def __init__(self, config: NetworkConfig, weights: Sequence[int] | None = None) -> None:
+        super().__init__(
+            config,
+            "in an asynchronous frame each loop's attempts fall in slots set by its own random offset, "
+            "so a slot cannot be dedicated to one loop",
+        )
+        self.weights = (1,) * self.M if weights is None else _check_weights("RoundRobin.weights", weights, self.M)
+        self.cycle = smooth_weighted_cycle(self.weights)
+        S = len(self.cycle)
+        #: periods in one cycle of the schedule, and the owner of each of their slots
+        self.periods = S // math.gcd(S, self.R)
+        self.table = np.array(
+            [[self.cycle[(c * self.R + r) % S] for r in range(self.R)] for c in range(self.periods)], dtype=np.int64
+        )
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        self.check(obs)
+        N = obs.shape[0]
+        p = np.zeros((N, self.M, self.R))
+        p[:, self.table[obs.step % self.periods], np.arange(self.R)] = 1.0
+        return p
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"trigger": "RoundRobin", "weights": list(self.weights)}
+
+    def analysis_model(self) -> AnalysisModel:
+        return AnalysisModel("schedule", (), schedule=tuple(tuple(int(j) for j in row) for row in self.table))
+
+
+class MaxAgeFirst(_Schedule):
+    """Each period the ``min(R, M)`` loops longest without a delivery get one dedicated slot
+    each: the loop of the ``i``-th largest age ``d_{k-1}`` (periods since its last delivery)
+    transmits with probability 1 in attempt ``i`` (and, ``R > M``, in ``i + M, i + 2M, ..``).
+    Equal ages are ranked in a cyclic order that turns by one loop a period (loop ``j`` before
+    loop ``j'`` when ``(j - k) mod M < (j' - k) mod M``), so ties are broken the same way by
+    everyone and no loop is always first.
+
+    What a sensor needs (:attr:`information` ``"broadcast"``): the gateway's ACKs, which every
+    sensor hears and which name the loop delivered, so every sensor keeps every loop's age and
+    computes the same ranking. No error is shared, no scheduler runs. Without packet loss
+    every loop is served once every ``M / R`` periods (the round robin); with loss a loop
+    whose packet was lost is served again first.
+
+    From raw observation arrays (:meth:`Trigger.decide_array`) the ages are those of the
+    delay entry, capped at ``spec.delay_cap``: loops past the cap tie.
+
+    Args:
+        config: the network (synchronous only).
+
+    Raises:
+        InvalidInputError: an asynchronous network (the loops' attempts are not in common slots).
+    """
+
+    needs_step = True
+    information = "broadcast"
+
+    def __init__(self, config: NetworkConfig) -> None:
+        super().__init__(
+            config,
+            "in an asynchronous frame the loops' attempts fall in different slots, so a schedule of one "
+            "attempt per loop is not defined",
+        )
+        self._slot_rank = np.arange(self.R) % min(self.R, self.M)
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        self.check(obs)
+        N, M = obs.shape
+        turn = (np.arange(M) - obs.step) % M  # the cyclic tie order of this period
+        key = obs.delay.astype(np.int64) * M - turn[None, :]  # larger: served first
+        order = np.argsort(-key, axis=1, kind="stable")
+        p = np.zeros((N, M, self.R))
+        p[np.arange(N)[:, None], order[:, self._slot_rank], np.arange(self.R)[None, :]] = 1.0
+        return p
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"trigger": "MaxAgeFirst", "M": self.M, "R": self.R}
 
 
 class ErrorSplitting(Trigger):
@@ -630,6 +883,7 @@ class ErrorSplitting(Trigger):
     """
 
     access = "priority"
+    information = "broadcast"  # the splitting window follows from the slot outcomes all sensors hear
 
     def __init__(
         self,

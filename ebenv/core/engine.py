@@ -102,9 +102,11 @@ __all__ = [
     "Decisions",
     "DivergenceWarning",
     "NetworkEngine",
+    "SLOT_OUTCOMES",
     "SlotCode",
     "StepResult",
     "offset_batchable",
+    "slot_outcomes",
     "validate_offsets",
 ]
 
@@ -147,6 +149,10 @@ class StepResult:
             (computed on access).
         stage_collisions: ``(R, N)`` int64 collided attempts in stage r during this frame, per
             network (computed on access).
+        slot_outcomes: ``(4, N)`` int64 slots of this frame, per network, that were
+            delivered (one sender, not lost), collided (two or more senders), lost (one
+            sender, lost) and idle (no sender); they sum to the frame's slots, ``R``
+            synchronous, ``T`` asynchronous (computed on access).
         attempts: number of transmissions the loop made in that period (computed on access).
         collisions: how many of them collided (computed on access).
         delivery_slot: the stage (1..R) that delivered, 0 if none (computed on access).
@@ -172,6 +178,10 @@ class StepResult:
         return self.details()["stage_collisions"]
 
     @property
+    def slot_outcomes(self) -> np.ndarray:
+        return self.details()["slot_outcomes"]
+
+    @property
     def attempts(self) -> np.ndarray:
         return self.details()["attempts"]
 
@@ -186,15 +196,30 @@ class StepResult:
 
 _PER_LOOP = ("attempts", "collisions", "delivery_slot")
 _STAGE_TOTALS = ("stage_attempts", "stage_collisions")
+_SLOTS = ("slot_outcomes",)
+#: the rows of :attr:`StepResult.slot_outcomes`
+SLOT_OUTCOMES = ("delivered", "collided", "lost", "idle")
+
+
+def slot_outcomes(alone: np.ndarray, cnt: np.ndarray) -> np.ndarray:
+    """``(4, N)`` int64 delivered, collided, lost and idle slots of a frame's record: ``alone``
+    ``(S, M, N)`` the deliveries, ``cnt`` ``(S, N)`` the senders of each of its ``S`` slots."""
+    delivered = np.add.reduce(np.logical_or.reduce(alone, axis=1).view(np.uint8), axis=0, dtype=np.int64)
+    collided = np.add.reduce((cnt >= 2).view(np.uint8), axis=0, dtype=np.int64)
+    idle = np.add.reduce((cnt == 0).view(np.uint8), axis=0, dtype=np.int64)
+    lost = cnt.shape[0] - delivered - collided - idle
+    return np.stack([delivered, collided, lost, idle])
 
 
 class _Details(dict):
     """A frame's per-loop counts (:data:`_PER_LOOP`) and stage totals (:data:`_STAGE_TOTALS`),
     each group computed by its function when one of its keys is first read."""
 
-    def __init__(self, per_loop: Callable[[], tuple], stage_totals: Callable[[], tuple]) -> None:
+    def __init__(
+        self, per_loop: Callable[[], tuple], stage_totals: Callable[[], tuple], slots: Callable[[], tuple]
+    ) -> None:
         super().__init__()
-        self._make = {_PER_LOOP: per_loop, _STAGE_TOTALS: stage_totals}
+        self._make = {_PER_LOOP: per_loop, _STAGE_TOTALS: stage_totals, _SLOTS: slots}
 
     def __missing__(self, key: str) -> np.ndarray:
         for keys, make in self._make.items():
@@ -993,8 +1018,9 @@ class NetworkEngine:
         stage: int | np.ndarray,
         stage_attempts: np.ndarray,
         stage_collisions: np.ndarray,
-    ) -> None:
-        """Resolve slot ``slot`` of the frame, in which the loops ``att`` (M, N) transmit."""
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Resolve slot ``slot`` of the frame, in which the loops ``att`` (M, N) transmit;
+        returns the senders per network ``(N,)`` and the deliveries ``(M, N)``."""
         att_u8 = att.view(np.uint8)
         cnt = np.add.reduce(att_u8, axis=0, dtype=self._cnt_dtype)
         alone = att & (cnt == 1)
@@ -1018,6 +1044,7 @@ class NetworkEngine:
                 at_r = stage == r
                 stage_attempts[r] += np.add.reduce((att & at_r).view(np.uint8), axis=0, dtype=np.int64)
                 stage_collisions[r] += np.add.reduce((collided & at_r).view(np.uint8), axis=0, dtype=np.int64)
+        return cnt, alone
 
     def _step_sync(self, decisions: Decisions) -> StepResult:
         """One synchronous frame: every loop samples, then slots 1..R are contended in order.
@@ -1054,7 +1081,7 @@ class NetworkEngine:
             stage_attempts = cnt.astype(np.int64)
             return stage_attempts, stage_attempts * (cnt >= 2)
 
-        return self._result(None, closed, _Details(per_loop, stage_totals))
+        return self._result(None, closed, _Details(per_loop, stage_totals, lambda: (slot_outcomes(alone, cnt),)))
 
     def _record_details(self) -> dict[str, np.ndarray]:
         """``(M, N)`` attempts, collisions, busy slots and delivery slot of every loop in the last
@@ -1086,6 +1113,7 @@ class NetworkEngine:
             self._registers_from_record()
         stage_attempts = np.zeros((R, N), dtype=np.int64)
         stage_collisions = np.zeros((R, N), dtype=np.int64)
+        slots = np.zeros((4, N), dtype=np.int64)  # delivered, collided, lost, idle
         closed_mask = np.zeros((M, N), dtype=bool)
         closed_vals: dict[str, np.ndarray] = {}
         for slot in range(T):
@@ -1105,7 +1133,8 @@ class NetworkEngine:
                     p = np.take_along_axis(self._persist, stage[None], axis=0)[0]
                 att = self.active & in_window & (u < p)
                 u_loss = self.rng.random((M, N), dtype=np.float32) if self.p_loss > 0 else None
-                self._contend(slot, att, u_loss, self.since, stage_attempts, stage_collisions)
+                cnt, alone = self._contend(slot, att, u_loss, self.since, stage_attempts, stage_collisions)
+                slots += slot_outcomes(alone[None], cnt[None])
                 closing = in_window & (self.since == R - 1)
                 if closing.any():
                     spilled = self._timeline.spilled.mask[np.unravel_index(int(np.argmax(closing)), closing.shape)]
@@ -1116,6 +1145,8 @@ class NetworkEngine:
                         if key not in closed_vals:
                             closed_vals[key] = np.zeros_like(val)
                         blend(closed_vals[key], val, closing_mask)
+            else:
+                slots[3] += 1
             self.since += 1
         self._since_at_end = False
         self._ring_frame_noise(w_frame)
@@ -1132,7 +1163,7 @@ class NetworkEngine:
                 "delay": zero.astype(np.int64),
             }
         fixed = {k: closed_vals[k].T for k in ("attempts", "collisions", "delivery_slot")}
-        fixed.update(stage_attempts=stage_attempts, stage_collisions=stage_collisions)
+        fixed.update(stage_attempts=stage_attempts, stage_collisions=stage_collisions, slot_outcomes=slots)
         return self._result(closed_mask, closed_vals, fixed)
 
     def _step_async_batched(self, decisions: Decisions) -> StepResult:
@@ -1330,7 +1361,11 @@ class NetworkEngine:
                     got *= closed
             return tuple(v.T for v in counts)
 
-        return self._result(closed, vals, _Details(per_loop, lambda: self._stage_totals(tl, att, cnt)))
+        return self._result(
+            closed,
+            vals,
+            _Details(per_loop, lambda: self._stage_totals(tl, att, cnt), lambda: (slot_outcomes(alone, cnt),)),
+        )
 
     def _start_batched(self, group: Mask, dec: np.ndarray) -> None:
         """Batched asynchronous sample: the loops in ``group`` start a period with decisions

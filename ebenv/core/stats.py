@@ -77,6 +77,9 @@ class RunningStats:
         self.delay_sum = np.zeros((B, M, N))
         self.stage_attempts = np.zeros((B, R, N))
         self.stage_collisions = np.zeros((B, R, N))
+        self.frames = np.zeros((B, N))
+        self.slots = np.zeros((B, 4, N))  # delivered, collided, lost, idle (SLOT_OUTCOMES)
+        self.frame_deliveries = np.zeros((B, N))
         self.mem_samples = np.zeros((B, self.K, N))
         self.mem_events = np.zeros((B, self.K, N))
         self.delay_hist = np.zeros((B, self.D, N))
@@ -99,6 +102,9 @@ class RunningStats:
             delivered = delivered & closed
             event = event & closed
         self.delivered[b] += delivered
+        self.frames[b] += 1.0
+        self.frame_deliveries[b] += np.add.reduce(delivered.view(np.uint8), axis=0, dtype=np.int64)
+        self.slots[b] += res.slot_outcomes
         self.events[b] += event
         self.cost[b] += res.cost.T
         self.delay_sum[b] += delay if closed is None else delay * closed
@@ -128,6 +134,11 @@ class RunningStats:
             "lqg_cost_per_loop": ratio_ci(self.cost, per, axis=(0, 2)),
             "mean_delay": ratio_ci(self.delay_sum.sum(1), per.sum(1), axis=(0, 1)),
             # a stage without transmissions had no collisions: 0, as the analysis reports it
+            # deliveries per frame in one network (a frame is a period of every loop)
+            "deliveries_per_period": ratio_ci(self.frame_deliveries, self.frames, axis=(0, 1)),
+            "slot_outcomes": ratio_ci(
+                self.slots, np.broadcast_to(self.slots.sum(1, keepdims=True), self.slots.shape), axis=(0, 2)
+            ),
             "busy_prob": ratio_ci(self.stage_collisions, self.stage_attempts, axis=(0, 2), empty=0.0),
             "event_prob": ratio_ci(self.mem_events, self.mem_samples, axis=(0, 2)),
             "delay_pmf": ratio_ci(
