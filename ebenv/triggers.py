@@ -102,7 +102,7 @@ __all__ = [
 ]
 
 #: the triggers :meth:`Trigger.analysis_model` describes
-_ANALYSABLE = "Threshold, EventProbability, Always or Never"
+_ANALYSABLE = "Threshold, EventProbability, Always, Never or RoundRobin"
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ from ebenv.analysis.fixedpoint import check_solver_settings
 from ebenv.analysis.network import NetworkSolution, solve_network
 from ebenv.analysis.perclass import ClassQuantities, class_quantities
 from ebenv.analysis.pooling import loop_stability, loop_weights, ratio, weighted_sum
+from ebenv.analysis.schedule import analyze_schedule, schedule_table
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import plain
@@ -150,6 +151,9 @@ def analyze(
             (``EventProbability([0])``) or ``Always()`` (``EventProbability([1])``), or one
             per loop; read through :meth:`~ebenv.triggers.Trigger.analysis_model` (other
             triggers -- ``Periodic``, ``Random``, learned policies -- raise ``ValueError``).
+            A static schedule (``RoundRobin``, :class:`~ebenv.triggers.AnalysisModel` kind
+            ``"schedule"``) is evaluated exactly in closed form instead
+            (:mod:`ebenv.analysis.schedule`: no contention, no fixed point).
         async_method: asynchronous networks with random offsets (``T`` set, ``offsets``
             ``None``): ``"offsets"`` averages the per-offset fixed points over the offset
             draws (what a simulation averaging over resets measures), ``"mean_field"`` solves
@@ -190,6 +194,14 @@ def analyze(
             "mc_paths": mc_paths,
         },
     )
+    if g is None:
+        table = schedule_table(trigger)
+        if table is not None:
+            return analyze_schedule(config, table, delay_len=delay_len, lqg=bool(lqg))
+        if isinstance(trigger, list | tuple) and any(schedule_table(t) is not None for t in trigger):
+            raise InvalidInputError(
+                "a static schedule is one trigger for the whole network: pass trigger=RoundRobin(config)"
+            )
     models = _build_models(config, g, trigger, method=method, grid_cells=grid_cells, mc_paths=mc_paths, seed=seed)
     groups = group_models(models)
     classes = layout(
