@@ -9,6 +9,8 @@ error-dependent persistence rule and the error splitting rule.
   lowest LQG cost, by a coordinate search over simulations with common random numbers.
 * :func:`tune_error_splitting` -- the :class:`~ebenv.triggers.ErrorSplitting` (priority
   access, synchronous networks) with the lowest LQG cost, the same way.
+* :func:`tune_round_robin` -- the service shares of a :class:`~ebenv.triggers.RoundRobin`
+  (a static schedule, synchronous networks) with the lowest exact analytic cost.
 
 All return a :class:`Tuned`: the trigger, its search cost and how it was found. The search
 cost is measured on the search budget (``n_networks`` x ``n_periods`` with ``seed``); evaluate
@@ -27,7 +29,7 @@ import numpy as np
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.simulate import simulate
-from ebenv.triggers import ErrorPersistence, ErrorSplitting, ErrorThreshold, Trigger
+from ebenv.triggers import ErrorPersistence, ErrorSplitting, ErrorThreshold, RoundRobin, Trigger
 from ebenv.validation import check_choice, check_float, check_int
 
 __all__ = [
@@ -38,6 +40,7 @@ __all__ = [
     "tune_error_persistence",
     "tune_error_splitting",
     "tune_error_threshold",
+    "tune_round_robin",
 ]
 
 #: Where :func:`tune_error_persistence` starts: the hand-made rule (transmit when ``e^2 > 2``
@@ -414,3 +417,89 @@ def tune_error_splitting(
     )
     params = params_of(best)
     return Tuned(ErrorSplitting(config, **params), evaluate(params), "simulation", len(cache), history)
+
+
+def interval_cost(loop: Any, h: int) -> float:
+    """The LQG cost of a loop served (delivered) exactly once every ``h`` periods:
+    ``tr(P W) + (1/h) sum_(i<h) tr(G S_i)``, ``S_0 = 0``, ``S_(i+1) = A S_i A' + W``,
+    ``G = L' (B' P B + Q2) L`` (the closed form of :mod:`ebenv.analysis.schedule` for one
+    regular service interval without loss). The paper's scalar integrator: ``1 + (h - 1) / 2``.
+    """
+    from ebenv.control import lqr
+
+    h = check_int("h", h, minimum=1)
+    P, L = lqr(loop)
+    G = L.T @ (loop.B.T @ P @ loop.B + loop.Q2) @ L
+    S = np.zeros_like(loop.A)
+    total = 0.0
+    for _ in range(h):
+        total += float(np.trace(G @ S))
+        S = loop.A @ S @ loop.A.T + loop.W
+    return float(np.trace(P @ loop.W)) + total / h
+
+
+def tune_round_robin(config: NetworkConfig, *, max_total: int | None = None, max_evaluations: int = 400) -> Tuned:
+    """The :class:`~ebenv.triggers.RoundRobin` service shares with the lowest analytic LQG cost.
+
+    How the shares are picked from the plants. A loop served once every ``h`` periods costs
+    :func:`interval_cost` ``c_j(h)``. With shares ``s_j`` (slots of loop ``j`` per period,
+    ``sum s_j = R``) and the first-order model ``c_j(h) = c_j(1) + b_j (h - 1)``,
+    ``b_j = c_j(2) - c_j(1)``, minimising ``sum_j c_j(1 / s_j)`` gives ``s_j`` proportional to
+    ``sqrt(b_j)`` (Lagrange: ``b_j / s_j^2`` equal for all loops); these are rounded to
+    integer shares (the smallest share 1). From this start and from equal shares, coordinate
+    moves (one loop's share up or down by one, total at most ``max_total``) are accepted while
+    they lower the exact cost of :func:`ebenv.analyze` (:mod:`ebenv.analysis.schedule`), which
+    accounts for the irregular intervals of the cycle and for packet loss. Deterministic: no
+    simulation, no seed.
+
+    Args:
+        config: the network (synchronous only).
+        max_total: the largest cycle ``sum(weights)`` tried (default ``4 M``).
+        max_evaluations: the analysis budget.
+
+    Returns:
+        :class:`Tuned` with ``method = "analysis"`` and the analytic cost.
+    """
+    from ebenv.analysis import analyze
+
+    if not isinstance(config, NetworkConfig):
+        raise InvalidInputError(f"config must be a NetworkConfig, got {type(config).__name__}")
+    M = config.M
+    max_total = 4 * M if max_total is None else check_int("max_total", max_total, minimum=1)
+    max_evaluations = check_int("max_evaluations", max_evaluations, minimum=1)
+    RoundRobin(config)  # refuses an asynchronous network in one line
+    history: list[tuple[dict[str, Any], float]] = []
+    cache: dict[tuple[int, ...], float] = {}
+
+    def cost(w: tuple[int, ...]) -> float:
+        if w not in cache:
+            if sum(w) < 1 or sum(w) > max_total or len(cache) >= max_evaluations:
+                return math.inf
+            c = analyze(config, trigger=RoundRobin(config, w)).lqg_cost
+            cache[w] = math.inf if c is None or not math.isfinite(c) else float(c)
+            history.append(({"weights": list(w)}, cache[w]))
+        return cache[w]
+
+    slope = np.array([max(interval_cost(loop, 2) - interval_cost(loop, 1), 0.0) for loop in config.loops])
+    share = np.sqrt(slope)
+    starts = [(1,) * M]
+    if share.max() > 0:
+        scaled = share / share[share > 0].min()
+        scaled *= min(1.0, (2 * M) / scaled.sum())  # a cycle of about 2 M slots at most
+        starts.append(tuple(int(v) for v in np.maximum(np.rint(scaled), 1)))
+    best = min(starts, key=cost)
+    improved = True
+    while improved and len(cache) < max_evaluations:
+        improved = False
+        for j in range(M):
+            for step in (1, -1):
+                cand = list(best)
+                cand[j] += step
+                if cand[j] < 1:
+                    continue
+                cand = tuple(cand)
+                g = math.gcd(*cand)
+                cand = tuple(v // g for v in cand)  # the same schedule, shortest cycle
+                if cost(cand) < cost(best) - 1e-12:
+                    best, improved = cand, True
+    return Tuned(RoundRobin(config, best), cost(best), "analysis", len(cache), history)
