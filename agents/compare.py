@@ -5,10 +5,12 @@ threshold with the lowest LQG cost (found with the analytic evaluator, confirmed
 simulation), thresholds per memory index optimised with the analytic evaluator, the
 ACK-informed error threshold (constant, and one value per delay with the full budget), the
 tuned error-dependent persistence rule and, on synchronous networks, the tuned error splitting
-rule (priority access; both :mod:`ebenv.baselines`), any learned PPO triggers and,
-last, the centralized scheduler: a lower reference that is *not* a decentralized policy
-(synchronous networks only). Each row is evaluated by :func:`ebenv.simulate` with the same
-seed and size; where the analysis applies, its prediction is shown next to the simulation.
+rule (priority access; both :mod:`ebenv.baselines`), the static round robin (service shares
+tuned on its exact analysis) and max age first (dedicated slots, broadcast ACKs; both
+synchronous networks), any learned PPO triggers and, last, the centralized scheduler: a
+lower reference that is *not* a decentralized policy (synchronous networks only). Each row
+is evaluated by :func:`ebenv.simulate` with the same seed and size; where the analysis applies,
+its prediction is shown next to the simulation.
 """
 
 from __future__ import annotations
@@ -25,16 +27,18 @@ from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import ResultSet, result_set
 from ebenv.plots import threshold_panels
-from ebenv.simulate import SimulationResult, simulate
+from ebenv.simulate import SLOT_OUTCOMES, SimulationResult, simulate
 from ebenv.sweep import threshold_sweep
 from ebenv.triggers import (
     Always,
     CentralizedScheduler,
     EventProbability,
+    MaxAgeFirst,
     Never,
     Periodic,
     Random,
     Threshold,
+    information_of,
 )
 from ebenv.validation import check_float, check_int, check_sequence
 
@@ -42,6 +46,7 @@ __all__ = [
     "Budget",
     "Comparison",
     "Row",
+    "against_round_robin",
     "compare",
     "markdown_table",
     "results_payload",
@@ -119,6 +124,8 @@ class Row:
     note: str = ""
     #: per-seed statistics of a row over several trained seeds (:func:`seed_row`); empty otherwise
     seeds: list[dict[str, Any]] = field(default_factory=list)
+    #: what the policy decides from (:attr:`ebenv.triggers.Trigger.information`)
+    information: str = ""
 
     def record(self) -> dict[str, Any]:
         s, a = self.sim, self.analytic
@@ -138,6 +145,11 @@ class Row:
             "reliability_ci": s.ci["reliability"],
             "event_rate": s.event_rate,
             "event_rate_ci": s.ci["event_rate"],
+            "information": self.information,
+            "deliveries_per_period": s.deliveries_per_period,
+            "deliveries_per_period_ci": s.ci.get("deliveries_per_period", math.nan),
+            **{f"slots_{k}": s.slot_fraction(k)[0] for k in SLOT_OUTCOMES},
+            **{f"slots_{k}_ci": s.slot_fraction(k)[1] for k in SLOT_OUTCOMES},
             "mean_delay": s.mean_delay,
             "analytic_lqg_cost": None if a is None or a.lqg_cost is None else float(a.lqg_cost),
             "analytic_reliability": None if a is None else float(a.reliability),
@@ -153,6 +165,8 @@ _AVERAGED = (
     "lqg_cost",
     "event_rate",
     "mean_delay",
+    "deliveries_per_period",
+    "slot_outcomes",
     "reliability_per_loop",
     "busy_prob",
     "event_prob",
@@ -209,7 +223,8 @@ def seed_row(name: str, triggers: Sequence[Callable], results: Sequence[Simulati
     costs = [r["lqg_cost"] for r in seeds]
     spread = f"min {min(costs):.3f}, max {max(costs):.3f}, std {np.std(costs, ddof=1):.3f} over seeds"
     note = f"learned (deterministic policy), mean of {len(seeds)} training seeds; ± is the 95% CI of that mean"
-    return Row(f"{name} ({len(seeds)} seeds)", spread, _seed_mean(results), note=note, seeds=seeds)
+    info = information_of(triggers[0]) if triggers else ""
+    return Row(f"{name} ({len(seeds)} seeds)", spread, _seed_mean(results), note=note, seeds=seeds, information=info)
 
 
 @dataclass
@@ -352,6 +367,41 @@ def _ack_rows(
         add(SPLITTING, splitting_params(split.trigger), split.trigger, note=f"{SPLITTING_NOTE}; {split.describe()}")
 
 
+#: Names of the schedule rows (synchronous networks): the static round robin and max age first.
+ROUND_ROBIN = "round robin (tuned shares)"
+MAX_AGE = "max age first"
+
+
+def round_robin_params(rule: Any) -> str:
+    """The parameters column of a :class:`~ebenv.triggers.RoundRobin` row."""
+    w = rule.weights
+    return "equal shares" if len(set(w)) == 1 else "shares=(" + ", ".join(map(str, w)) + ")"
+
+
+def _schedule_rows(config: NetworkConfig, add: Callable[..., None], tick: Callable[[], None]) -> None:
+    """The round robin (shares tuned on the exact analysis) and max age first rows."""
+    from ebenv.analysis import analyze
+    from ebenv.baselines import tune_round_robin
+
+    rr = tune_round_robin(config)
+    tick()
+    add(
+        ROUND_ROBIN,
+        round_robin_params(rr.trigger),
+        rr.trigger,
+        analytic=analyze(config, trigger=rr.trigger),
+        note="static schedule of dedicated slots (period k, slot r: the (kR + r)-th loop of a weighted cycle); "
+        f"{rr.describe()}",
+    )
+    add(
+        MAX_AGE,
+        f"min(R, M) = {min(config.channel.R, config.M)} dedicated slot(s) a period",
+        MaxAgeFirst(config),
+        note="dedicated slots for the loops longest without a delivery (ties in a turning order); "
+        "needs only the ACKs every sensor hears",
+    )
+
+
 def compare(
     config: NetworkConfig,
     learned: Mapping[str, Callable | Sequence[Callable]] | None = None,
@@ -378,7 +428,7 @@ def compare(
     if progress:
         from tqdm.auto import tqdm
 
-        fixed = 18 if config.channel.synchronous else 16  # the baselines' ticks (tuning and row)
+        fixed = 21 if config.channel.synchronous else 16  # the baselines' ticks (tuning and row)
         total = fixed + sum(map(len, groups.values())) + len(budget.sweep) + budget.analytic_sweep
         bar = tqdm(total=total, desc="compare", unit="policy")
 
@@ -389,7 +439,8 @@ def compare(
     rows: list[Row] = []
 
     def add(name: str, params: str, trigger: Callable, analytic: Any = None, note: str = "") -> None:
-        rows.append(Row(name, params, _evaluate(config, trigger, budget, seed), analytic, note))
+        sim = _evaluate(config, trigger, budget, seed)
+        rows.append(Row(name, params, sim, analytic, note, information=information_of(trigger)))
         tick()
 
     slots = (config.memory or 1) + 1
@@ -440,6 +491,8 @@ def compare(
             note="analytic optimum, one threshold per m",
         )
     _ack_rows(config, budget, seed, add, tick)
+    if config.channel.synchronous:  # dedicated slots need a common slot grid
+        _schedule_rows(config, add, tick)
     for name, members in groups.items():
         if len(members) == 1:
             add(name, "", members[0], note="learned (deterministic policy)")
@@ -476,33 +529,86 @@ def _with_ci(value: float, half: float, digits: int) -> str:
     return f"{value:.{digits}f} ± {half:.{digits}f}"
 
 
+#: What the information column of the tables says (:attr:`ebenv.triggers.Trigger.information`).
+INFORMATION_NOTE = (
+    "*info*: what a policy decides from: static (the period index at most), own (its own loop's errors, "
+    "ACKs and sensed busy slots), broadcast (also the ACKs / slot outcomes every sensor hears), central "
+    "(every loop's state: a reference)."
+)
+
+
+#: What the mean delay column is.
+DELAY_NOTE = "*mean delay*: the mean age d_k, periods since the loop's last delivery after period k (0 if k delivered)."
+
+
+def _slots_cell(r: dict[str, Any], lossy: bool) -> str:
+    """``delivered / collided / idle`` fractions of the slots (``/ lost`` on a lossy channel)."""
+    keys = ("delivered", "collided", "idle") + (("lost",) if lossy else ())
+    return " / ".join(f"{r[f'slots_{k}']:.3f}" for k in keys)
+
+
+def against_round_robin(comp: Comparison) -> str:
+    """One line stating the other rows against the round robin row ("" without one)."""
+    rr = next((row for row in comp.rows if row.name == ROUND_ROBIN), None)
+    if rr is None or not math.isfinite(rr.sim.lqg_cost):
+        return ""
+    base = rr.sim.lqg_cost
+    decentral = [r for r in comp.rows if r.information != "central" and r.name not in (ROUND_ROBIN, MAX_AGE)]
+    parts = []
+    if decentral:
+        best = min(decentral, key=lambda r: r.sim.lqg_cost)
+        parts.append(
+            f"the best decentralized policy that contends ({best.name}) costs {best.sim.lqg_cost / base:.2f} x"
+        )
+    for name in (MAX_AGE, CENTRALIZED):
+        row = next((r for r in comp.rows if r.name == name), None)
+        if row is not None:
+            parts.append(f"{name} {row.sim.lqg_cost / base:.2f} x")
+    return (
+        f"Against the static round robin (LQG cost {base:.3f}, {rr.sim.deliveries_per_period:.2f} deliveries a "
+        "period, no collision): " + "; ".join(parts) + "."
+    )
+
+
 def markdown_table(comp: Comparison) -> str:
+    rr = next((row.sim.lqg_cost for row in comp.rows if row.name == ROUND_ROBIN), None)
+    lossy = comp.config.channel.p_loss > 0
+    slots = "slots delivered / collided / idle" + (" / lost" if lossy else "")
     lines = [
-        "| policy | parameters | LQG cost ± 95% CI | reliability ± 95% CI | event rate ± 95% CI | mean delay "
+        "| policy | info | parameters | LQG cost ± 95% CI | " + ("cost / RR | " if rr else "") + "reliability ± 95% CI "
+        f"| event rate ± 95% CI | deliveries / period ± 95% CI | {slots} | mean delay "
         "| analytic cost | analytic reliability |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|" + ("---|" if rr else "") + "---|---|---|---|---|---|---|",
     ]
     for row in comp.rows:
         r = row.record()
         ac = "" if r["analytic_lqg_cost"] is None else f"{r['analytic_lqg_cost']:.3f}"
         ar = "" if r["analytic_reliability"] is None else f"{r['analytic_reliability']:.4f}"
+        ratio = f"{r['lqg_cost'] / rr:.2f} | " if rr else ""
         lines.append(
-            f"| {r['policy']} | {r['params']} | {_with_ci(r['lqg_cost'], r['lqg_cost_ci'], 3)} "
-            f"| {_with_ci(r['reliability'], r['reliability_ci'], 4)} "
-            f"| {_with_ci(r['event_rate'], r['event_rate_ci'], 3)} | {r['mean_delay']:.2f} | {ac} | {ar} |"
+            f"| {r['policy']} | {r['information']} | {r['params']} | {_with_ci(r['lqg_cost'], r['lqg_cost_ci'], 3)} "
+            f"| {ratio}{_with_ci(r['reliability'], r['reliability_ci'], 4)} "
+            f"| {_with_ci(r['event_rate'], r['event_rate_ci'], 3)} "
+            f"| {_with_ci(r['deliveries_per_period'], r['deliveries_per_period_ci'], 3)} | {_slots_cell(r, lossy)} "
+            f"| {r['mean_delay']:.2f} | {ac} | {ar} |"
         )
     for row in comp.rows:
         if row.seeds:
             each = (f"seed {r['seed']}: {_with_ci(r['lqg_cost'], r['lqg_cost_ci'], 3)}" for r in row.seeds)
             lines += ["", f"{row.name}, LQG cost per seed: " + "; ".join(each)]
+    versus = against_round_robin(comp)
+    if versus:
+        lines += ["", versus]
     if any(row.name == CENTRALIZED for row in comp.rows):
         lines += ["", f"*{CENTRALIZED}*: a lower reference line, not a policy the sensors could run on their own."]
     elif not comp.config.channel.synchronous:
         lines += [
             "",
             "No centralized reference row: its schedule of dedicated slots needs a synchronous network. "
-            "No error splitting row either: its splitting window needs the loops' slots aligned.",
+            "No error splitting, round robin or max age first rows either: their splitting window and dedicated "
+            "slots need the loops' slots aligned.",
         ]
+    lines += ["", INFORMATION_NOTE, DELAY_NOTE]
     if comp.budget is not None:
         lines += ["", comp.budget_text()]
     return "\n".join(lines)

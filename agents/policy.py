@@ -186,6 +186,9 @@ class LearnedTrigger(Trigger):
         name: shown in tables.
     """
 
+    #: it decides from its own loop's observation (errors, ACK-informed delay and outcome, sensed busy slots)
+    information = "own"
+
     def __init__(self, policy: Any, spec: ObservationSpec, *, deterministic: bool = True, name: str = "PPO") -> None:
         self.policy = policy
         self.spec = spec
@@ -349,6 +352,9 @@ class LearnedPriority(LearnedAccess):
     """
 
     access = "priority"
+    #: its own observation, served by the splitting window that follows from the slot outcomes every
+    #: sensor hears (as :class:`~ebenv.triggers.ErrorSplitting`)
+    information = "broadcast"
 
     def __init__(
         self,

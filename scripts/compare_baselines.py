@@ -10,8 +10,9 @@ table each, without the threshold sweep: never, always, periodic (best period by
 the paper's threshold (analytic optimum, confirmed by simulation), the ACK-error threshold
 (constant: analytic optimum with unlimited memory, confirmed by simulation; per delay: by
 simulation), the tuned error persistence rule (coordinate search by simulation), the tuned
-error splitting rule (priority access, coordinate search by simulation; synchronous networks)
-and the centralized reference (synchronous networks). Tuning uses ``--search-seed`` and the search
+error splitting rule (priority access, coordinate search by simulation; synchronous networks),
+the round robin (shares tuned on its exact analysis) and max age first (dedicated slots;
+synchronous networks) and the centralized reference (synchronous networks). Tuning uses ``--search-seed`` and the search
 budget; every row is then evaluated on the held-out ``--seed`` with ``--networks`` x
 ``--periods``. Writes ``baselines.md`` and ``baselines.json`` into ``--out``.
 
@@ -40,12 +41,12 @@ def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> li
     import warnings
 
     import ebenv
-    from agents.compare import CENTRALIZED, SPLITTING, Row, splitting_params
+    from agents.compare import CENTRALIZED, MAX_AGE, ROUND_ROBIN, SPLITTING, Row, round_robin_params, splitting_params
     from ebenv.analysis import analyze, optimize_threshold
-    from ebenv.baselines import tune_error_persistence, tune_error_splitting, tune_error_threshold
+    from ebenv.baselines import tune_error_persistence, tune_error_splitting, tune_error_threshold, tune_round_robin
     from ebenv.core.engine import DivergenceWarning
     from ebenv.simulate import simulate
-    from ebenv.triggers import Always, CentralizedScheduler, Never, Periodic, Threshold
+    from ebenv.triggers import Always, CentralizedScheduler, MaxAgeFirst, Never, Periodic, Threshold, information_of
 
     cfg = ebenv.preset(name)
     rows: list[Row] = []
@@ -54,7 +55,7 @@ def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> li
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DivergenceWarning)
             res = simulate(cfg, trigger, n_networks=a.networks, n_periods=a.periods, seed=a.seed, burn_in=a.burn_in)
-        rows.append(Row(label, params, res, analytic, note))
+        rows.append(Row(label, params, res, analytic, note, information=information_of(trigger)))
         print(f"  {name}: {label} {params}: {res.lqg_cost:.3f} ± {res.ci['lqg_cost']:.3f}", flush=True)
 
     def search_cost(trigger: Any) -> float:
@@ -100,6 +101,9 @@ def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> li
     if cfg.channel.synchronous:  # priority access and dedicated slots need a common slot grid
         split = tune_error_splitting(cfg, seed=a.search_seed, **search)
         add(SPLITTING, splitting_params(split.trigger), split.trigger, split.describe())
+        rr = tune_round_robin(cfg)
+        add(ROUND_ROBIN, round_robin_params(rr.trigger), rr.trigger, rr.describe(), analyze(cfg, trigger=rr.trigger))
+        add(MAX_AGE, f"{min(cfg.channel.R, cfg.M)} dedicated slot(s) a period", MaxAgeFirst(cfg), "broadcast ACKs")
         add(
             CENTRALIZED,
             f"{min(cfg.channel.R, cfg.M)} dedicated slot(s) a period",
