@@ -242,6 +242,10 @@ class Trigger:
             step: the index ``k`` of the period being decided (``env.period``); required by
                 :class:`Periodic`, 0 when omitted for the others.
 
+        Returns:
+            the decisions in the shape of the batch, ``array.shape[:-1]``, with the attempts
+            as a last axis for a persistence rule that returns ``(N, M, R)`` probabilities.
+
         Raises:
             ValueError: ``rng`` or ``step`` is missing for a trigger that needs it.
         """
@@ -253,8 +257,8 @@ class Trigger:
         if step is None and self.needs_step:
             raise InvalidInputError(f"{self!r} depends on the period index: pass step=, e.g. step=env.period")
         arr = np.asarray(array)
-        out = self(Observation.from_array(arr, spec, rng=rng, step=0 if step is None else int(step)))
-        return out.reshape(arr.shape[:-1])
+        out = np.asarray(self(Observation.from_array(arr, spec, rng=rng, step=0 if step is None else int(step))))
+        return out.reshape(arr.shape[:-1] + out.shape[2:])  # (persistence rules: per attempt too)
 
     def to_dict(self) -> dict[str, Any]:
         """Name and parameters, JSON-ready."""
