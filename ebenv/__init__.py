@@ -9,14 +9,15 @@ The main entry points:
 * environments: :func:`parallel_env` and :func:`env` (PettingZoo), the Gymnasium id
   ``"ebenv/EventLoop-v0"`` (``gym.make``, and ``gym.make_vec`` for the batched
   ``ebenv.envs.vector.EventLoopVectorEnv``), and ``ebenv.envs.vec.NetworkVecEnv`` (stable-baselines3);
-* analysis: :func:`analyze` (the Markov chain with Bianchi's decoupling, ``ebenv.analysis``);
+* analysis: :func:`analyze` (the Markov chain with Bianchi's decoupling, ``ebenv.analysis``) and
+  :func:`lower_bound` (an LQG cost no policy with ``R`` attempts a period can beat);
 * triggers: :mod:`ebenv.triggers`.
 """
 
 import gymnasium as _gym
 
 from ebenv import triggers
-from ebenv.analysis import AnalysisResult, analyze
+from ebenv.analysis import AnalysisResult, BoundResult, analyze, lower_bound
 from ebenv.config import ChannelConfig, LoopConfig, NetworkConfig, load_toml, preset, presets, save_toml
 from ebenv.core.engine import DIVERGENCE_BOUND, DivergenceWarning, NetworkEngine
 from ebenv.envs.parallel import env, parallel_env
@@ -41,6 +42,7 @@ __all__ = [
     "ENV_ID",
     "DivergenceWarning",
     "AnalysisResult",
+    "BoundResult",
     "analyze",
     "ChannelConfig",
     "LoopConfig",
@@ -50,6 +52,7 @@ __all__ = [
     "SingleLoopEnv",
     "env",
     "load_toml",
+    "lower_bound",
     "parallel_env",
     "preset",
     "presets",

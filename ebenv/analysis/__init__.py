@@ -22,12 +22,17 @@ Modules, one job each:
 * :mod:`~ebenv.analysis.perclass` -- delays, stability verdicts and LQG costs per class;
 * :mod:`~ebenv.analysis.pooling` -- classes to loops and to the network;
 * :mod:`~ebenv.analysis.api` -- :func:`analyze` (the steps in order) and :class:`AnalysisResult`;
-* :mod:`~ebenv.analysis.optimize` -- inverse problems and threshold optimisation.
+* :mod:`~ebenv.analysis.optimize` -- inverse problems and threshold optimisation;
+* :mod:`~ebenv.analysis.pricedloop` -- one loop with a price on transmitting (exact for scalar
+  loops, a one-period bound for vector loops);
+* :mod:`~ebenv.analysis.bound` -- :func:`lower_bound`, the average-rate relaxation: an LQG cost
+  no policy with ``R`` attempts a period can beat.
 
 See ``docs/analysis.md`` for the derivation and the corrections to the paper.
 """
 
 from ebenv.analysis.api import AnalysisResult, analyze
+from ebenv.analysis.bound import BOUND_NAME, BoundResult, lower_bound
 from ebenv.analysis.chain import (
     attempt_probs,
     delay_pmf,
@@ -49,7 +54,9 @@ from ebenv.analysis.network import NetworkSolution, solve_network
 from ebenv.analysis.optimize import optimize_threshold, thresholds_for_event_probs
 
 __all__ = [
+    "BOUND_NAME",
     "AnalysisResult",
+    "BoundResult",
     "EventModel",
     "FixedPointResult",
     "GridModel",
@@ -63,6 +70,7 @@ __all__ = [
     "delivery_prob",
     "event_models",
     "interdelivery_pmf",
+    "lower_bound",
     "mean_delay",
     "optimize_threshold",
     "solve_fixed_point",
