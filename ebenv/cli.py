@@ -178,6 +178,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
     config = load_config(args)
     out = out_dir(args.out) if args.out else None
+    if args.bound:
+        return _print_bound(args, config, out)
     if args.event_probs:
         try:
             probs = [float(v) for v in args.event_probs.split(",")]
@@ -225,6 +227,42 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     )
     if out is not None:
         print(f"\nwritten: {out / 'analysis.json'}")
+    return 0
+
+
+def _print_bound(args: argparse.Namespace, config: Any, out: Path | None) -> int:
+    """``ebenv analyze --bound``: the average-rate lower bound, as a table or JSON."""
+    from ebenv.analysis import BOUND_NAME, lower_bound
+
+    res = lower_bound(config)
+    if out is not None:
+        with user_file(out / "bound.json"):
+            write_json(out / "bound.json", res.to_dict())
+    if args.json:
+        print_json(res.to_dict())
+        return 0
+    unit = "frame" if not config.channel.synchronous else "period"
+    print(
+        f"network: {network_name(args)}   {BOUND_NAME}: no policy with {res.attempts} attempts a period "
+        f"({res.budget} a {unit} for all loops) has a lower LQG cost"
+    )
+    print("| loop | method | LQG cost (relaxed optimum) | attempts per period | transmits when |")
+    print("|---|---|---|---|---|")
+    for j in range(config.M):
+        pieces = res.attempts_per_loop[j]
+        breaks = res.breakpoints_per_loop[j]
+        var = "|e|" if res.method_per_loop[j] == "exact" else "e'Ge"
+        first = next((i for i, k in enumerate(pieces) if k > 0), None)
+        when = "never" if first is None else ("always" if first == 0 else f"{var} > {breaks[first - 1]:.4f}")
+        print(
+            f"| {j} | {res.method_per_loop[j]} | {res.lqg_cost_per_loop[j]:.4f} | {res.rate_per_loop[j]:.4f} | {when} |"
+        )
+    print(
+        f"| bound (mean over loops) | {'exact' if res.exact else 'valid, weaker'} | {res.lqg_cost:.4f} | "
+        f"{res.rate_per_loop.sum():.4f} in all | price {res.price:.6g} per attempt |"
+    )
+    if out is not None:
+        print(f"\nwritten: {out / 'bound.json'}")
     return 0
 
 
@@ -449,6 +487,11 @@ def build_parser(plugins: Iterable[Callable[[Any], None]] | None = None) -> argp
     g = p.add_mutually_exclusive_group()
     g.add_argument("--trigger", default="threshold:1.0", help=f"threshold or prob trigger: {triggers_help}")
     g.add_argument("--event-probs", help="p_gamma,1..F then p_gamma,f, comma-separated")
+    g.add_argument(
+        "--bound",
+        action="store_true",
+        help="instead: the average-rate lower bound on the LQG cost (no policy with R attempts a period beats it)",
+    )
     p.add_argument(
         "--contention",
         choices=["auto", "bianchi", "exact"],
