@@ -24,11 +24,13 @@ point's row is the same in any process.
 
 Columns (``<p>`` the policy name with ``-`` as ``_``): ``<p>_lqg_cost`` and ``<p>_lqg_cost_ci``
 (95% half-width), ``<p>_deliveries_per_period`` and ``_ci`` (deliveries per period in the whole
-network), ``<p>_diverged``, ``<p>_params`` (the tuned parameters as text); ``bound_lqg_cost``
-alone for the bound. With two or more of the event-triggered policies (``threshold``,
-``ack-threshold``, ``error-splitting``): ``best_decentralized`` (the cheapest of them),
-``best_decentralized_lqg_cost`` and, where named, ``best_decentralized_vs_round_robin`` and
-``best_decentralized_vs_bound`` with their ``_ci``.
+network: the throughput), ``<p>_diverged``, ``<p>_params`` (the tuned parameters as text);
+``bound_lqg_cost`` alone for the bound. Derived, where the policies are named:
+``best_decentralized`` (the cheapest of the :data:`DECENTRALIZED` policies: all but the
+centralized reference and the bound), ``best_decentralized_lqg_cost``,
+``best_decentralized_vs_round_robin`` and ``best_decentralized_vs_bound`` (cost ratios, with
+first-order 95% half-widths ``_ci``); the same for ``best_event_triggered`` (the cheapest of the
+:data:`EVENT_TRIGGERED` policies, the ones that transmit on their own error).
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ from ebenv.errors import InvalidInputError
 
 __all__ = [
     "DECENTRALIZED",
+    "EVENT_TRIGGERED",
     "PERSISTENCE_CANDIDATES",
     "POLICIES",
     "Choice",
@@ -264,30 +267,20 @@ def _identical_loops(config: NetworkConfig) -> bool:
     return all(loop.to_dict() == first for loop in config.loops[1:])
 
 
-def _needs(name: str, module: str, attr: str) -> Any:
-    """``module.attr``, or a one-line refusal naming the policy that needs it."""
-    import importlib
-
-    found = getattr(importlib.import_module(module), attr, None)
-    if found is None:
-        raise InvalidInputError(f"policy {name} needs {module}.{attr}, which this version of ebenv does not have")
-    return found
-
-
 def _tune_round_robin(config: NetworkConfig, ctx: _Context) -> Choice:
-    RoundRobin = _needs("round-robin", "ebenv.triggers", "RoundRobin")
+    from ebenv.triggers import RoundRobin
+
     if _identical_loops(config):
         return Choice(RoundRobin(config), config, "equal shares")
-    tune = _needs("round-robin", "ebenv.baselines", "tune_round_robin")
-    tuned = _quiet(
-        lambda: tune(config, n_networks=ctx.n_networks, n_periods=ctx.n_periods, burn_in=ctx.burn_in, seed=ctx.seed)
-    )
-    weights = getattr(tuned.trigger, "weights", None)
-    return Choice(tuned.trigger, config, "tuned shares" if weights is None else _params(weights=tuple(weights)))
+    from ebenv.baselines import tune_round_robin
+
+    tuned = _quiet(lambda: tune_round_robin(config))  # analytic, deterministic
+    return Choice(tuned.trigger, config, "weights=" + "/".join(map(str, tuned.trigger.weights)))
 
 
 def _tune_max_age_first(config: NetworkConfig, ctx: _Context) -> Choice:
-    MaxAgeFirst = _needs("max-age-first", "ebenv.triggers", "MaxAgeFirst")
+    from ebenv.triggers import MaxAgeFirst
+
     return Choice(MaxAgeFirst(config), config, "")
 
 
@@ -297,18 +290,10 @@ def _tune_centralized(config: NetworkConfig, ctx: _Context) -> Choice:
     return Choice(CentralizedScheduler(config), config, "")
 
 
-def _bound_value(found: Any) -> float:
-    """The cost of :func:`ebenv.analysis.lower_bound`'s result (a number or a result object)."""
-    for attr in ("lqg_cost", "cost", "value"):
-        if hasattr(found, attr):
-            found = getattr(found, attr)
-            break
-    return float(found)
-
-
 def _tune_bound(config: NetworkConfig, ctx: _Context) -> Choice:
-    lower_bound = _needs("bound", "ebenv.analysis", "lower_bound")
-    return Choice(None, config, "", _bound_value(_quiet(lambda: lower_bound(config))))
+    from ebenv.analysis import lower_bound
+
+    return Choice(None, config, "", float(_quiet(lambda: lower_bound(config)).lqg_cost))
 
 
 # --------------------------------------------------------------------------- checks
@@ -318,15 +303,6 @@ def _synchronous(name: str) -> Callable[[NetworkConfig], None]:
     def check(config: NetworkConfig) -> None:
         if not config.channel.synchronous:
             raise InvalidInputError(f"policy {name} needs a synchronous network (channel.T unset)")
-
-    return check
-
-
-def _available(name: str, module: str, attr: str, synchronous: bool = True) -> Callable[[NetworkConfig], None]:
-    def check(config: NetworkConfig) -> None:
-        _needs(name, module, attr)
-        if synchronous:
-            _synchronous(name)(config)
 
     return check
 
@@ -365,14 +341,14 @@ POLICIES: dict[str, PolicySpec] = {
             "round robin over the R slots (equal shares on identical loops, tuned shares otherwise)",
             "schedule",
             _tune_round_robin,
-            _available("round-robin", "ebenv.triggers", "RoundRobin"),
+            _synchronous("round-robin"),
         ),
         PolicySpec(
             "max-age-first",
             "the R loops longest without a delivery get the R slots",
             "schedule",
             _tune_max_age_first,
-            _available("max-age-first", "ebenv.triggers", "MaxAgeFirst"),
+            _synchronous("max-age-first"),
         ),
         PolicySpec(
             "centralized",
@@ -386,12 +362,16 @@ POLICIES: dict[str, PolicySpec] = {
             "the lower bound on the LQG cost with R attempts a period (analytic, no simulation)",
             "bound",
             _tune_bound,
-            _available("bound", "ebenv.analysis", "lower_bound", synchronous=False),
+            _anything,
         ),
     )
 }
-#: The decentralized, event-triggered policies among which ``best_decentralized`` is chosen.
-DECENTRALIZED = tuple(name for name, spec in POLICIES.items() if spec.kind == "event-triggered")
+#: The decentralized policies (every sensor decides from what it knows itself: its own error, the
+#: period index, the slot outcomes and ACKs it hears), among which ``best_decentralized`` is chosen.
+DECENTRALIZED = tuple(name for name, spec in POLICIES.items() if spec.kind in ("event-triggered", "schedule"))
+#: The event-triggered policies among them (they transmit on their own error), among which
+#: ``best_event_triggered`` is chosen.
+EVENT_TRIGGERED = tuple(name for name, spec in POLICIES.items() if spec.kind == "event-triggered")
 
 
 def check_policies(policies: Sequence[str] | str) -> tuple[str, ...]:
@@ -427,21 +407,21 @@ def policy_columns(policies: Sequence[str]) -> list[str]:
             out.append(f"{col}_lqg_cost")
         else:
             out += [f"{col}_lqg_cost", f"{col}_deliveries_per_period"]
-    if sum(n in DECENTRALIZED for n in policies) >= 1:
-        out.append("best_decentralized_lqg_cost")
-        if "round-robin" in policies:
-            out.append("best_decentralized_vs_round_robin")
-        if "bound" in policies:
-            out.append("best_decentralized_vs_bound")
+    for group, members in (("decentralized", DECENTRALIZED), ("event_triggered", EVENT_TRIGGERED)):
+        if any(n in members for n in policies):
+            out.append(f"best_{group}_lqg_cost")
+            out += [
+                f"best_{group}_vs_{c}" for n, c in (("round-robin", "round_robin"), ("bound", "bound")) if n in policies
+            ]
     return out
 
 
 # --------------------------------------------------------------------------- one point
 
 
-def _deliveries(res: Any, M: int) -> tuple[float, float]:
+def _deliveries(res: Any) -> tuple[float, float]:
     """Deliveries per period in the whole network, with its 95% half-width."""
-    return float(res.reliability) * M, float(res.ci["reliability"]) * M
+    return float(res.deliveries_per_period), float(res.ci["deliveries_per_period"])
 
 
 def _ratio(a: float | None, a_ci: float, b: float | None, b_ci: float) -> tuple[float | None, float | None]:
@@ -491,7 +471,7 @@ def policy_metrics(
         )
         cost = float(res.lqg_cost)
         half = float(res.ci["lqg_cost"])
-        deliveries, deliveries_ci = _deliveries(res, config.M)
+        deliveries, deliveries_ci = _deliveries(res)
         row |= {
             f"{col}_lqg_cost": cost,
             f"{col}_lqg_cost_ci": half if math.isfinite(half) else None,
@@ -506,17 +486,22 @@ def policy_metrics(
 
 
 def _derived(costs: dict[str, tuple[float, float]]) -> dict[str, Any]:
-    """The best decentralized policy, and its cost against round robin's and the bound's."""
-    named = [n for n in DECENTRALIZED if n in costs]
-    if not named:
-        return {}
-    finite = [n for n in named if math.isfinite(costs[n][0])]
-    best = min(finite, key=lambda n: costs[n][0]) if finite else None
-    cost, half = costs[best] if best is not None else (math.inf, 0.0)
-    out: dict[str, Any] = {"best_decentralized": best, "best_decentralized_lqg_cost": cost}
-    for other, col in (("round-robin", "round_robin"), ("bound", "bound")):
-        if other in costs:
-            r, r_ci = _ratio(cost, half, *costs[other])
-            out[f"best_decentralized_vs_{col}"] = r
-            out[f"best_decentralized_vs_{col}_ci"] = r_ci
+    """The best decentralized and the best event-triggered policy, and their costs against round
+    robin's and the bound's (``costs``: name -> (cost, 95% half-width))."""
+    out: dict[str, Any] = {}
+    for group, members in (("decentralized", DECENTRALIZED), ("event_triggered", EVENT_TRIGGERED)):
+        named = [n for n in members if n in costs]
+        if not named:
+            continue
+        finite = [n for n in named if math.isfinite(costs[n][0])]
+        best = min(finite, key=lambda n: costs[n][0]) if finite else None
+        cost, half = costs[best] if best is not None else (math.inf, 0.0)
+        out |= {f"best_{group}": best, f"best_{group}_lqg_cost": cost}
+        for other, col in (("round-robin", "round_robin"), ("bound", "bound")):
+            if other in costs and best != other:
+                r, r_ci = _ratio(cost, half, *costs[other])
+                out[f"best_{group}_vs_{col}"] = r
+                out[f"best_{group}_vs_{col}_ci"] = r_ci
+            elif other in costs:
+                out[f"best_{group}_vs_{col}"], out[f"best_{group}_vs_{col}_ci"] = 1.0, 0.0
     return out

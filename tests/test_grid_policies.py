@@ -14,8 +14,9 @@ from ebenv.policies import POLICIES, check_policies, policy_columns
 
 BUDGET = {"n_networks": 4, "n_periods": 40, "burn_in": 5, "seed": 3}
 AXES = {"M": [2, 3], "R": [2]}
-#: Cheap policies: no analysis, a short search (error splitting) or none (centralized).
+#: Cheap policies: no analysis of the threshold, a short search (error splitting) or none.
 CHEAP = ("error-splitting", "centralized")
+SCHEDULES = ("round-robin", "max-age-first", "centralized", "bound")
 
 
 @pytest.fixture
@@ -35,7 +36,7 @@ def test_every_named_policy_has_its_columns_and_the_best_decentralized(base):
             for metric in ("lqg_cost", "lqg_cost_ci", "deliveries_per_period", "deliveries_per_period_ci", "params"):
                 assert f"{col}_{metric}" in row
             assert 0 < row[f"{col}_deliveries_per_period"] <= row["R"]
-        assert row["best_decentralized"] == "error-splitting"
+        assert row["best_decentralized"] == row["best_event_triggered"] == "error-splitting"
         assert row["best_decentralized_lqg_cost"] == row["error_splitting_lqg_cost"]
         assert "first=" in row["error_splitting_params"]
         assert not any(c.startswith(("analysis_", "simulation_")) for c in row)  # the threshold's columns are not
@@ -101,11 +102,23 @@ def test_ratio_columns_carry_a_half_width():
     from ebenv.policies import _derived
 
     row = _derived({"threshold": (2.0, 0.1), "error-splitting": (1.8, 0.1), "round-robin": (1.5, 0.05)})
-    assert row["best_decentralized"] == "error-splitting"
-    assert row["best_decentralized_vs_round_robin"] == pytest.approx(1.2)
-    assert 0 < row["best_decentralized_vs_round_robin_ci"] < 0.1
+    assert row["best_decentralized"] == "round-robin" and row["best_decentralized_vs_round_robin"] == 1.0
+    assert row["best_event_triggered"] == "error-splitting"
+    assert row["best_event_triggered_vs_round_robin"] == pytest.approx(1.2)
+    assert 0 < row["best_event_triggered_vs_round_robin_ci"] < 0.1
     unstable = _derived({"threshold": (math.inf, 0.0), "round-robin": (3.0, 0.1)})
-    assert unstable["best_decentralized"] is None and unstable["best_decentralized_vs_round_robin"] == math.inf
+    assert unstable["best_event_triggered"] is None and unstable["best_event_triggered_vs_round_robin"] == math.inf
+
+
+def test_the_bound_is_below_every_policy_at_every_point(base):
+    res = run(base, {"M": [3, 5], "R": [1, 2], "p_loss": [0.2]}, policies=("error-splitting", *SCHEDULES))
+    for row in res.rows:
+        bound = row["bound_lqg_cost"]
+        assert 0 < bound < math.inf
+        for col in ("error_splitting", "round_robin", "max_age_first", "centralized"):
+            assert bound <= row[f"{col}_lqg_cost"] + 2 * row[f"{col}_lqg_cost_ci"], (row, col)
+        assert row["best_decentralized_vs_bound"] >= 1 - 2 * row["best_decentralized_vs_bound_ci"]
+        assert "bound_lqg_cost_ci" not in row and "bound_deliveries_per_period" not in row
 
 
 # --------------------------------------------------------------------------- CLI
@@ -141,3 +154,22 @@ def test_cli_bad_policies_are_one_line(args, words):
     assert code == 2 and out == ""
     assert len(err.strip().splitlines()) == 1, err
     assert all(w in err for w in words), err
+
+
+def test_the_random_access_thresholds_tune_persistence_and_threshold():
+    from ebenv.policies import PERSISTENCE_CANDIDATES
+
+    (row,) = grid(ebenv.preset("two_loops_no_retx"), {"M": [2]}, policies=("threshold", "ack-threshold"), **BUDGET).rows
+    for col in ("threshold", "ack_threshold"):
+        params = dict(item.split("=") for item in row[f"{col}_params"].split())
+        assert float(params["delta"]) >= 0 and float(params["p_alpha"]) in PERSISTENCE_CANDIDATES
+        assert math.isfinite(row[f"{col}_lqg_cost"])
+    assert row["threshold_params"].split()[1] == row["ack_threshold_params"].split()[1]  # one persistence
+
+
+def test_the_registry_kinds_match_what_the_policies_know():
+    from ebenv.policies import DECENTRALIZED, EVENT_TRIGGERED
+    from ebenv.triggers import CentralizedScheduler, MaxAgeFirst, RoundRobin
+
+    assert set(EVENT_TRIGGERED) < set(DECENTRALIZED) and "centralized" not in DECENTRALIZED
+    assert RoundRobin.decentralized and MaxAgeFirst.decentralized and not CentralizedScheduler.decentralized
