@@ -66,7 +66,7 @@ __all__ = [
 PERSISTENCE_CANDIDATES = (1.0, 0.5, 0.2, 0.1)
 #: The ``threshold`` tuner scans thresholds up to this many times the error's scale
 #: (:func:`_threshold_span`).
-THRESHOLD_SPAN = 8.0
+THRESHOLD_SPAN = 2.0
 #: The step sizes of the ``error-splitting`` tuner's coordinate search (one: a small search).
 SPLITTING_STEPS = (0.5,)
 
@@ -126,9 +126,10 @@ class _Context:
 
 
 def search_budget(n_networks: int, n_periods: int, burn_in: int) -> tuple[int, int, int]:
-    """The tuners' budget from a point's budget: a quarter of the networks (at least 4) and of
-    the periods (at least 50), the same burn-in; every candidate on one search seed."""
-    return max(4, n_networks // 4), max(50, n_periods // 4), burn_in
+    """The tuners' budget from a point's budget: a quarter of the networks (at least 4), half of
+    the periods (at least 50: a collision collapse needs time to show), the same burn-in; every
+    candidate on one search seed."""
+    return max(4, n_networks // 4), max(50, n_periods // 2), burn_in
 
 
 def _search_seed(seed: int) -> int:
@@ -178,7 +179,7 @@ def _threshold_optimum(config: NetworkConfig, ctx: _Context) -> tuple[float, flo
     """``(p_alpha, delta, analytic cost)`` of the paper's threshold by the analysis (memoised per point).
 
     Each persistence of :data:`PERSISTENCE_CANDIDATES` is screened at the thresholds ``0`` and
-    ``span / 2^k`` (``k = 0..4``, :func:`_threshold_span`); at the best persistence
+    ``span / 2^k`` (``k = 0..4``, :func:`_threshold_span`: the error's scale times 2); at the best persistence
     :func:`~ebenv.analysis.optimize_threshold` refines the threshold between the best screened
     one's neighbours.
     """
@@ -218,11 +219,30 @@ def _tune_threshold(config: NetworkConfig, ctx: _Context) -> Choice:
 
 
 def _tune_ack_threshold(config: NetworkConfig, ctx: _Context) -> Choice:
-    from ebenv.baselines import tune_error_threshold
+    from ebenv.baselines import _search_cost, tune_error_threshold
+    from ebenv.triggers import ErrorThreshold
 
-    p, delta, _ = _threshold_optimum(config, ctx)
-    cfg = config.replace(p_alpha=p)
+    p_thr, delta, _ = _threshold_optimum(config, ctx)
     scale = max(delta, 0.5)
+    # the threshold's persistence and the next two smaller candidates, screened at twice its
+    # threshold: without the paper's memory an ACK-error threshold has no way out of a collision
+    # collapse (every error above the threshold, every slot collided), which a lower persistence avoids
+    smaller = [q for q in PERSISTENCE_CANDIDATES if q <= p_thr][:3]
+    screen = {
+        q: _quiet(
+            lambda q=q: _search_cost(
+                config.replace(p_alpha=q),
+                ErrorThreshold(2.0 * scale),
+                ctx.n_networks,
+                ctx.n_periods,
+                ctx.burn_in,
+                ctx.seed,
+            )
+        )
+        for q in smaller
+    }
+    p = min(smaller, key=lambda q: screen[q])
+    cfg = config.replace(p_alpha=p)
     candidates = sorted({0.0, *(round(f * scale, 6) for f in (0.5, 1.0, 1.5, 2.0, 3.0))})
     tuned = _quiet(
         lambda: tune_error_threshold(
@@ -324,7 +344,7 @@ POLICIES: dict[str, PolicySpec] = {
         ),
         PolicySpec(
             "ack-threshold",
-            "the ACK-error threshold: the threshold tuned by simulation, the paper's threshold's p_alpha",
+            "the ACK-error threshold: p_alpha and the threshold tuned by simulation",
             "event-triggered",
             _tune_ack_threshold,
             _anything,
