@@ -67,6 +67,8 @@ PERSISTENCE_CANDIDATES = (1.0, 0.5, 0.2, 0.1)
 #: The ``threshold`` tuner scans thresholds up to this many times the error's scale
 #: (:func:`_threshold_span`).
 THRESHOLD_SPAN = 2.0
+#: How many times the ``threshold`` tuner doubles its largest threshold while that one is the best.
+THRESHOLD_EXTENSIONS = 3
 #: The step sizes of the ``error-splitting`` tuner's coordinate search (one: a small search).
 SPLITTING_STEPS = (0.5,)
 
@@ -179,9 +181,11 @@ def _threshold_optimum(config: NetworkConfig, ctx: _Context) -> tuple[float, flo
     """``(p_alpha, delta, analytic cost)`` of the paper's threshold by the analysis (memoised per point).
 
     Each persistence of :data:`PERSISTENCE_CANDIDATES` is screened at the thresholds ``0`` and
-    ``span / 2^k`` (``k = 0..4``, :func:`_threshold_span`: the error's scale times 2); at the best persistence
-    :func:`~ebenv.analysis.optimize_threshold` refines the threshold between the best screened
-    one's neighbours.
+    ``span / 2^k`` (``k = 0..4``, :func:`_threshold_span`: the error's scale times 2); while the
+    largest screened threshold is the best, the scan doubles it (at most
+    :data:`THRESHOLD_EXTENSIONS` times: on a crowded network of stable plants the best threshold
+    can lie beyond the span). At the best persistence :func:`~ebenv.analysis.optimize_threshold`
+    refines the threshold between the best screened one's neighbours.
     """
     if "threshold" in ctx.shared:
         return ctx.shared["threshold"]
@@ -200,6 +204,13 @@ def _threshold_optimum(config: NetworkConfig, ctx: _Context) -> tuple[float, flo
     }
     p_best, i_best = min(screened, key=lambda k: screened[k])
     cfg = config.replace(p_alpha=p_best)
+    for _ in range(THRESHOLD_EXTENSIONS):
+        if i_best != len(deltas) - 1:
+            break
+        deltas.append(2.0 * deltas[-1])
+        screened[(p_best, len(deltas) - 1)] = cost(cfg, deltas[-1])
+        if screened[(p_best, len(deltas) - 1)] < screened[(p_best, i_best)]:
+            i_best = len(deltas) - 1
     lo, hi = deltas[max(i_best - 1, 0)], deltas[min(i_best + 1, len(deltas) - 1)]
     opt = _quiet(lambda: optimize_threshold(cfg, "lqg_cost", bounds=(lo, hi), grid=3))
     value = float(opt.value) if opt.value < 1e299 else math.inf

@@ -84,7 +84,7 @@ def figure(rows: list[dict[str, Any]]) -> Any:
     plants = sorted({r["A"] for r in rows})
     losses = sorted({r["p_loss"] for r in rows})
     fig, axes = plt.subplots(2, len(losses), figsize=(4.6 * len(losses) + 0.8, 7.6), squeeze=False)
-    norm = LogNorm(vmin=1 / 4, vmax=4)
+    norm = LogNorm(vmin=0.8, vmax=1.25)
     image = None
     for c, loss in enumerate(losses):
         top, bottom = axes[0][c], axes[1][c]
@@ -134,7 +134,7 @@ def figure(rows: list[dict[str, Any]]) -> Any:
     fig.tight_layout(rect=(0, 0, 0.9, 0.96))
     bar = fig.add_axes((0.91, 0.08, 0.015, 0.36))
     cb = fig.colorbar(image, cax=bar, label="cost ratio ET / RR (< 1: event-triggered wins)")
-    ticks = [0.25, 0.5, 1.0, 2.0, 4.0]
+    ticks = [0.8, 0.9, 1.0, 1.1, 1.25]
     cb.set_ticks(ticks, labels=[f"{t:g}" for t in ticks])
     cb.minorticks_off()
     return fig
