@@ -266,7 +266,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     """The tour: the paper reproduced (quick), a small PPO trigger and a small learned access
-    policy (priority mode), and every policy compared."""
+    policy (priority mode), and every policy compared, each row also against the static round
+    robin (the table's ``cost / RR`` column and its closing line) and with its throughput."""
     _require_rl("tensorboard", plots=True)
     from agents.compare import Budget, compare, markdown_table, write_outputs
     from agents.ppo import TrainSettings, load_trigger, train
