@@ -281,6 +281,12 @@ def simulation_table(res: Any) -> str:
         f"| event rate | {fmt(res.event_rate, ci['event_rate'])} |",
         f"| mean delay (periods) | {fmt(res.mean_delay, ci['mean_delay'])} |",
     ]
+    if "deliveries_per_period" in ci:
+        from ebenv.core.engine import SLOT_OUTCOMES
+
+        lines.append(f"| deliveries per period | {fmt(res.deliveries_per_period, ci['deliveries_per_period'])} |")
+        for name, p, h in zip(SLOT_OUTCOMES, res.slot_outcomes, ci["slot_outcomes"], strict=True):
+            lines.append(f"| slots {name} | {fmt(p, h)} |")
     for r, (p, h) in enumerate(zip(res.busy_prob, ci["busy_prob"]), start=1):
         lines.append(f"| busy probability, stage {r} | {fmt(p, h)} |")
     for m, (p, h) in enumerate(zip(res.event_prob, ci["event_prob"])):
