@@ -201,14 +201,18 @@ _SLOTS = ("slot_outcomes",)
 SLOT_OUTCOMES = ("delivered", "collided", "lost", "idle")
 
 
-def slot_outcomes(alone: np.ndarray, cnt: np.ndarray) -> np.ndarray:
-    """``(4, N)`` int64 delivered, collided, lost and idle slots of a frame's record: ``alone``
-    ``(S, M, N)`` the deliveries, ``cnt`` ``(S, N)`` the senders of each of its ``S`` slots."""
-    delivered = np.add.reduce(np.logical_or.reduce(alone, axis=1).view(np.uint8), axis=0, dtype=np.int64)
-    collided = np.add.reduce((cnt >= 2).view(np.uint8), axis=0, dtype=np.int64)
-    idle = np.add.reduce((cnt == 0).view(np.uint8), axis=0, dtype=np.int64)
-    lost = cnt.shape[0] - delivered - collided - idle
-    return np.stack([delivered, collided, lost, idle])
+def slot_outcomes(delivered: np.ndarray, cnt: np.ndarray) -> np.ndarray:
+    """``(4, N)`` int64 delivered, collided, lost and idle slots of a frame: ``delivered`` the
+    deliveries, ``(S, M, N)`` per slot and loop or ``(M, N)`` per loop (a loop delivers at most
+    once in a frame's slots, and a slot at most one loop), ``cnt`` ``(S, N)`` the senders of
+    each of its ``S`` slots."""
+    N = cnt.shape[-1]
+    out = np.empty((4, N), dtype=np.int64)
+    np.add.reduce(delivered.reshape(-1, N).view(np.uint8), axis=0, dtype=np.int64, out=out[0])
+    np.add.reduce((cnt >= 2).view(np.uint8), axis=0, dtype=np.int64, out=out[1])
+    np.add.reduce((cnt == 0).view(np.uint8), axis=0, dtype=np.int64, out=out[3])
+    np.subtract(cnt.shape[0] - out[0] - out[1], out[3], out=out[2])
+    return out
 
 
 class _Details(dict):
@@ -1081,7 +1085,8 @@ class NetworkEngine:
             stage_attempts = cnt.astype(np.int64)
             return stage_attempts, stage_attempts * (cnt >= 2)
 
-        return self._result(None, closed, _Details(per_loop, stage_totals, lambda: (slot_outcomes(alone, cnt),)))
+        delivered = self.delivered
+        return self._result(None, closed, _Details(per_loop, stage_totals, lambda: (slot_outcomes(delivered, cnt),)))
 
     def _record_details(self) -> dict[str, np.ndarray]:
         """``(M, N)`` attempts, collisions, busy slots and delivery slot of every loop in the last
