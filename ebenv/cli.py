@@ -69,9 +69,11 @@ USER_ERRORS: tuple[type[Exception], ...] = (EbenvError,)
 # --------------------------------------------------------------------------- parsing helpers
 
 
-def parse_trigger(text: str) -> Any:
+def parse_trigger(text: str, config: Any = None) -> Any:
     """Build a trigger from ``NAME[:ARGS]``: ``threshold:1.0``, ``threshold:0.5,1,2``,
-    ``prob:0.3,0.5``, ``periodic:4``, ``periodic:4,0,stagger``, ``random:0.3``, ``always``, ``never``.
+    ``prob:0.3,0.5``, ``periodic:4``, ``periodic:4,0,stagger``, ``random:0.3``, ``always``, ``never``,
+    and, given the network ``config`` (synchronous), the schedules ``roundrobin`` (equal shares),
+    ``roundrobin:2,1,1`` (one share per loop) and ``maxage``.
 
     Raises:
         UsageError: an unknown name, a wrong number of arguments, or a value that is not a
@@ -89,7 +91,7 @@ def parse_trigger(text: str) -> Any:
         raise UsageError(f"--trigger {text!r}: {why}")
 
     arity = {"threshold": (1, None), "prob": (1, None), "periodic": (1, 2), "random": (1, 1), "always": (0, 0)}
-    arity["never"] = (0, 0)
+    arity.update(never=(0, 0), roundrobin=(0, None), maxage=(0, 0))
     if name not in arity:
         fail(f"unknown trigger; use one of {', '.join(arity)}")
     low, high = arity[name]
@@ -104,8 +106,10 @@ def parse_trigger(text: str) -> Any:
         values = [float(v) for v in parts]
     except ValueError:
         fail("arguments must be numbers separated by commas")
-    if name == "periodic" and any(not v.is_integer() for v in values if math.isfinite(v)):
-        fail("the period and the phase must be integers")
+    if name in ("periodic", "roundrobin") and any(not v.is_integer() for v in values if math.isfinite(v)):
+        fail("the period and the phase must be integers" if name == "periodic" else "the shares must be integers")
+    if name in ("roundrobin", "maxage") and config is None:
+        fail("a schedule needs the network")
     if not all(math.isfinite(v) for v in values):
         fail("arguments must be finite numbers")
     makers: dict[str, Callable[[], Any]] = {
@@ -115,6 +119,8 @@ def parse_trigger(text: str) -> Any:
         "random": lambda: triggers.Random(values[0]),
         "always": triggers.Always,
         "never": triggers.Never,
+        "roundrobin": lambda: triggers.RoundRobin(config, [int(v) for v in values] if values else None),
+        "maxage": lambda: triggers.MaxAgeFirst(config),
     }
     try:
         return makers[name]()
@@ -169,8 +175,9 @@ def _cmd_presets(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    trigger = parse_trigger(args.trigger)
-    return run_simulation(args, load_config(args), trigger, repr(trigger), network_name(args))
+    config = load_config(args)
+    trigger = parse_trigger(args.trigger, config)
+    return run_simulation(args, config, trigger, repr(trigger), network_name(args))
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
@@ -186,10 +193,11 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         res = analyze(config, event_probs=probs, contention=args.contention)
         label = f"event probabilities {probs}"
     else:
-        trigger = parse_trigger(args.trigger)
-        if type(trigger).__name__ not in ("Threshold", "EventProbability", "Never", "Always"):
+        trigger = parse_trigger(args.trigger, config)
+        if type(trigger).__name__ not in ("Threshold", "EventProbability", "Never", "Always", "RoundRobin"):
             raise UsageError(
-                f"--trigger {args.trigger!r}: the analysis takes threshold:..., prob:..., always or never triggers"
+                f"--trigger {args.trigger!r}: the analysis takes threshold:..., prob:..., always, never or "
+                "roundrobin triggers"
             )
         res = analyze(config, trigger=trigger, contention=args.contention)
         label = repr(trigger)
@@ -201,7 +209,10 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         return 0
     contention = res.extra.get("contention", args.contention)
     model = "exact per-period contention" if contention == "exact" else "Bianchi's decoupling"
-    print(f"network: {network_name(args)}   trigger: {label}   (analysis: Markov chain, {res.mode}, {model})")
+    how = f"Markov chain, {res.mode}, {model}"
+    if contention == "none":  # a static schedule: no contention, no chain
+        how = "static schedule, exact closed form"
+    print(f"network: {network_name(args)}   trigger: {label}   (analysis: {how})")
     print("| statistic | value |\n|---|---|")
     print(f"| reliability P(delta=1) | {res.reliability:.4f} |")
     print(f"| P(delivery given event) | {res.delivery_prob:.4f} |")
@@ -434,7 +445,10 @@ def build_parser(plugins: Iterable[Callable[[Any], None]] | None = None) -> argp
         epilog="Example: ebenv reproduce --quick",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=Parser)
-    triggers_help = "threshold:D[,D..] | prob:P[,P..] | periodic:K[,PHASE][,stagger] | random:P | always | never"
+    triggers_help = (
+        "threshold:D[,D..] | prob:P[,P..] | periodic:K[,PHASE][,stagger] | random:P | always | never"
+        " | roundrobin[:W,..] | maxage"
+    )
 
     p = sub.add_parser("presets", help="list the built-in networks", epilog="Example: ebenv presets --json")
     p.add_argument("--json", action="store_true", help="print the list as JSON")

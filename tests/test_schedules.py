@@ -342,3 +342,19 @@ def test_schedules_are_reproducible_from_the_seed_in_every_face(make):
     first = _faces(make, 0)
     assert _faces(make, 0) == first
     assert all(a != b for a, b in zip(_faces(make, 1), first, strict=True))
+
+
+def test_the_cli_names_the_schedules():
+    from ebenv.cli import main, parse_trigger
+    from ebenv.errors import UsageError
+
+    cfg = ebenv.preset("paper_network")
+    assert parse_trigger("roundrobin", cfg).weights == (1,) * 10
+    assert parse_trigger("roundrobin:2,1,1,1,1,1,1,1,1,1", cfg).weights[0] == 2
+    assert isinstance(parse_trigger("maxage", cfg), MaxAgeFirst)
+    for text, words in (("roundrobin", "needs the network"), ("roundrobin:1.5", "shares must be integers")):
+        with pytest.raises(UsageError, match=words):
+            parse_trigger(text, None if text == "roundrobin" else cfg)
+    with pytest.raises(UsageError, match="weights must have one share per loop"):
+        parse_trigger("roundrobin:1,2", cfg)
+    assert main(["analyze", "--preset", "paper_network", "--trigger", "roundrobin", "--json"]) == 0
