@@ -133,12 +133,13 @@ class RunningStats:
             "lqg_cost": ratio_ci(self.cost.sum(1), per.sum(1), axis=(0, 1)),
             "lqg_cost_per_loop": ratio_ci(self.cost, per, axis=(0, 2)),
             "mean_delay": ratio_ci(self.delay_sum.sum(1), per.sum(1), axis=(0, 1)),
-            # a stage without transmissions had no collisions: 0, as the analysis reports it
             # deliveries per frame in one network (a frame is a period of every loop)
             "deliveries_per_period": ratio_ci(self.frame_deliveries, self.frames, axis=(0, 1)),
+            # fractions of the frames' slots (their counts sum to the slots of the frame)
             "slot_outcomes": ratio_ci(
                 self.slots, np.broadcast_to(self.slots.sum(1, keepdims=True), self.slots.shape), axis=(0, 2)
             ),
+            # a stage without transmissions had no collisions: 0, as the analysis reports it
             "busy_prob": ratio_ci(self.stage_collisions, self.stage_attempts, axis=(0, 2), empty=0.0),
             "event_prob": ratio_ci(self.mem_events, self.mem_samples, axis=(0, 2)),
             "delay_pmf": ratio_ci(
