@@ -238,7 +238,7 @@ def _parse_models(items: list[str]) -> list[tuple[str, Path]]:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     _require_rl(plots=True)
-    from agents.compare import Budget, compare, markdown_table, write_outputs
+    from agents.compare import Budget, compare, markdown_table, records, write_outputs
     from agents.ppo import load_trigger
     from agents.seeds import expand_models
 
@@ -257,7 +257,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     with user_file(out, "write results to"):
         files = write_outputs(comp, out)
     if args.json:
-        print_json({"rows": [r.record() for r in comp.rows], "files": sorted(str(p) for p in files.values())})
+        print_json({"rows": records(comp), "files": sorted(str(p) for p in files.values())})
         return 0
     print(markdown_table(comp))
     print(f"\nresults in {out}/: {', '.join(sorted(p.name for p in files.values()))}")

@@ -9,6 +9,8 @@ rule (priority access; both :mod:`ebenv.baselines`), any learned PPO triggers an
 last, the centralized scheduler: a lower reference that is *not* a decentralized policy
 (synchronous networks only). Each row is evaluated by :func:`ebenv.simulate` with the same
 seed and size; where the analysis applies, its prediction is shown next to the simulation.
+Below them, the average-rate lower bound (:func:`ebenv.analysis.lower_bound`): not a policy, an
+LQG cost that no policy with ``R`` attempts a period can beat, computed (no confidence interval).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ebenv.analysis import BOUND_NAME, BoundResult, lower_bound
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import ResultSet, result_set
@@ -42,8 +45,10 @@ __all__ = [
     "Budget",
     "Comparison",
     "Row",
+    "bound_record",
     "compare",
     "markdown_table",
+    "records",
     "results_payload",
     "seed_row",
     "write_outputs",
@@ -222,6 +227,8 @@ class Comparison:
     learned: dict[str, Any] = field(default_factory=dict)
     budget: Budget | None = None
     seed: int | None = None
+    #: the average-rate lower bound (:func:`ebenv.analysis.lower_bound`), a row of every table
+    bound: BoundResult | None = None
 
     def budget_text(self) -> str:
         """The evaluation budget in words (every table says which budget its numbers are from)."""
@@ -460,7 +467,17 @@ def compare(
     sweep, curve = _threshold_sweep(config, budget, seed, tick)
     if bar is not None:
         bar.close()
-    return Comparison(config, rows, sweep, curve, best_delta=delta, learned=learned, budget=budget, seed=seed)
+    return Comparison(
+        config,
+        rows,
+        sweep,
+        curve,
+        best_delta=delta,
+        learned=learned,
+        budget=budget,
+        seed=seed,
+        bound=lower_bound(config),
+    )
 
 
 # --------------------------------------------------------------------------- outputs
@@ -474,6 +491,49 @@ def _with_ci(value: float, half: float, digits: int) -> str:
     if not math.isfinite(half):
         return f"{value:.{digits}f}"
     return f"{value:.{digits}f} ± {half:.{digits}f}"
+
+
+#: What the bound row is, under every table.
+BOUND_NOTE = (
+    "not a policy: no policy with R attempts a period (decentralized or centralized) has a lower long-run "
+    "LQG cost (ebenv.analysis.lower_bound; computed, so no confidence interval)"
+)
+
+
+def bound_params(bound: BoundResult) -> str:
+    """The parameters column of the bound row."""
+    how = "exact relaxation" if bound.exact else "vector loops by the one-period bound"
+    return f"price {bound.price:.4g} per attempt, {bound.rate_per_loop.sum():.3g} attempts a period in all; {how}"
+
+
+def bound_record(bound: BoundResult) -> dict[str, Any]:
+    """The bound as a row of ``results.csv`` / ``results.json``: its cost, no interval, no channel statistics."""
+    return {
+        "policy": BOUND_NAME,
+        "params": bound_params(bound),
+        "lqg_cost": bound.lqg_cost,
+        "lqg_cost_ci": None,
+        "reliability": None,
+        "reliability_ci": None,
+        "event_rate": None,
+        "event_rate_ci": None,
+        "mean_delay": None,
+        "analytic_lqg_cost": None,
+        "analytic_reliability": None,
+        "note": BOUND_NOTE,
+        "attempt_rate_per_loop": bound.rate_per_loop.tolist(),
+        "exact": bound.exact,
+    }
+
+
+def records(comp: Comparison) -> list[dict[str, Any]]:
+    """Every row's record, then the bound's (when the comparison has one)."""
+    out = [r.record() for r in comp.rows]
+    return out + ([bound_record(comp.bound)] if comp.bound is not None else [])
+
+
+def _bound_cost(bound: BoundResult) -> str:
+    return "inf (no policy keeps the error bounded)" if bound.lqg_cost == math.inf else f"{bound.lqg_cost:.3f}"
 
 
 def markdown_table(comp: Comparison) -> str:
@@ -491,6 +551,9 @@ def markdown_table(comp: Comparison) -> str:
             f"| {_with_ci(r['reliability'], r['reliability_ci'], 4)} "
             f"| {_with_ci(r['event_rate'], r['event_rate_ci'], 3)} | {r['mean_delay']:.2f} | {ac} | {ar} |"
         )
+    if comp.bound is not None:
+        cost = _bound_cost(comp.bound)
+        lines.append(f"| {BOUND_NAME} | {bound_params(comp.bound)} | {cost} (computed) | | | | | |")
     for row in comp.rows:
         if row.seeds:
             each = (f"seed {r['seed']}: {_with_ci(r['lqg_cost'], r['lqg_cost_ci'], 3)}" for r in row.seeds)
@@ -503,6 +566,8 @@ def markdown_table(comp: Comparison) -> str:
             "No centralized reference row: its schedule of dedicated slots needs a synchronous network. "
             "No error splitting row either: its splitting window needs the loops' slots aligned.",
         ]
+    if comp.bound is not None:
+        lines += ["", f"*{BOUND_NAME}*: {BOUND_NOTE}."]
     if comp.budget is not None:
         lines += ["", comp.budget_text()]
     return "\n".join(lines)
@@ -525,9 +590,15 @@ def _plots(comp: Comparison, rs: ResultSet) -> list[Path]:
     for row in (r for r in comp.rows if r.name == CENTRALIZED):  # the lower reference line
         for ax, key in ((ax_cost, "lqg_cost"), (ax_rel, "reliability")):
             ax.axhline(getattr(row.sim, key), color="black", ls=(0, (6, 3)), lw=1.6, label=row.name)
+    if comp.bound is not None and math.isfinite(comp.bound.lqg_cost):  # the floor no policy goes below
+        ax_cost.axhline(comp.bound.lqg_cost, color="black", ls=":", lw=1.6, label=BOUND_NAME)
     ax_cost.set_title(f"LQG cost, M = {comp.config.M}, R = {comp.config.channel.R}")
     ax_rel.set_title("reliability")
     handles, labels = ax_rel.get_legend_handles_labels()
+    for handle, label in zip(*ax_cost.get_legend_handles_labels()):  # the bound is on the cost panel only
+        if label not in labels:
+            handles.append(handle)
+            labels.append(label)
     fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.12, 1, 1))
     written += rs.save_figure(fig, "cost_vs_threshold", dpi=120)
@@ -589,7 +660,8 @@ def results_payload(comp: Comparison) -> dict[str, Any]:
     first = comp.rows[0].sim
     return {
         "config": comp.config.to_dict(),
-        "rows": [r.record() for r in comp.rows],
+        "rows": records(comp),
+        "bound": None if comp.bound is None else comp.bound.to_dict(),
         "sweep": comp.sweep,
         "analytic_curve": comp.analytic_curve,
         "best_delta": comp.best_delta,
@@ -607,7 +679,7 @@ def write_outputs(comp: Comparison, out_dir: str | Path, plots: bool = True) -> 
     with result_set(out_dir) as rs:
         paths = {
             "table": rs.write_text("table.md", markdown_table(comp) + "\n"),
-            "csv": rs.write_csv("results.csv", [r.record() for r in comp.rows]),
+            "csv": rs.write_csv("results.csv", records(comp)),
             "json": rs.write_json("results.json", results_payload(comp)),
         }
         if plots:

@@ -10,10 +10,11 @@ table each, without the threshold sweep: never, always, periodic (best period by
 the paper's threshold (analytic optimum, confirmed by simulation), the ACK-error threshold
 (constant: analytic optimum with unlimited memory, confirmed by simulation; per delay: by
 simulation), the tuned error persistence rule (coordinate search by simulation), the tuned
-error splitting rule (priority access, coordinate search by simulation; synchronous networks)
-and the centralized reference (synchronous networks). Tuning uses ``--search-seed`` and the search
-budget; every row is then evaluated on the held-out ``--seed`` with ``--networks`` x
-``--periods``. Writes ``baselines.md`` and ``baselines.json`` into ``--out``.
+error splitting rule (priority access, coordinate search by simulation; synchronous networks),
+the centralized reference (synchronous networks) and, not a policy, the average-rate lower bound
+(``ebenv.analysis.lower_bound``: no policy with ``R`` attempts a period has a lower LQG cost).
+Tuning uses ``--search-seed`` and the search budget; every row is then evaluated on the held-out
+``--seed`` with ``--networks`` x ``--periods``. Writes ``baselines.md`` and ``baselines.json`` into ``--out``.
 
 Examples::
 
@@ -111,7 +112,8 @@ def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> li
 
 def _baselines(argv: list[str]) -> int:
     import ebenv
-    from agents.compare import Budget, Comparison, markdown_table
+    from agents.compare import Budget, Comparison, markdown_table, records
+    from ebenv.analysis import lower_bound
     from ebenv.config import preset_description
     from ebenv.outputs import atomic_write, write_json
 
@@ -133,11 +135,11 @@ def _baselines(argv: list[str]) -> int:
         t0 = time.time()
         cfg = ebenv.preset(name)
         rows = _one_network(name, a, search)
-        comp = Comparison(cfg, rows, budget=budget, seed=a.seed)
+        comp = Comparison(cfg, rows, budget=budget, seed=a.seed, bound=lower_bound(cfg))
         table = markdown_table(comp)
         took = time.time() - t0
         sections.append(f"### {name}\n\n{preset_description(name)}\n\n{table}\n\n(took {took:.0f} s)\n")
-        payload[name] = {"rows": [r.record() for r in rows], "seconds": took}
+        payload[name] = {"rows": records(comp), "bound": comp.bound.to_dict(), "seconds": took}
         print(sections[-1], flush=True)
         # written after every network, so that a long run keeps what it has measured
         cmd = "python scripts/compare_baselines.py --baselines " + " ".join(argv)

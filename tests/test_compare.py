@@ -44,10 +44,15 @@ def test_compare_baselines_quick(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "| policy |" in proc.stdout and "PPO tiny" in proc.stdout
+    assert "| bound (average-rate relaxation) |" in proc.stdout
     rows = list(csv.DictReader((out / "results.csv").open()))
     names = [r["policy"] for r in rows]
     assert names[:5] == ["never", "always", "periodic", "random", "threshold"] and names[-2] == "PPO tiny"
-    assert names[-1] == "centralized (reference, not decentralized)"  # the reference row comes last
+    assert names[-2] == "centralized (reference, not decentralized)"  # the reference row comes last,
+    assert names[-1] == "bound (average-rate relaxation)"  # then the bound (not a policy)
+    bound = next(r for r in rows if r["policy"] == names[-1])
+    assert float(bound["lqg_cost"]) <= float(next(r for r in rows if r["policy"] == names[-2])["lqg_cost"])
+    assert bound["lqg_cost_ci"] == ""  # computed: no interval
     data = json.loads((out / "results.json").read_text())
     assert len(data["sweep"]) == 3 and data["best_delta"] > 0
     threshold = next(r for r in data["rows"] if r["policy"] == "threshold")
