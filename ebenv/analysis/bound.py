@@ -158,7 +158,7 @@ def _sqrt_psd(W: np.ndarray) -> np.ndarray:
     return (vecs * np.sqrt(np.clip(vals, 0.0, None))) @ vecs.T
 
 
-def lower_bound(config: NetworkConfig, *, xtol: float = 1e-12) -> BoundResult:
+def lower_bound(config: NetworkConfig, *, xtol: float = 1e-10) -> BoundResult:
     """The average-rate lower bound on the LQG cost of ``config`` (the module docstring is the
     manual: formulation, proof, what the number bounds).
 

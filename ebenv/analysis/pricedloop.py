@@ -49,13 +49,15 @@ import scipy.stats
 __all__ = ["PricedValue", "actions", "envelope", "one_period_value", "quadform_moments", "scalar_value"]
 
 #: Gauss-Legendre nodes per panel and the widest panel (in noise standard deviations)
-_GL_NODES, _PANEL = 10, 1.0
+_GL_NODES, _PANEL = 8, 1.0
 #: how far beyond the last breakpoint the grid reaches (standard deviations of the top region)
 _REACH = 10.0
 #: the farthest grid point (standard deviations)
 _Z_CAP = 120.0
 #: spacing of the scan for crossings of the actions' values (standard deviations)
-_SCAN = 0.025
+_SCAN = 0.05
+#: policy iteration stops when no breakpoint moves by more than this (relative)
+_BREAK_TOL = 1e-9
 _GL = np.polynomial.legendre.leggauss(_GL_NODES)
 
 
@@ -342,10 +344,8 @@ def scalar_value(
             continue
         kern, h, alpha = model
         nb, npieces = _improve(a, s, n, mu, kern, h, alpha, pieces, breaks)
-        same = npieces == pieces and all(abs(x - y) <= 1e-11 * (1.0 + abs(y)) for x, y in zip(nb, breaks))
+        if npieces == pieces and all(abs(x - y) <= _BREAK_TOL * (1.0 + abs(y)) for x, y in zip(nb, breaks)):
+            break  # the value is stationary in the breakpoints: its error is of the order of _BREAK_TOL^2
         breaks, pieces = nb, npieces
-        if same:
-            break
-    rho, rate, _ = _evaluate(a, s, n, mu, breaks, pieces)
     value = PricedValue(rho, rate, rho - mu * rate, tuple(breaks), tuple(int(k[i]) for i in pieces))
     return value, (breaks, pieces)
