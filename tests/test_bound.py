@@ -20,7 +20,7 @@ from ebenv.config import ChannelConfig, LoopConfig, NetworkConfig
 from ebenv.control import lqr
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import dumps_json
-from ebenv.triggers import Always, CentralizedScheduler, Threshold
+from ebenv.triggers import Always, CentralizedScheduler, ErrorThreshold, Threshold
 
 
 def _phi(x):
@@ -278,3 +278,19 @@ def test_cli_prints_the_bound(capsys, tmp_path):
     data = json.loads(capsys.readouterr().out)
     assert data["lqg_cost"] == pytest.approx(lower_bound(ebenv.preset("paper_network")).lqg_cost)
     assert json.loads((tmp_path / "bound.json").read_text())["budget"] == 5
+
+
+@pytest.mark.parametrize(
+    ("loop", "R", "loss"),
+    [(LoopConfig(A=1.0, B=1.0), 1, 0.0), (LoopConfig(A=1.1, B=0.7, W=0.5, Q2=0.2), 3, 0.3)],
+)
+def test_relaxed_policy_simulated_alone_costs_what_the_bound_says(loop, R, loss):
+    # the engine's timing: loop j's relaxed optimum, run alone on the channel (p_alpha = 1: every attempt is
+    # its own), as an error threshold at its breakpoint, costs lqg_cost_per_loop and makes rate attempts
+    b = lower_bound(_network([loop] * 4, R=R, loss=loss))
+    alone = NetworkConfig((loop,), ChannelConfig(R=R, p_alpha=1.0, p_loss=loss))
+    tau = b.breakpoints_per_loop[0][0]
+    res = ebenv.simulate(alone, ErrorThreshold(tau**2), n_networks=32, n_periods=2000, seed=1)
+    assert abs(res.lqg_cost - b.lqg_cost_per_loop[0]) < 3 * res.ci["lqg_cost"]
+    _, _, n = actions(loss, R)
+    assert abs(res.event_rate * n[-1] - b.rate_per_loop[0]) < 3 * n[-1] * res.ci["event_rate"]
