@@ -9,7 +9,8 @@ mode) and measures, over every slot of every period after the burn-in:
 * how well the deliveries were chosen: the error cost ``eps' G eps`` the period's deliveries
   removed, as a share of what delivering the same number of loops with the largest error costs
   would have removed (1.0: always the most urgent loops; "untimely" deliveries lower it);
-* the LQG cost (the period's mean stage cost, as in ``ebenv.simulate``).
+* the LQG cost (the period's mean stage cost, as in ``ebenv.simulate``); below the policies, the
+  average-rate lower bound on it (``ebenv.analysis.lower_bound``, not a policy).
 
 The error cost is :meth:`ebenv.triggers.CentralizedScheduler.error_cost` (the cost a loop's
 estimation error adds in a period when it is not delivered). Learned models are loaded with
@@ -33,6 +34,7 @@ import numpy as np
 
 import ebenv
 from ebenv import triggers
+from ebenv.analysis import BOUND_NAME, lower_bound
 from ebenv.core.engine import NetworkEngine
 from ebenv.triggers import CentralizedScheduler, access_of
 
@@ -140,6 +142,13 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|" + "---:|" * len(keys))
     for name, m in rows:
         print(f"| {name} | " + " | ".join(_cell(m[k]) for k in keys) + " |")
+    if keys:  # not a policy: the LQG cost no policy with R attempts a period goes below
+        bound = lower_bound(cfg).lqg_cost
+        print(
+            f"| {BOUND_NAME} (not a policy) | "
+            + " | ".join(_cell(bound) if k == "LQG cost" else "" for k in keys)
+            + " |"
+        )
     return 0
 
 
