@@ -294,3 +294,19 @@ def test_relaxed_policy_simulated_alone_costs_what_the_bound_says(loop, R, loss)
     assert abs(res.lqg_cost - b.lqg_cost_per_loop[0]) < 3 * res.ci["lqg_cost"]
     _, _, n = actions(loss, R)
     assert abs(res.event_rate * n[-1] - b.rate_per_loop[0]) < 3 * n[-1] * res.ci["event_rate"]
+
+
+def test_bound_is_below_the_centralized_scheduler_with_vector_loops():
+    rng = np.random.default_rng(7)
+    loops = []
+    for _ in range(2):
+        A = rng.uniform(-0.6, 0.6, size=(2, 2)) + np.eye(2) * 0.5
+        A *= 1.02 / max(abs(np.linalg.eigvals(A)))  # slightly unstable
+        loops.append(LoopConfig(A=A, B=rng.uniform(0.2, 1.0, size=(2, 1)), W=0.5, Q1=1.0, Q2=0.1))
+    loops.append(LoopConfig(A=1.0, B=1.0, W=0.5))
+    cfg = _network(loops, R=1, loss=0.1)
+    b = lower_bound(cfg)
+    assert b.method_per_loop == ("one-period", "one-period", "exact")
+    res = ebenv.simulate(cfg, CentralizedScheduler(cfg), **_SIM)
+    assert b.lqg_cost <= res.lqg_cost + 2 * res.ci["lqg_cost"]
+    assert b.rate_per_loop.sum() == pytest.approx(1.0, rel=1e-8)
