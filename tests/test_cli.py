@@ -103,8 +103,9 @@ def test_train_evaluate_compare(tmp_path):
     code, out, err = ebenv("compare", "--quick", "--model", f"tiny={model}", "--out", tmp_path / "cmp", "--json")
     assert code == 0, err
     rows = json.loads(out)["rows"]
-    assert rows[-2]["policy"] == "tiny" and (tmp_path / "cmp" / "results.csv").is_file()
-    assert rows[-1]["policy"].startswith("centralized (reference")  # the reference row comes last
+    assert rows[-3]["policy"] == "tiny" and (tmp_path / "cmp" / "results.csv").is_file()
+    assert rows[-2]["policy"].startswith("centralized (reference")  # the reference row comes last of the policies
+    assert rows[-1]["policy"] == "bound (average-rate relaxation)" and rows[-1]["lqg_cost_ci"] is None
 
 
 def test_demo_runs_the_tour(tmp_path):
