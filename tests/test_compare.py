@@ -47,7 +47,7 @@ def test_compare_baselines_quick(tmp_path):
     assert "| bound (average-rate relaxation) |" in proc.stdout
     rows = list(csv.DictReader((out / "results.csv").open()))
     names = [r["policy"] for r in rows]
-    assert names[:5] == ["never", "always", "periodic", "random", "threshold"] and names[-2] == "PPO tiny"
+    assert names[:5] == ["never", "always", "periodic", "random", "threshold"] and names[-3] == "PPO tiny"
     assert names[-2] == "centralized (reference, not decentralized)"  # the reference row comes last,
     assert names[-1] == "bound (average-rate relaxation)"  # then the bound (not a policy)
     bound = next(r for r in rows if r["policy"] == names[-1])
