@@ -503,7 +503,8 @@ BOUND_NOTE = (
 def bound_params(bound: BoundResult) -> str:
     """The parameters column of the bound row."""
     how = "exact relaxation" if bound.exact else "vector loops by the one-period bound"
-    return f"price {bound.price:.4g} per attempt, {bound.rate_per_loop.sum():.3g} attempts a period in all; {how}"
+    used = f"{bound.rate_per_loop.sum():.3g} of {bound.budget} attempts a period used"
+    return f"price {bound.price:.4g} per attempt, {used}; {how}"
 
 
 def bound_record(bound: BoundResult) -> dict[str, Any]:

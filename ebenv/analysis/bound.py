@@ -84,7 +84,8 @@ class BoundResult:
         price: the maximising Lagrange multiplier ``lam`` (cost per attempt); ``0`` when
             every loop may transmit in every period with all its attempts.
         budget: attempts per period for all loops together (``R``; ``T`` for an asynchronous
-            network); ``attempts``: the most attempts one loop makes in a period (``R``).
+            network); ``attempts``: the most attempts one loop makes in a period (``R``);
+            ``loss``: the packet-loss probability of an attempt.
         method_per_loop: ``"exact"`` (scalar loop: the relaxation's value) or
             ``"one-period"`` (vector loop: a weaker, proven lower bound).
         breakpoints_per_loop, attempts_per_loop: each loop's relaxed optimal policy: it is
