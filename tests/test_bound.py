@@ -232,6 +232,8 @@ def test_unbounded_error_and_bad_input():
     assert b.lqg_cost == math.inf
     with pytest.raises(InvalidInputError, match="NetworkConfig"):
         lower_bound("paper_network")
+    with pytest.raises(InvalidInputError, match="xtol"):
+        lower_bound(ebenv.preset("paper_network"), xtol=-1.0)
 
 
 # --------------------------------------------------------------------------- below every policy

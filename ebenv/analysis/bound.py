@@ -60,6 +60,7 @@ from ebenv.config import LoopConfig, NetworkConfig
 from ebenv.control import lqr
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import plain
+from ebenv.validation import check_float
 
 __all__ = ["BOUND_NAME", "BoundResult", "lower_bound"]
 
@@ -167,16 +168,18 @@ def lower_bound(config: NetworkConfig, *, xtol: float = 1e-10) -> BoundResult:
         config: the network: synchronous (``budget = R`` attempts a period) or asynchronous
             (``budget = T`` attempts a frame); any loops (scalar loops exactly, vector loops
             through the one-period bound), any packet loss, any memory ``F``.
-        xtol: relative tolerance on the price.
+        xtol: relative tolerance on the price, in ``[1e-15, 1e-2]``.
 
     Returns a :class:`BoundResult`; ``lqg_cost`` is at most the long-run LQG cost of every
     policy on ``config``, the centralized scheduler's included.
 
     Raises:
-        InvalidInputError: ``config`` is not a :class:`~ebenv.config.NetworkConfig`.
+        InvalidInputError: ``config`` is not a :class:`~ebenv.config.NetworkConfig`, or ``xtol``
+            is out of range.
     """
     if not isinstance(config, NetworkConfig):
         raise InvalidInputError(f"lower_bound needs a NetworkConfig, got {type(config).__name__}")
+    xtol = check_float("lower_bound: xtol", xtol, low=1e-15, high=1e-2)
     ch = config.channel
     R = ch.R
     budget = R if ch.synchronous else int(ch.T)
