@@ -546,6 +546,55 @@ def _with_ci(value: float, half: float, digits: int) -> str:
     return f"{value:.{digits}f} ± {half:.{digits}f}"
 
 
+#: What the bound row is, under every table.
+BOUND_NOTE = (
+    "not a policy: no policy with R attempts a period (decentralized or centralized) has a lower long-run "
+    "LQG cost (ebenv.analysis.lower_bound; computed, so no confidence interval)"
+)
+
+
+def bound_params(bound: BoundResult) -> str:
+    """The parameters column of the bound row."""
+    how = "exact relaxation" if bound.exact else "vector loops by the one-period bound"
+    used = f"{bound.rate_per_loop.sum():.3g} of {bound.budget} attempts a period used"
+    return f"price {bound.price:.4g} per attempt, {used}; {how}"
+
+
+def bound_record(bound: BoundResult) -> dict[str, Any]:
+    """The bound as a row of ``results.csv`` / ``results.json``: its cost, no interval, no channel statistics."""
+    return {
+        "policy": BOUND_NAME,
+        "params": bound_params(bound),
+        "lqg_cost": bound.lqg_cost,
+        "lqg_cost_ci": None,
+        "reliability": None,
+        "reliability_ci": None,
+        "event_rate": None,
+        "event_rate_ci": None,
+        "information": None,
+        "deliveries_per_period": None,
+        "deliveries_per_period_ci": None,
+        **{f"slots_{k}": None for k in SLOT_OUTCOMES},
+        **{f"slots_{k}_ci": None for k in SLOT_OUTCOMES},
+        "mean_delay": None,
+        "analytic_lqg_cost": None,
+        "analytic_reliability": None,
+        "note": BOUND_NOTE,
+        "attempt_rate_per_loop": bound.rate_per_loop.tolist(),
+        "exact": bound.exact,
+    }
+
+
+def records(comp: Comparison) -> list[dict[str, Any]]:
+    """Every row's record, then the bound's (when the comparison has one)."""
+    out = [r.record() for r in comp.rows]
+    return out + ([bound_record(comp.bound)] if comp.bound is not None else [])
+
+
+def _bound_cost(bound: BoundResult) -> str:
+    return "inf (no policy keeps the error bounded)" if bound.lqg_cost == math.inf else f"{bound.lqg_cost:.3f}"
+
+
 #: What the information column of the tables says (:attr:`ebenv.triggers.Trigger.information`).
 INFORMATION_NOTE = (
     "*info*: what a policy decides from: static (the period index at most), own (its own loop's errors, "
@@ -587,50 +636,6 @@ def against_round_robin(comp: Comparison) -> str:
     )
 
 
-#: What the bound row is, under every table.
-BOUND_NOTE = (
-    "not a policy: no policy with R attempts a period (decentralized or centralized) has a lower long-run "
-    "LQG cost (ebenv.analysis.lower_bound; computed, so no confidence interval)"
-)
-
-
-def bound_params(bound: BoundResult) -> str:
-    """The parameters column of the bound row."""
-    how = "exact relaxation" if bound.exact else "vector loops by the one-period bound"
-    used = f"{bound.rate_per_loop.sum():.3g} of {bound.budget} attempts a period used"
-    return f"price {bound.price:.4g} per attempt, {used}; {how}"
-
-
-def bound_record(bound: BoundResult) -> dict[str, Any]:
-    """The bound as a row of ``results.csv`` / ``results.json``: its cost, no interval, no channel statistics."""
-    return {
-        "policy": BOUND_NAME,
-        "params": bound_params(bound),
-        "lqg_cost": bound.lqg_cost,
-        "lqg_cost_ci": None,
-        "reliability": None,
-        "reliability_ci": None,
-        "event_rate": None,
-        "event_rate_ci": None,
-        "mean_delay": None,
-        "analytic_lqg_cost": None,
-        "analytic_reliability": None,
-        "note": BOUND_NOTE,
-        "attempt_rate_per_loop": bound.rate_per_loop.tolist(),
-        "exact": bound.exact,
-    }
-
-
-def records(comp: Comparison) -> list[dict[str, Any]]:
-    """Every row's record, then the bound's (when the comparison has one)."""
-    out = [r.record() for r in comp.rows]
-    return out + ([bound_record(comp.bound)] if comp.bound is not None else [])
-
-
-def _bound_cost(bound: BoundResult) -> str:
-    return "inf (no policy keeps the error bounded)" if bound.lqg_cost == math.inf else f"{bound.lqg_cost:.3f}"
-
-
 def markdown_table(comp: Comparison) -> str:
     rr = next((row.sim.lqg_cost for row in comp.rows if row.name == ROUND_ROBIN), None)
     lossy = comp.config.channel.p_loss > 0
@@ -655,8 +660,8 @@ def markdown_table(comp: Comparison) -> str:
         )
     if comp.bound is not None:
         cost = _bound_cost(comp.bound)
-        ratio = f"{comp.bound.lqg_cost / rr:.2f} | " if rr else ""
-        lines.append(f"| {BOUND_NAME} | | {bound_params(comp.bound)} | {cost} (computed) | {ratio}| | | | | | |")
+        ratio = (f"{comp.bound.lqg_cost / rr:.2f} | " if math.isfinite(comp.bound.lqg_cost) else "| ") if rr else ""
+        lines.append(f"| {BOUND_NAME} | n/a | {bound_params(comp.bound)} | {cost} (computed) | {ratio}| | | | | | |")
     for row in comp.rows:
         if row.seeds:
             each = (f"seed {r['seed']}: {_with_ci(r['lqg_cost'], r['lqg_cost_ci'], 3)}" for r in row.seeds)
@@ -673,9 +678,9 @@ def markdown_table(comp: Comparison) -> str:
             "No error splitting, round robin or max age first rows either: their splitting window and dedicated "
             "slots need the loops' slots aligned.",
         ]
-    lines += ["", INFORMATION_NOTE, DELAY_NOTE]
     if comp.bound is not None:
         lines += ["", f"*{BOUND_NAME}*: {BOUND_NOTE}."]
+    lines += ["", INFORMATION_NOTE, DELAY_NOTE]
     if comp.budget is not None:
         lines += ["", comp.budget_text()]
     return "\n".join(lines)

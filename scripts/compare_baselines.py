@@ -13,10 +13,10 @@ simulation), the tuned error persistence rule (coordinate search by simulation),
 error splitting rule (priority access, coordinate search by simulation; synchronous networks),
 the round robin (shares tuned on its exact analysis) and max age first (dedicated slots;
 synchronous networks), the centralized reference (synchronous networks) and, not a policy, the
-average-rate lower bound (``ebenv.analysis.lower_bound``: no policy with ``R`` attempts a period has
-a lower LQG cost). Tuning uses ``--search-seed`` and the search budget; every row is then evaluated
-on the held-out ``--seed`` with ``--networks`` x ``--periods``. Writes ``baselines.md`` and
-``baselines.json`` into ``--out``.
+average-rate lower bound (``ebenv.analysis.lower_bound``: no policy with ``R`` attempts a period
+has a lower LQG cost). Tuning uses ``--search-seed`` and the search budget; every row is then
+evaluated on the held-out ``--seed`` with ``--networks`` x ``--periods``. Writes ``baselines.md``
+and ``baselines.json`` into ``--out``.
 
 Examples::
 
