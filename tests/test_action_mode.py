@@ -16,7 +16,7 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 import ebenv
 from ebenv.envs.base import ACTION_MODES, DEFAULT_PERSISTENCE_LEVELS
-from ebenv.envs.checks import INFO_KEYS, PERSISTENCE_KEY
+from ebenv.envs.checks import PERSISTENCE_KEY, STEP_KEYS
 from ebenv.envs.vector import EventLoopVectorEnv
 from ebenv.errors import InvalidInputError
 from ebenv.triggers import Always, EventProbability, Never, Trigger
@@ -48,7 +48,7 @@ def test_spaces_and_infos_of_every_face():
     par = ebenv.parallel_env(**P, persistence_levels=(0.3, 1.0))
     assert par.action_space("loop_0") == gym.spaces.Discrete(3) and par.persistence_levels == (0.3, 1.0)
     _, infos = par.reset(seed=0)
-    assert set(infos["loop_0"]) == {*INFO_KEYS, PERSISTENCE_KEY} and infos["loop_0"][PERSISTENCE_KEY] == 0.0
+    assert set(infos["loop_0"]) == {*STEP_KEYS, PERSISTENCE_KEY} and infos["loop_0"][PERSISTENCE_KEY] == 0.0
     single = ebenv.SingleLoopEnv(**P)
     assert single.action_space == gym.spaces.Discrete(1 + K) and single.action_mode == "persistence"
     # defaults unchanged: event mode, Discrete(2), no persistence key
@@ -116,7 +116,7 @@ def test_make_vec_entry_point_and_one_sub_env_is_the_single_env():
             obs_s, rew_s, term_s, trunc_s, info_s = single.step(int(a))
         assert obs_v[0].tobytes() == obs_s.tobytes() and rew_v[0] == rew_s
         assert (bool(term_v[0]), bool(trunc_v[0])) == (term_s, trunc_s)
-        assert {k: info_v[k][0].item() for k in (*INFO_KEYS, PERSISTENCE_KEY)} == info_s
+        assert {k: info_v[k][0].item() for k in (*STEP_KEYS, PERSISTENCE_KEY)} == info_s
         ended = term_s or trunc_s
 
 

@@ -31,7 +31,7 @@ from ebenv.envs.base import (
     priority_bounds,
     priority_cut,
 )
-from ebenv.envs.checks import INFO_KEYS, PERSISTENCE_KEY, PRIORITY_KEY
+from ebenv.envs.checks import PERSISTENCE_KEY, PRIORITY_KEY, STEP_KEYS
 from ebenv.envs.vector import EventLoopVectorEnv
 from ebenv.errors import InvalidInputError
 from ebenv.triggers import Always, Never, Trigger
@@ -83,7 +83,7 @@ def test_spaces_and_infos_of_every_face():
     assert par.action_space("loop_0") == gym.spaces.Discrete(3)
     assert par.priority_levels == (-1.0, 0.5) and par.persistence_levels == () and par.action_mode == "priority"
     _, infos = par.reset(seed=0)
-    assert set(infos["loop_0"]) == {*INFO_KEYS, PRIORITY_KEY} and infos["loop_0"][PRIORITY_KEY] == -np.inf
+    assert set(infos["loop_0"]) == {*STEP_KEYS, PRIORITY_KEY} and infos["loop_0"][PRIORITY_KEY] == -np.inf
     single = ebenv.SingleLoopEnv(**P)
     assert single.action_space == gym.spaces.Discrete(1 + K) and single.priority_levels == LEVELS
     assert PERSISTENCE_KEY not in single.reset(seed=0)[1]
@@ -161,7 +161,7 @@ def test_make_vec_entry_point_and_one_sub_env_is_the_single_env():
             obs_s, rew_s, term_s, trunc_s, info_s = single.step(int(a))
         assert obs_v[0].tobytes() == obs_s.tobytes() and rew_v[0] == rew_s
         assert (bool(term_v[0]), bool(trunc_v[0])) == (term_s, trunc_s)
-        assert {k: info_v[k][0].item() for k in (*INFO_KEYS, PRIORITY_KEY)} == info_s
+        assert {k: info_v[k][0].item() for k in (*STEP_KEYS, PRIORITY_KEY)} == info_s
         ended = term_s or trunc_s
 
 
@@ -442,7 +442,7 @@ def test_continuous_bounds_and_the_spaces_of_every_face():
     par = ebenv.parallel_env(**C)
     assert par.action_space("loop_3") == box and par.priority_levels is None and par.action_mode == "priority"
     _, infos = par.reset(seed=0)
-    assert set(infos["loop_0"]) == {*INFO_KEYS, PRIORITY_KEY} and infos["loop_0"][PRIORITY_KEY] == -np.inf
+    assert set(infos["loop_0"]) == {*STEP_KEYS, PRIORITY_KEY} and infos["loop_0"][PRIORITY_KEY] == -np.inf
     single = ebenv.SingleLoopEnv(**C)
     assert single.action_space == box and single.priority_levels is None
     vector = EventLoopVectorEnv(3, **C)
@@ -518,7 +518,7 @@ def test_continuous_make_vec_entry_point_is_the_single_env():
             obs_s, rew_s, term_s, trunc_s, info_s = single.step(np.array([a]))
         assert obs_v[0].tobytes() == obs_s.tobytes() and rew_v[0] == rew_s
         assert (bool(term_v[0]), bool(trunc_v[0])) == (term_s, trunc_s)
-        assert {k: info_v[k][0].item() for k in (*INFO_KEYS, PRIORITY_KEY)} == info_s
+        assert {k: info_v[k][0].item() for k in (*STEP_KEYS, PRIORITY_KEY)} == info_s
         ended = term_s or trunc_s
 
 

@@ -121,7 +121,7 @@ def test_parallel_env_terminates_every_agent_when_a_loop_diverges():
     assert all(term.values()) and not any(trunc.values())
     assert all(infos[a]["diverged"] for a in env.possible_agents)
     assert [infos[a]["loop_diverged"] for a in env.possible_agents] == [False, True, False]
-    assert not any(s[2]["loop_1"] for s in steps[:-1]) and "diverged" not in steps[0][4]["loop_0"]
+    assert not any(s[2]["loop_1"] for s in steps[:-1]) and steps[0][4]["loop_0"]["diverged"] is False
     with pytest.raises(RuntimeError, match="reset"):
         env.step({})
 
@@ -413,7 +413,7 @@ def test_vector_env_terminates_on_divergence_with_finite_values():
     assert no_runtime_warnings_but(caught) == []
     ended = term.copy()
     assert ended.any() and not trunc.any()  # the unstable loop 0 diverged in these networks
-    assert info["diverged"].tolist() == info["_diverged"].tolist() == ended.tolist()
+    assert info["diverged"].tolist() == ended.tolist() and info["_diverged"].all()
     assert not info["loop_diverged"].any()  # the learner (loop 1) did not
     obs, rew, term, trunc, info = env.step(np.zeros(3, dtype=int))
     assert not term[ended].any() and np.all(rew[ended] == 0.0) and not env.engine.diverged[ended].any()

@@ -13,7 +13,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 import ebenv
 from ebenv import ChannelConfig, LoopConfig, NetworkConfig
-from ebenv.envs.checks import INFO_KEYS
+from ebenv.envs.checks import STEP_KEYS
 from ebenv.envs.vector import EventLoopVectorEnv
 from ebenv.triggers import EventProbability, Never, Periodic
 
@@ -61,8 +61,8 @@ def test_spaces_and_info_layout_match_sync_vector_env():
     for a, b in ((obs, obs_s), (rew, rew_s), (term, term_s), (trunc, trunc_s)):
         assert a.shape == b.shape and a.dtype == b.dtype
     assert {k: (v.dtype, v.shape) for k, v in info.items()} == {k: (v.dtype, v.shape) for k, v in info_s.items()}
-    assert set(info) == set(INFO_KEYS) | {f"_{k}" for k in INFO_KEYS}
-    assert all(info[f"_{k}"].all() for k in INFO_KEYS)
+    assert set(info) == set(STEP_KEYS) | {f"_{k}" for k in STEP_KEYS}
+    assert all(info[f"_{k}"].all() for k in STEP_KEYS)
     assert info["event"].tolist() == [True, False, True]
     vec.close()
     sync.close()
@@ -89,7 +89,7 @@ def test_one_sub_env_is_the_single_env_bit_for_bit_across_autoresets(config, oth
             obs_s, rew_s, term_s, trunc_s, info_s = single.step(int(a))
         assert obs_v[0].tobytes() == obs_s.tobytes() and rew_v[0] == rew_s
         assert (bool(term_v[0]), bool(trunc_v[0])) == (term_s, trunc_s)
-        assert {k: info_v[k][0].item() for k in INFO_KEYS} == info_s
+        assert {k: info_v[k][0].item() for k in STEP_KEYS} == info_s
         ended = term_s or trunc_s
 
 
@@ -135,10 +135,10 @@ def test_divergence_ends_only_that_sub_env_and_it_restarts_next_step():
         assert np.isfinite(obs).all() and np.isfinite(rew).all()
         steps += 1
     assert term.tolist() == [True, False] and not trunc.any() and steps < 200
-    assert info["diverged"].tolist() == [True, False] and info["_diverged"].tolist() == [True, False]
-    assert info["loop_diverged"].tolist() == [True, False] and info["_loop_diverged"].tolist() == [True, False]
+    assert info["diverged"].tolist() == [True, False] and info["_diverged"].all()
+    assert info["loop_diverged"].tolist() == [True, False] and info["_loop_diverged"].all()
     obs, rew, term, trunc, info = env.step(actions)
-    assert rew[0] == 0.0 and not term.any() and "diverged" not in info
+    assert rew[0] == 0.0 and not term.any() and not info["diverged"].any()
     assert obs[0, 2] == 0.0 and not env.engine.diverged[0].any()
     assert info["event"].tolist() == [False, True]  # env 0 restarted, env 1 stepped on
     assert env._steps.tolist() == [0, steps + 1]

@@ -74,7 +74,17 @@ def test_rewards_infos_and_options():
     _, rew, term, trunc, infos = env.step({a: 1 for a in env.agents})
     for a in env.possible_agents:
         assert rew[a] == pytest.approx(-infos[a]["cost"] - 2.0)
-        assert set(infos[a]) == {"closed", "event", "delivered", "attempts", "delivery_slot", "collisions", "cost"}
+        assert set(infos[a]) == {
+            "closed",
+            "event",
+            "delivered",
+            "attempts",
+            "delivery_slot",
+            "collisions",
+            "cost",
+            "diverged",
+            "loop_diverged",
+        }
         assert infos[a]["event"] and not term[a] and not trunc[a]
         assert infos[a]["delivered"] == (infos[a]["delivery_slot"] > 0)
     env = ebenv.parallel_env(reward="team")

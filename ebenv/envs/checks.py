@@ -27,6 +27,7 @@ __all__ = [
     "PERSISTENCE_KEY",
     "PRIORITY_KEY",
     "RESET_OPTIONS",
+    "STEP_KEYS",
     "binary_action",
     "binary_actions",
     "level_action",
@@ -38,13 +39,19 @@ __all__ = [
     "reset_offsets",
 ]
 
-#: The per-agent info fields of every step (and, with neutral values, of every reset). The
-#: step in which a loop diverges (and the episode terminates) adds :data:`DIVERGENCE_KEYS`.
+#: The per-agent info fields of one period, from the engine's step result. Every step and every
+#: reset carries them, and :data:`DIVERGENCE_KEYS` as well (:data:`STEP_KEYS`).
 INFO_KEYS = ("closed", "event", "delivered", "attempts", "delivery_slot", "collisions", "cost")
 
-#: Added to every agent's info in the step that terminates an episode by divergence:
-#: ``diverged`` (True) and ``loop_diverged`` (this agent's own loop diverged).
+#: In every agent's info of every step and reset: ``diverged`` (this step ended the episode by a
+#: divergence of some loop of the network) and ``loop_diverged`` (this agent's own loop diverged);
+#: both False except in the step that terminates an episode by divergence (and False at reset).
 DIVERGENCE_KEYS = ("diverged", "loop_diverged")
+
+#: Every key of every info in every face and mode, at reset and at each step: :data:`INFO_KEYS`
+#: and :data:`DIVERGENCE_KEYS` (the modes add :data:`PERSISTENCE_KEY` or :data:`PRIORITY_KEY`).
+#: Wrappers that build their info spec from ``reset`` (TorchRL, BenchMARL) see them all.
+STEP_KEYS = INFO_KEYS + DIVERGENCE_KEYS
 
 #: Added to every agent's info in ``action_mode="persistence"`` (steps and reset): the per-slot
 #: transmit probability the agent's action chose (0.0 silent; 0.0 at reset).
@@ -60,7 +67,8 @@ RESET_OPTIONS = ("offsets",)
 
 
 def neutral_info(persistence: bool = False, *, priority: bool = False) -> dict[str, Any]:
-    """The info of an agent at reset: every step key, with "nothing happened yet" values.
+    """The info of an agent at reset: every step key (:data:`STEP_KEYS`), with "nothing happened
+    yet" values (``diverged`` and ``loop_diverged`` False).
 
     ``persistence``: add :data:`PERSISTENCE_KEY` (0.0), as ``action_mode="persistence"`` does;
     ``priority``: add :data:`PRIORITY_KEY` (``-inf``), as ``action_mode="priority"`` does.
@@ -73,6 +81,8 @@ def neutral_info(persistence: bool = False, *, priority: bool = False) -> dict[s
         "delivery_slot": 0,
         "collisions": 0,
         "cost": 0.0,
+        "diverged": False,
+        "loop_diverged": False,
     }
     if persistence:
         info[PERSISTENCE_KEY] = 0.0

@@ -112,9 +112,9 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
     period ``event``, ``delivered``, ``attempts`` (transmissions made), ``delivery_slot`` (1..R,
     0 if none), ``collisions`` (own attempts that collided), ``cost`` (stage cost). ``reset``
     returns the same keys with neutral values (False / 0 / 0.0), so that wrappers that build
-    their info spec from ``reset`` (TorchRL, BenchMARL) keep every field. Only the step that
-    terminates the episode by divergence adds ``diverged`` (True) and ``loop_diverged`` (this
-    agent's loop diverged).
+    their info spec from ``reset`` (TorchRL, BenchMARL) keep every field. Every step and reset
+    also holds ``diverged`` and ``loop_diverged`` (this agent's loop diverged): False, except in
+    the step that terminates the episode by divergence (``diverged`` True for every agent).
 
     ## Global state
     ``state()`` is every loop's plant state ``x`` (``M * n``), estimation error (``M * n``)
@@ -255,10 +255,10 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
                 infos[a][key] = v
         diverged = divergence_flags(res)
         terminated = diverged is not None and bool(diverged[0])
-        if terminated:
-            for a, v in zip(agents, res.diverged[0].tolist()):
-                infos[a]["diverged"] = True
-                infos[a]["loop_diverged"] = v
+        loop_diverged = res.diverged[0].tolist() if terminated else [False] * len(agents)
+        for a, v in zip(agents, loop_diverged):
+            infos[a]["diverged"] = terminated
+            infos[a]["loop_diverged"] = v
         done = terminated or self._t >= self.horizon
         self._renderer.record(res, self._t - 1)
         if done:

@@ -59,8 +59,8 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
     ``reset(seed=...)``): the other loops' trigger draws from it, and so should anything that
     decides the learner's action from a trigger (``trigger.decide_array(obs, env.obs_spec,
     rng=env.np_random, step=env.period)``). ``reset`` returns the same info keys as ``step``
-    (neutral values); the step that terminates by divergence adds ``diverged`` and
-    ``loop_diverged``.
+    (neutral values), ``diverged`` and ``loop_diverged`` included: both False except in the step
+    that terminates by divergence.
 
     Args:
         config: a :class:`~ebenv.config.NetworkConfig` or a preset name (default ``"paper_network"``).
@@ -152,9 +152,8 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
             info[key] = float(self.actions.persistence(self._action))
         diverged = divergence_flags(res)
         terminated = diverged is not None and bool(diverged[0])
-        if terminated:
-            info["diverged"] = True
-            info["loop_diverged"] = bool(res.diverged[0, j])
+        info["diverged"] = terminated
+        info["loop_diverged"] = terminated and bool(res.diverged[0, j])
         self._renderer.record(res, self._t - 1)
         truncated = self._t >= self.config.horizon and not terminated
         if terminated or truncated:

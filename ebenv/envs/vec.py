@@ -9,7 +9,8 @@ of the truncated state (SuperSuit's wrapper does not).
 Divergence. When a loop of network ``n`` diverges (``docs/model.md``), the ``M`` environments
 of that network are done in that step (terminated, not truncated): their infos carry a finite
 ``terminal_observation``, ``"TimeLimit.truncated": False``, ``"diverged": True`` and
-``"loop_diverged"`` (that loop itself diverged), and network ``n`` alone is reset (fresh
+``"loop_diverged"`` (that loop itself diverged; with ``info_keys`` both keys are in every
+step's infos and in ``reset_infos``, False outside that step), and network ``n`` alone is reset (fresh
 ``x_0`` from the engine's generator) and starts a new episode of ``horizon`` steps; the other
 networks go on. Each network counts its own episode length.
 
@@ -58,7 +59,7 @@ from ebenv.envs.base import (
     info_column,
     observation_space,
 )
-from ebenv.envs.checks import INFO_KEYS, PERSISTENCE_KEY, PRIORITY_KEY, reset_offsets
+from ebenv.envs.checks import DIVERGENCE_KEYS, INFO_KEYS, PERSISTENCE_KEY, PRIORITY_KEY, reset_offsets
 from ebenv.errors import InvalidInputError
 
 __all__ = ["NetworkVecEnv"]
@@ -76,7 +77,9 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         info_keys: per-step info fields copied into every ``infos[i]`` (``event``, ``delivered``,
             ``cost``, ...). Empty by default: building N*M dictionaries of fields each step is
             the slowest part of a VecEnv; the batched arrays of the last step are always in
-            :attr:`last_result`.
+            :attr:`last_result`. With ``info_keys`` every step's infos also hold ``diverged`` and
+            ``loop_diverged`` (False unless that network's episode ends by divergence), and
+            :attr:`reset_infos` (SB3's reset infos) the same keys with neutral values.
         divergence_bound: squared-norm bound of the divergence check (default 1e10).
         action_mode: ``"event"`` (default, ``Discrete(2)``), ``"persistence"`` or ``"priority"``
             (``Discrete(1 + K)``; priority: synchronous networks only, by default the continuous
@@ -162,6 +165,7 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         self.engine.reset(seed=seed, offsets=offsets)
         self._reset_seeds()
         self._reset_options()
+        self.reset_infos = self._neutral_infos()
         self._k, self._oldest = 0, 0
         self._start[:] = 0
         self._episode.state = "running"
@@ -178,11 +182,21 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
             return self.last_priority.reshape(-1).tolist()
         return info_column(res, key).reshape(-1).tolist()
 
+    def _neutral_infos(self) -> list[dict[str, Any]]:
+        """The reset infos: the :attr:`info_keys` and the divergence keys with their reset values
+        (``[{}] * num_envs`` without ``info_keys``)."""
+        if not self.info_keys:
+            return [{} for _ in range(self.num_envs)]
+        neutral = self.actions.neutral_info()
+        one = {key: neutral[key] for key in (*self.info_keys, *DIVERGENCE_KEYS)}
+        return [dict(one) for _ in range(self.num_envs)]
+
     def _infos(self, res: StepResult) -> list[dict[str, Any]]:
         if not self.info_keys:
             return [{} for _ in range(self.num_envs)]
         cols = [self._column(res, key) for key in self.info_keys]
-        return [dict(zip(self.info_keys, vals)) for vals in zip(*cols)]
+        keys = (*self.info_keys, *DIVERGENCE_KEYS)
+        return [dict(zip(keys, (*vals, False, False))) for vals in zip(*cols)]
 
     def step_wait(self) -> VecEnvStepReturn:
         decisions = self.actions.decisions(self._actions.reshape(self.n_networks, self.M), self.engine.rng)

@@ -19,8 +19,8 @@ infos add ``persistence``, the probability each sub-environment chose; with
 as in persistence mode, and the infos add ``priority``, the priority each learner sent); rewards
 ``(N,)`` float64; terminations and truncations ``(N,)`` bool. Infos are Gymnasium's dict of
 arrays: every key of :data:`~ebenv.envs.checks.INFO_KEYS` (bool, int64 or float64 arrays) with
-its ``_key`` mask (all True), and, where an episode ends by divergence, ``diverged`` and
-``loop_diverged`` with masks True for those sub-environments only: exactly what
+its ``_key`` mask (all True), and ``diverged`` and ``loop_diverged`` (masks all True; True where
+an episode ends by divergence in this step), at reset and at every step: exactly what
 ``SyncVectorEnv`` of the single env returns.
 
 Episodes and autoreset (``metadata["autoreset_mode"]`` is ``AutoresetMode.NEXT_STEP``, the
@@ -223,10 +223,9 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
             else:
                 infos[key] = self.actions.persistence(self._action)
             infos[f"_{key}"] = np.ones(N, dtype=bool)
-        if terminated.any():
-            infos["diverged"], infos["_diverged"] = terminated.copy(), terminated.copy()
-            infos["loop_diverged"] = res.diverged[:, j] & terminated
-            infos["_loop_diverged"] = terminated.copy()
+        infos["diverged"], infos["_diverged"] = terminated.copy(), np.ones(N, dtype=bool)
+        loop_div = np.zeros(N, dtype=bool) if res.diverged is None else res.diverged[:, j] & terminated
+        infos["loop_diverged"], infos["_loop_diverged"] = loop_div, np.ones(N, dtype=bool)
         if ended.any():
             self.engine.reset_networks(ended)
             self._steps[ended] = 0
