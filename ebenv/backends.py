@@ -16,7 +16,10 @@ The backends (:data:`BACKENDS`):
   process pool, as ``--workers 2`` always was.)
 * ``"process"``: a local :class:`~concurrent.futures.ProcessPoolExecutor` of ``workers``
   *spawned* processes (default: one per core). A script using it needs the usual
-  ``if __name__ == "__main__":`` guard.
+  ``if __name__ == "__main__":`` guard: each spawned worker imports the script, and without
+  the guard would start a pool of its own. A worker that finds itself doing so exits at once
+  with :data:`NO_MAIN_GUARD_EXIT`, and the caller gets one :class:`MissingMainGuardError`
+  saying so (no retries, no worker tracebacks).
 * ``"ray"``: Ray tasks (the ``ray`` extra, imported only here). With ``address`` on a running
   Ray cluster (``ray start --head`` on one machine, ``ray start --address=HEAD:PORT`` on the
   others); without, on a local Ray that this call starts with ``num_cpus=workers`` and shuts
@@ -47,6 +50,7 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import multiprocessing.process
 import os
 import signal
 import socket
@@ -56,10 +60,20 @@ from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from typing import Any
 
-from ebenv.errors import InvalidInputError, MissingExtraError
+from ebenv.errors import InvalidInputError, MissingExtraError, UsageError
 from ebenv.validation import check_choice, check_int, describe
 
-__all__ = ["AHEAD", "BACKENDS", "RAY_INSTALL", "check_backend", "map_unordered", "thread_env"]
+__all__ = [
+    "AHEAD",
+    "BACKENDS",
+    "MAIN_GUARD",
+    "NO_MAIN_GUARD_EXIT",
+    "RAY_INSTALL",
+    "MissingMainGuardError",
+    "check_backend",
+    "map_unordered",
+    "thread_env",
+]
 
 #: The backends :func:`map_unordered` knows.
 BACKENDS: tuple[str, ...] = ("serial", "process", "ray")
@@ -69,6 +83,34 @@ AHEAD = 4
 RAY_INSTALL = "--backend ray needs Ray: pip install 'ebenv[ray]'"
 #: The thread-count variables of the BLAS libraries numpy and scipy may load.
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
+#: The exit status of a spawned worker that was asked for a process pool while it imported its
+#: parent's script (``__main__``): the script has no main guard.
+NO_MAIN_GUARD_EXIT = 87
+#: The one line of :class:`MissingMainGuardError`.
+MAIN_GUARD = (
+    'the script that starts a process pool needs an `if __name__ == "__main__":` guard around the code '
+    "that starts it (each spawned worker imports the script)"
+)
+
+
+class MissingMainGuardError(UsageError, BrokenProcessPool):
+    """A process-pool worker died while importing the caller's script, because that script
+    starts the pool without an ``if __name__ == "__main__":`` guard (:data:`MAIN_GUARD`).
+
+    Also a :class:`~concurrent.futures.process.BrokenProcessPool` (what a dead worker raises)
+    and a :class:`~ebenv.errors.UsageError` (the command line prints it as one line).
+    """
+
+    def __init__(self) -> None:
+        super().__init__(MAIN_GUARD)
+
+
+def _exit_if_importing_main() -> None:
+    """In a spawned worker that is still importing its parent's ``__main__`` (multiprocessing's
+    bootstrap), exit at once with :data:`NO_MAIN_GUARD_EXIT`: the script is about to start a
+    pool from every worker. Elsewhere, nothing."""
+    if getattr(multiprocessing.process.current_process(), "_inheriting", False):
+        os._exit(NO_MAIN_GUARD_EXIT)
 
 
 def check_backend(
@@ -97,9 +139,11 @@ def check_backend(
             raise InvalidInputError(
                 f"address {address!r} is a Ray cluster's: it goes with backend 'ray', not {backend!r}"
             )
-    if backend == "serial":
-        return ("serial", 1) if workers in (None, 1) else ("process", workers)
-    return backend, workers
+    if backend == "serial" and workers in (None, 1):
+        return "serial", 1
+    if backend in ("serial", "process"):  # a process pool: refused in a worker importing the script
+        _exit_if_importing_main()
+    return ("process", workers) if backend == "serial" else (backend, workers)
 
 
 def map_unordered(
@@ -133,6 +177,8 @@ def map_unordered(
         InvalidInputError: a bad backend, worker count, address or ``max_retries``.
         MissingExtraError: ``"ray"`` without Ray installed (:data:`RAY_INSTALL`).
         BrokenProcessPool: a process-pool worker died more than ``max_retries`` times.
+        MissingMainGuardError: a worker died importing the caller's script, which starts the
+            pool without an ``if __name__ == "__main__":`` guard (at the first death, no retry).
 
     The arguments are checked when this is called, before the first item; the work starts at
     the first ``next``.
@@ -228,9 +274,12 @@ def _map_process(
     pool = _new_pool(workers, init_worker)
     finished_ok = False
 
+    processes: list[Any] = []  # every worker started, for their exit status
+
     def submit(count: int) -> None:
         for index, item in itertools.islice(itertools.chain(_drain(retry), source), count):
             pending[pool.submit(fn, item)] = (index, item)
+        processes.extend(p for p in (getattr(pool, "_processes", None) or {}).values() if p not in processes)
 
     try:
         with _one_thread_per_worker():  # the first submissions spawn the workers
@@ -248,6 +297,8 @@ def _map_process(
                     continue
                 yield index, result
             if broken:
+                if any(p.exitcode == NO_MAIN_GUARD_EXIT for p in processes):
+                    raise MissingMainGuardError() from None
                 restarts += 1
                 if restarts > max_retries:
                     raise BrokenProcessPool(f"a worker process died {restarts} times (max_retries={max_retries})")

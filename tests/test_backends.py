@@ -4,6 +4,7 @@ The Ray backend's tests are in ``tests/test_grid_ray.py`` (one Ray for the whole
 """
 
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -13,7 +14,14 @@ from pathlib import Path
 
 import pytest
 
-from ebenv.backends import BACKENDS, RAY_INSTALL, check_backend, map_unordered
+from ebenv.backends import (
+    BACKENDS,
+    MAIN_GUARD,
+    RAY_INSTALL,
+    MissingMainGuardError,
+    check_backend,
+    map_unordered,
+)
 from ebenv.errors import InvalidInputError, MissingExtraError
 
 
@@ -179,3 +187,49 @@ def test_an_unreachable_cluster_address_is_refused_at_once():
         _check_reachable(f"127.0.0.1:{port}")
     assert time.perf_counter() - t0 < 10
     _check_reachable("auto")  # left to Ray
+
+
+NO_GUARD_SCRIPT = """
+from ebenv.backends import map_unordered
+
+
+def square(x):
+    return x * x
+
+
+print(sorted(r for _, r in map_unordered(square, range(4), backend="process", workers=2)))
+"""
+
+
+def test_a_script_without_main_guard_gets_one_line_naming_the_guard_and_no_retries(tmp_path):
+    script = tmp_path / "noguard.py"
+    script.write_text(NO_GUARD_SCRIPT)
+    env = os.environ | {"PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=120)
+    assert run.returncode == 1
+    last = run.stderr.strip().splitlines()[-1]
+    assert last == f"ebenv.backends.MissingMainGuardError: {MAIN_GUARD}"
+    assert 'if __name__ == "__main__":' in last
+    assert run.stderr.count("Traceback") == 1 and "max_retries" not in run.stderr  # no worker tracebacks
+    guarded = tmp_path / "guarded.py"
+    body = NO_GUARD_SCRIPT.replace("print(", 'if __name__ == "__main__":\n    print(')
+    guarded.write_text(body)
+    run = subprocess.run([sys.executable, str(guarded)], capture_output=True, text=True, env=env, timeout=120)
+    assert run.returncode == 0 and run.stdout.strip() == "[0, 1, 4, 9]", run.stderr
+
+
+def test_the_missing_guard_error_is_a_broken_pool_and_a_usage_error():
+    err = MissingMainGuardError()
+    assert isinstance(err, BrokenProcessPool) and isinstance(err, InvalidInputError) and str(err) == MAIN_GUARD
+    assert "\n" not in MAIN_GUARD
+
+
+def test_docs_snippets_that_start_a_process_pool_have_the_main_guard():
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    seen = 0
+    for page in docs.glob("*.md"):
+        for block in re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S):
+            if 'backend="process"' in block or re.search(r"workers=[2-9]", block):
+                seen += 1
+                assert 'if __name__ == "__main__":' in block, (page.name, block[:200])
+    assert seen >= 2
