@@ -53,8 +53,9 @@ from ebenv.cli_common import (
     user_file,
 )
 from ebenv.config import preset_description, presets
-from ebenv.errors import EbenvError, MissingExtraError, UsageError
+from ebenv.errors import EbenvError, InvalidInputError, MissingExtraError, UsageError
 from ebenv.outputs import writable_file, write_json
+from ebenv.validation import RANGE_SYNTAX, parse_range
 
 __all__ = ["PLUGIN_GROUP", "USER_ERRORS", "build_parser", "load_plugins", "main", "parse_deltas", "parse_trigger"]
 
@@ -123,19 +124,15 @@ def parse_trigger(text: str) -> Any:
 
 
 def parse_deltas(text: str) -> list[float]:
-    """``START:STOP:STEP`` (inclusive) or a comma-separated list of thresholds (each >= 0)."""
-    usage = f"--deltas {text!r}: use START:STOP:STEP with STEP > 0, or a list like 0,1,2"
+    """``START:STOP:STEP`` (:func:`ebenv.validation.parse_range`, STOP included) or a
+    comma-separated list of thresholds (each >= 0)."""
+    usage = f"--deltas {text!r}: use {RANGE_SYNTAX}, or a list like 0,1,2"
     try:
         if ":" in text:
-            start, stop, step = (float(v) for v in text.split(":"))
-            if not (math.isfinite(start) and math.isfinite(stop) and math.isfinite(step)) or step <= 0:
-                raise UsageError(usage)
-            if stop < start:
-                raise UsageError(usage)
-            count = math.floor((stop - start) / step + 0.5) + 1
-            if count > MAX_SWEEP_POINTS:
-                raise UsageError(f"--deltas {text!r}: {count} thresholds; at most {MAX_SWEEP_POINTS}")
-            deltas = [round(start + i * step, 10) for i in range(count)]
+            try:
+                deltas = parse_range(text, "--deltas", max_count=MAX_SWEEP_POINTS)
+            except InvalidInputError as exc:
+                raise UsageError(str(exc)) from None
         else:
             items = [v.strip() for v in text.split(",")]
             if any(not v for v in items) and len(items) > 1:
@@ -472,18 +469,19 @@ def build_parser(plugins: Iterable[Callable[[Any], None]] | None = None) -> argp
         "sweep",
         help="threshold sweep: analysis and simulation side by side (table, CSV, plots)",
         epilog="Example: ebenv sweep --preset paper_network --deltas 0:8:1 --out results/sweep. Grid: "
-        'ebenv sweep --grid "M=5,10,20" --grid "delta=0:8:17" --workers 2 --out results/grid',
+        'ebenv sweep --grid "M=5,10,20" --grid "delta=0:8:0.5" --workers 2 --out results/grid',
     )
     network_options(p)
     mc_options(p, networks=64, periods=1000)
-    p.add_argument("--deltas", default=None, help="START:STOP:STEP or a list (default 0:8:1)")
+    p.add_argument("--deltas", default=None, help="START:STOP:STEP (STOP included) or a list a,b,c (default 0:8:1)")
     p.add_argument(
         "--grid",
         action="append",
         default=[],
         metavar="NAME=VALUES",
         help="a grid axis instead of --deltas (repeatable): NAME one of M, R, p_alpha, T, p_loss, memory, A, W, "
-        "delta, seed; VALUES a,b,c or START:STOP:COUNT (inclusive). Example: --grid M=5,10 --grid delta=0:8:17",
+        "delta, seed; VALUES a,b,c or START:STOP:STEP (STOP included; the same reading as --deltas). "
+        "Example: --grid M=5,10 --grid delta=0:8:0.5",
     )
     p.add_argument(
         "--method",

@@ -51,7 +51,7 @@ from ebenv.backends import AHEAD, check_backend, map_unordered
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import dumps_json, loads_json, result_set, writable_dir, write_json
-from ebenv.validation import check_choice, check_float, check_int, describe
+from ebenv.validation import check_choice, check_float, check_int, describe, parse_range
 
 __all__ = [
     "AXES",
@@ -130,7 +130,7 @@ def _check_axes(axes: Mapping[str, Sequence[Any]]) -> dict[str, list[Any]]:
 
 
 def parse_axis(text: str) -> tuple[str, list[Any]]:
-    """``NAME=a,b,c`` or ``NAME=START:STOP:COUNT`` (inclusive, evenly spaced) as ``(name, values)``.
+    """``NAME=a,b,c`` or ``NAME=START:STOP:STEP`` (STOP included; :func:`~ebenv.validation.parse_range`).
 
     Integer axes (``M``, ``R``, ``T``, ``memory``, ``seed``) need integer points; ``T`` also
     takes ``sync`` and ``memory`` ``none``. Raises :class:`InvalidInputError` (the command line
@@ -139,13 +139,13 @@ def parse_axis(text: str) -> tuple[str, list[Any]]:
     name, sep, values = text.partition("=")
     name = name.strip()
     if not sep or not name:
-        raise InvalidInputError("use NAME=a,b,c or NAME=START:STOP:COUNT")
+        raise InvalidInputError("use NAME=a,b,c or NAME=START:STOP:STEP (STOP included)")
     check_choice("grid axis", name, AXES)
     items = [v.strip() for v in values.split(",")]
     if len(items) == 1 and items[0].count(":") == 2:
         return name, _parse_range(name, items[0])
     if not all(items):
-        raise InvalidInputError(f"axis {name}: empty value in {values!r}; use a,b,c or START:STOP:COUNT")
+        raise InvalidInputError(f"axis {name}: empty value in {values!r}; use a,b,c or START:STOP:STEP")
     return name, [_parse_number(name, v) for v in items]
 
 
@@ -162,15 +162,9 @@ def _parse_number(name: str, text: str) -> Any:
 
 
 def _parse_range(name: str, text: str) -> list[Any]:
-    """``START:STOP:COUNT``: COUNT evenly spaced values from START to STOP inclusive."""
-    start_s, stop_s, count_s = text.split(":")
-    try:
-        start, stop, count = float(start_s), float(stop_s), int(count_s)
-    except ValueError:
-        raise InvalidInputError(f"axis {name}: {text!r} is not START:STOP:COUNT (numbers, COUNT an integer)") from None
-    if not (math.isfinite(start) and math.isfinite(stop)) or not 1 <= count <= MAX_POINTS:
-        raise InvalidInputError(f"axis {name}: {text!r} needs finite START, STOP and 1 <= COUNT <= {MAX_POINTS}")
-    values = [round(float(v), 12) for v in np.linspace(start, stop, count)]
+    """``START:STOP:STEP``: from START up to STOP inclusive in steps of STEP, as ``--deltas``
+    (:func:`ebenv.validation.parse_range`; a step larger than the span is refused)."""
+    values = parse_range(text, f"axis {name}", max_count=MAX_POINTS)
     if name in _INT_AXES or name in ("T", "memory"):
         if any(v != round(v) for v in values):
             raise InvalidInputError(f"axis {name}: {text!r} gives non-integer values {describe(values)}")

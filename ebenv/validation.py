@@ -24,6 +24,7 @@ import numpy as np
 from ebenv.errors import InvalidInputError
 
 __all__ = [
+    "RANGE_SYNTAX",
     "check_choice",
     "check_float",
     "check_int",
@@ -34,6 +35,7 @@ __all__ = [
     "check_probability",
     "check_sequence",
     "describe",
+    "parse_range",
     "is_real_number",
 ]
 
@@ -328,3 +330,47 @@ def check_matrix(name: str, value: Any, *, max_dim: int | None = None) -> np.nda
     arr = np.array(data, dtype=np.float64) + 0.0  # + 0.0 turns -0.0 into 0.0
     arr.setflags(write=False)
     return arr
+
+
+#: How every range option reads ``START:STOP:STEP`` (``--deltas``, ``--grid NAME=...``).
+RANGE_SYNTAX = "START:STOP:STEP (from START up to STOP inclusive, in steps of STEP > 0)"
+
+
+def parse_range(text: str, name: str, *, max_count: int) -> list[float]:
+    """``START:STOP:STEP``: ``START, START + STEP, ...`` up to ``STOP`` inclusive (:data:`RANGE_SYNTAX`).
+
+    The one reading of ``a:b:c`` for every range option: ``c`` is a step, as in numpy's
+    ``arange`` and Python's slices (``0:8:1`` is 0, 1, ..., 8), with ``STOP`` included when a
+    step lands on it. A step larger than a non-empty span gives one point only, which is what
+    ``a:b:COUNT`` (an older reading) would silently become: it is refused, with the step that
+    gives that many points.
+
+    Args:
+        text: the range, e.g. ``"0:8:0.5"``.
+        name: what to name in the messages, e.g. ``"--deltas"`` or ``"axis delta"``.
+        max_count: the most values allowed.
+
+    Raises:
+        InvalidInputError: not three finite numbers, ``STEP <= 0``, ``STOP < START``, a step
+            larger than the span, or more than ``max_count`` values.
+    """
+    parts = text.split(":")
+    usage = f"{name} {text!r}: use {RANGE_SYNTAX}, e.g. 0:8:0.5, or a list a,b,c"
+    try:
+        start, stop, step = (float(p) for p in parts)
+    except ValueError:
+        raise InvalidInputError(usage) from None
+    if not all(math.isfinite(v) for v in (start, stop, step)) or step <= 0 or stop < start:
+        raise InvalidInputError(usage)
+    span = stop - start
+    if span > 0 and step > span:
+        guess = int(step) if step == int(step) and step >= 2 else None
+        hint = f"; for {guess} evenly spaced values use {parts[0]}:{parts[1]}:{span / (guess - 1):g}" if guess else ""
+        raise InvalidInputError(
+            f"{name} {text!r}: the third number is a step ({RANGE_SYNTAX}), and a step of {step:g} "
+            f"over {start:g}..{stop:g} gives one value only{hint}"
+        )
+    count = math.floor(span / step + 1e-9) + 1
+    if count > max_count:
+        raise InvalidInputError(f"{name} {text!r}: {count} values; at most {max_count}")
+    return [round(start + i * step, 10) for i in range(count)]

@@ -29,8 +29,11 @@ def run(base, axes, **kw):
     ("text", "expected"),
     [
         ("M=5,10,20", ("M", [5, 10, 20])),
-        ("R=1:5:5", ("R", [1, 2, 3, 4, 5])),
-        ("delta=0:8:17", ("delta", [i / 2 for i in range(17)])),
+        ("R=1:5:1", ("R", [1, 2, 3, 4, 5])),
+        ("delta=0:8:0.5", ("delta", [i / 2 for i in range(17)])),
+        ("delta=0:8:1", ("delta", [float(i) for i in range(9)])),  # a step, as --deltas 0:8:1
+        ("delta=0:8:3", ("delta", [0.0, 3.0, 6.0])),  # never past STOP
+        ("p_alpha=0.1:1:0.1", ("p_alpha", [round(0.1 * i, 10) for i in range(1, 11)])),
         ("T=sync,3", ("T", [None, 3])),
         ("memory=none,2", ("memory", [None, 2])),
         ("p_alpha=0.2", ("p_alpha", [0.2])),
@@ -44,6 +47,28 @@ def test_parse_axis(text, expected):
 def test_parse_axis_refuses_bad_text(text):
     with pytest.raises(InvalidInputError):
         parse_axis(text)
+
+
+@pytest.mark.parametrize(
+    ("text", "hint"), [("delta=0:8:17", "0:8:0.5"), ("R=1:5:5", "1:5:1"), ("delta=0:7:8", "0:7:1")]
+)
+def test_a_count_where_the_step_goes_is_refused_loudly_with_the_step_to_use(text, hint):
+    with pytest.raises(InvalidInputError, match="the third number is a step") as err:
+        parse_axis(text)
+    assert f"use {hint}" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_every_range_flag_reads_a_b_c_the_same_way():
+    from ebenv.cli import parse_deltas
+
+    for text in ("0:8:1", "0:8:0.5", "1:5:1", "0.1:1:0.1", "0:8:3", "2:2:1"):
+        assert parse_deltas(text) == parse_axis(f"delta={text}")[1], text
+    assert len(parse_deltas("0:8:1")) == 9
+    for text in ("0:8:17", "0:1:0", "3:1:1"):
+        with pytest.raises(InvalidInputError):
+            parse_deltas(text)
+        with pytest.raises(InvalidInputError):
+            parse_axis(f"delta={text}")
 
 
 @pytest.mark.parametrize(
@@ -191,7 +216,7 @@ def ebenv_cli(*args):
 
 
 def test_cli_grid_writes_the_table_and_resumes(tmp_path):
-    args = ["--preset", "two_loops_no_retx", "--grid", "M=2,3", "--grid", "delta=0:2:2", "--networks", 4]
+    args = ["--preset", "two_loops_no_retx", "--grid", "M=2,3", "--grid", "delta=0:2:2", "--networks", 4]  # a step of 2
     args += ["--periods", 40, "--out", tmp_path, "--json"]
     code, out, err = ebenv_cli(*args)
     assert code == 0, err

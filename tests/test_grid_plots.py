@@ -183,7 +183,7 @@ def test_a_failing_figure_leaves_the_previous_set(analysis_grid, tmp_path):
 
 def test_cli_writes_the_figures_in_the_result_set(tmp_path, capsys):
     out = tmp_path / "grid"
-    argv = ["sweep", "--preset", "paper_network", "--grid", "M=5,10", "--grid", "delta=0:2:3", "--method", "analysis"]
+    argv = ["sweep", "--preset", "paper_network", "--grid", "M=5,10", "--grid", "delta=0:2:1", "--method", "analysis"]
     assert main([*argv, "--plot", "reliability", "--plot", "lqg_cost", "--facet", "M", "--out", str(out)]) == 0
     manifest = json.loads((out / ".ebenv-manifest.json").read_text())["files"]
     assert {"sweep.csv", "sweep.json", "sweep-reliability.png", "sweep-lqg_cost.png"} <= set(manifest)

@@ -117,7 +117,7 @@ def test_map_unordered_on_ray_gives_every_item_once_runs_init_worker_and_closing
 
 
 def test_cli_on_a_running_ray_cluster_matches_serial(local_ray, tmp_path):
-    args = ["sweep", "--preset", "two_loops_no_retx", "--grid", "M=2,3", "--grid", "delta=0:2:3"]
+    args = ["sweep", "--preset", "two_loops_no_retx", "--grid", "M=2,3", "--grid", "delta=0:2:1"]
     args += ["--networks", "4", "--periods", "40", "--burn-in", "5", "--seed", "3", "--json"]
     for name, extra in (("serial", []), ("ray", ["--backend", "ray", "--address", local_ray])):
         proc = subprocess.run(
