@@ -9,7 +9,9 @@ in one line how to install it (exit code 2).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import re
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -191,13 +193,17 @@ def _cmd_train(args: argparse.Namespace) -> int:
         return _train_many_seeds(args, config, settings)
     if args.workers is not None or args.address is not None or args.backend != "serial":
         raise UsageError("--backend, --workers and --address go with --seeds")
+    if args.resume is not None:
+        from agents.seeds import resume_file
+
+        args.resume = resume_file(args.resume)  # a run folder: its furthest save
     if args.resume is not None and not args.resume.is_file():
         raise UsageError(f"--resume: checkpoint {str(args.resume)!r} does not exist")
     if args.resume is not None and args.overwrite:
         raise UsageError("--resume and --overwrite exclude each other")
     out = out_dir(args.out)
     check_memory(config, settings.n_networks)
-    with user_file(out, "write the training run to"):
+    with user_file(out, "write the training run to"), _cli_words():
         path = train(
             config,
             settings=settings,
@@ -214,9 +220,26 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+@contextlib.contextmanager
+def _cli_words() -> Iterator[None]:
+    """:func:`agents.ppo.train`'s used-folder error in the command line's words (its options)."""
+    from agents.ppo import UsedFolderError
+
+    try:
+        yield
+    except UsedFolderError as exc:
+        raise UsageError(
+            f"--out {str(exc.folder)!r} already holds a training run ({exc.files}); continue it with "
+            f"--resume {exc.folder}, train again with --overwrite, or choose another --out"
+        ) from None
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     _require_rl()
     from agents.ppo import load_trigger
+    from agents.seeds import model_file
+
+    args.model = model_file(args.model)  # a run folder: its model.zip
 
     config, network = _model_network(args, args.model)
     with user_file(args.model, "read model"):
@@ -354,7 +377,9 @@ def register(sub: Any) -> None:
     )
     if hasattr(p, "_negative_number_matcher"):  # argparse's rule, widened to lists (see _NEGATIVE_NUMBERS)
         p._negative_number_matcher = _NEGATIVE_NUMBERS
-    p.add_argument("--resume", type=Path, help="checkpoint (.zip) to continue from")
+    p.add_argument(
+        "--resume", type=Path, help="checkpoint (.zip), or a run folder (its furthest save), to continue from"
+    )
     p.add_argument(
         "--overwrite", action="store_true", help="replace the run already in --out (its model and checkpoints)"
     )
@@ -371,7 +396,7 @@ def register(sub: Any) -> None:
     )
     network_options(p)
     mc_options(p, networks=128)
-    p.add_argument("--model", type=Path, required=True, help="model saved by `ebenv train`")
+    p.add_argument("--model", type=Path, required=True, help="model saved by `ebenv train` (.zip, or its run folder)")
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of taking the most likely")
     p.set_defaults(func=_cmd_evaluate)
 

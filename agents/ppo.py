@@ -80,6 +80,7 @@ __all__ = [
     "ModelMismatchError",
     "TrainSettings",
     "TrainingInterrupted",
+    "UsedFolderError",
     "check_ppo_settings",
     "load_trigger",
     "metadata_path",
@@ -361,16 +362,26 @@ def _describe(files: list[Path], out: Path) -> str:
     return ", ".join(names[:4]) + (f" and {len(names) - 4} more" if len(names) > 4 else "")
 
 
+class UsedFolderError(InvalidInputError):
+    """:func:`train`'s output folder already holds a run and neither ``resume`` nor ``overwrite``
+    was given. ``folder`` is that folder and ``files`` a short list of its run files, so that the
+    command line can word its own message (its options are ``--resume`` and ``--overwrite``)."""
+
+    def __init__(self, folder: Path, files: str) -> None:
+        self.folder, self.files = folder, files
+        super().__init__(
+            f"output folder {str(folder)!r} already holds a training run ({files}); pass resume= (the "
+            "checkpoint to continue from), overwrite=True (train again from scratch) or another out_dir"
+        )
+
+
 def _check_run_folder(out: Path, resume: Path | None, overwrite: bool) -> list[Path]:
     """The old run's files that ``overwrite`` will remove; InvalidInputError where ``out`` may not be used."""
     existing = run_files(out)
     if not existing or (resume is not None and not overwrite):
         return []
     if not overwrite:
-        raise InvalidInputError(
-            f"output folder {str(out)!r} already holds a training run ({_describe(existing, out)}); "
-            "use --resume or --overwrite (resume=... or overwrite=True), or another folder"
-        )
+        raise UsedFolderError(out, _describe(existing, out))
     if resume is not None and resume.resolve() in {p.resolve() for p in existing}:
         raise InvalidInputError(
             f"overwrite would delete the checkpoint to resume from, {str(resume)!r}; "
@@ -828,7 +839,18 @@ def _learn(model: Any, settings: TrainSettings, meta: dict[str, Any], out: Path,
     path = out / "model.zip"
     if _save(model, path, meta):
         raise TrainingInterrupted(path, model.num_timesteps)
+    _forget_interrupted(out)
     return path
+
+
+def _forget_interrupted(out: Path) -> None:
+    """Remove ``out/interrupted.zip`` (and its metadata) once ``model.zip`` is saved: a completed
+    run (a resume of it included) supersedes the interrupted save."""
+    stale = out / "interrupted.zip"
+    with hold_interrupts():
+        for path in (stale, metadata_path(stale)):
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
 
 
 def load_trigger(

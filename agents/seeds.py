@@ -41,8 +41,10 @@ __all__ = [
     "SEEDS_FILE",
     "SeedsInterrupted",
     "expand_models",
+    "model_file",
     "parse_seeds",
     "read_seeds",
+    "resume_file",
     "seed_folder",
     "train_seeds",
 ]
@@ -469,6 +471,64 @@ def read_seeds(out: str | Path, *, finished: bool = True) -> list[tuple[int, Pat
     return sorted(found)
 
 
+def model_file(path: str | Path, option: str = "--model") -> Path:
+    """The model a ``path`` names: a ``.zip`` itself, or a run folder's ``model.zip``.
+
+    Every option that takes a model takes a run folder of ``ebenv train`` as well. A folder of
+    ``ebenv train --seeds`` holds several models: it is refused with a pointer to one seed's
+    folder (``compare --model NAME=FOLDER`` takes all of them as one row).
+
+    Raises:
+        InvalidInputError: a folder with no finished model (naming what it holds), or a many-seed folder.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        return path  # a file (or nothing: the loader says it does not exist)
+    if (path / "model.zip").is_file():
+        return path / "model.zip"
+    if (path / SEEDS_FILE).is_file():
+        raise InvalidInputError(
+            f"{option} {str(path)!r} is a folder of several seeds; name one seed's folder "
+            f"({str(seed_folder(path, 0))!r}, ...) or compare them as one row with ebenv compare --model NAME={path}"
+        )
+    partial = [p.name for p in _saves(path) if p.name != "model.zip"]
+    held = f" (it holds {', '.join(partial)}: continue it with ebenv train --resume {path})" if partial else ""
+    raise InvalidInputError(f"{option} {str(path)!r} is a folder without a finished model.zip{held}")
+
+
+def _saves(folder: Path) -> list[Path]:
+    """The saved models of a run folder: ``model.zip``, ``interrupted.zip``, ``checkpoint_*.zip``."""
+    saved = [folder / "model.zip", folder / "interrupted.zip", *sorted(folder.glob("checkpoint_*.zip"))]
+    return [p for p in saved if p.is_file()]
+
+
+def resume_file(path: str | Path, option: str = "--resume") -> Path:
+    """The checkpoint a ``path`` names to continue from: a ``.zip`` itself, or in a run folder
+    the save with the most agent-steps (``interrupted.zip``, ``model.zip`` or the last
+    ``checkpoint_*.zip``; a damaged one is passed over).
+
+    Raises:
+        InvalidInputError: a folder with no usable save, or a many-seed folder.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        return path
+    if (path / SEEDS_FILE).is_file():
+        raise InvalidInputError(
+            f"{option} {str(path)!r} is a folder of several seeds; rerun ebenv train --seeds with the same "
+            "--out to continue them all"
+        )
+    candidates = []
+    for save in _saves(path):
+        try:
+            candidates.append((int(read_metadata(save).get("num_timesteps", 0)), save.name == "model.zip", save))
+        except DamagedModelError:
+            continue
+    if not candidates:
+        raise InvalidInputError(f"{option} {str(path)!r} is a folder without a model or checkpoint to continue from")
+    return max(candidates, key=lambda c: (c[0], c[1]))[2]
+
+
 def expand_models(models: Iterable[tuple[str, Path]]) -> dict[str, list[Path]]:
     """Group ``(name, path)`` pairs by name; a many-seed folder stands for all its finished models.
 
@@ -481,9 +541,7 @@ def expand_models(models: Iterable[tuple[str, Path]]) -> dict[str, list[Path]]:
         path = Path(path)
         if path.is_dir() and (path / SEEDS_FILE).is_file():
             paths = [p for _, p in read_seeds(path)]
-        elif path.is_dir() and (path / "model.zip").is_file():
-            paths = [path / "model.zip"]
         else:
-            paths = [path]
+            paths = [model_file(path)]
         groups.setdefault(name, []).extend(paths)
     return groups

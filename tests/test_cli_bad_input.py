@@ -205,7 +205,38 @@ def test_evaluate_refuses_a_network_the_model_cannot_run_on(capsys, tiny_model, 
 def test_train_refuses_a_folder_that_holds_another_run(capsys, tiny_model):
     args = ["train", "--preset", "two_loops_no_retx", "--steps", 256, "--networks", 2, "--max-cycles", 16]
     code, _, err = run(capsys, *args, "--out", tiny_model.parent)
-    assert_one_line_error(code, err, "--overwrite")
+    assert_one_line_error(code, err, "--overwrite", "--resume", "--out")
+    assert "resume=" not in err and "overwrite=True" not in err  # the CLI's words only, no Python arguments
+
+
+def test_a_run_folder_is_accepted_wherever_a_model_is(capsys, tiny_model, tmp_path):
+    folder = tiny_model.parent
+    code, out, err = run(capsys, "evaluate", "--model", folder, "--networks", 2, "--periods", 20, "--json")
+    assert code == 0, err
+    assert len(json.loads(out)["reliability_per_loop"]) == 2
+    code, out, err = run(capsys, "compare", "--model", f"PPO={folder}", "--quick", "--out", tmp_path / "cmp", "--json")
+    assert code == 0, err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    code, _, err = run(capsys, "evaluate", "--model", empty, "--networks", 2, "--periods", 10)
+    assert_one_line_error(code, err, "without a finished model.zip")
+
+
+def test_resume_from_a_run_folder_continues_its_furthest_save_and_drops_interrupted(capsys, tiny_model, tmp_path):
+    import shutil
+
+    from agents.policy import metadata_path
+
+    out = tmp_path / "run"
+    shutil.copytree(tiny_model.parent, out)
+    shutil.copy(out / "model.zip", out / "interrupted.zip")  # as a Ctrl-C leaves it
+    shutil.copy(metadata_path(out / "model.zip"), metadata_path(out / "interrupted.zip"))
+    args = ["train", "--preset", "two_loops_no_retx", "--steps", 1024, "--networks", 4, "--max-cycles", 32]
+    code, out_text, err = run(capsys, *args, "--out", out, "--resume", out, "--json")
+    assert code == 0, err
+    assert json.loads(out_text)["model"] == str(out / "model.zip")
+    assert json.loads(metadata_path(out / "model.zip").read_text())["num_timesteps"] >= 1024
+    assert not (out / "interrupted.zip").exists() and not metadata_path(out / "interrupted.zip").exists()
 
 
 # --------------------------------------------------------------------------- flags, not errors

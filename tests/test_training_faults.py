@@ -17,7 +17,14 @@ pytest.importorskip("stable_baselines3")
 
 import ebenv  # noqa: E402
 from agents.policy import DamagedModelError, ModelMismatchError  # noqa: E402
-from agents.ppo import TrainingInterrupted, TrainSettings, load_trigger, recorded_config, train  # noqa: E402
+from agents.ppo import (  # noqa: E402
+    TrainingInterrupted,
+    TrainSettings,
+    UsedFolderError,
+    load_trigger,
+    recorded_config,
+    train,
+)
 from ebenv.envs.vec import NetworkVecEnv  # noqa: E402
 
 TINY = {"n_steps": 16, "batch_size": 64, "n_epochs": 1}
@@ -112,6 +119,8 @@ def test_ctrl_c_saves_a_loadable_checkpoint_and_raises(tmp_path, monkeypatch):
     path = tiny_train(tmp_path, steps=exc.num_timesteps + ROLLOUT, resume=exc.path)
     assert json.loads((tmp_path / "model.ebenv.json").read_text())["num_timesteps"] > exc.num_timesteps
     assert path == tmp_path / "model.zip"
+    # the completed resume supersedes the interrupted save: it is gone, with its metadata
+    assert not (tmp_path / "interrupted.zip").exists() and not (tmp_path / "interrupted.ebenv.json").exists()
 
 
 def test_second_ctrl_c_during_the_save_keeps_every_checkpoint(tmp_path, monkeypatch):
@@ -163,9 +172,10 @@ def test_a_failed_save_keeps_the_last_good_checkpoint(tmp_path, monkeypatch, mod
 def test_a_folder_holding_a_run_is_refused(tmp_path, model):
     copy_model(model, tmp_path)
     before = (tmp_path / "model.zip").read_bytes()
-    with pytest.raises(ValueError, match="use --resume or --overwrite") as info:
+    with pytest.raises(UsedFolderError, match="resume=.*overwrite=True") as info:
         tiny_train(tmp_path, seed=3)
     assert str(tmp_path) in str(info.value) and "\n" not in str(info.value)
+    assert "--" not in str(info.value)  # Python words only: the command line words its own
     assert (tmp_path / "model.zip").read_bytes() == before
 
 
