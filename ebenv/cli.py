@@ -70,6 +70,18 @@ USER_ERRORS: tuple[type[Exception], ...] = (EbenvError,)
 # --------------------------------------------------------------------------- parsing helpers
 
 
+def _unknown_trigger(text: str, names: Iterable[str]) -> str:
+    """Why ``text`` names no trigger: a known name with the wrong separator (``threshold=1.0``,
+    ``threshold 1.0``) says which form was meant; anything else lists the names."""
+    names = list(names)
+    head = text.strip()
+    for name in names:
+        if head.lower().startswith(name) and len(head) > len(name) and head[len(name)] in "=;., \t":
+            rest = head[len(name) + 1 :].strip()
+            return f"did you mean {name}:{rest}? the name and its arguments are separated by ':'"
+    return f"unknown trigger; use one of {', '.join(names)} (arguments after ':', e.g. threshold:1.0)"
+
+
 def parse_trigger(text: str) -> Any:
     """Build a trigger from ``NAME[:ARGS]``: ``threshold:1.0``, ``threshold:0.5,1,2``,
     ``prob:0.3,0.5``, ``periodic:4``, ``periodic:4,0,stagger``, ``random:0.3``, ``always``, ``never``.
@@ -92,7 +104,7 @@ def parse_trigger(text: str) -> Any:
     arity = {"threshold": (1, None), "prob": (1, None), "periodic": (1, 2), "random": (1, 1), "always": (0, 0)}
     arity["never"] = (0, 0)
     if name not in arity:
-        fail(f"unknown trigger; use one of {', '.join(arity)}")
+        fail(_unknown_trigger(text, arity))
     low, high = arity[name]
     if any(not a for a in parts):
         fail("empty argument; separate numbers by single commas")
