@@ -27,6 +27,7 @@ from ebenv.cli_common import (
     out_dir,
     positive_int,
     print_json,
+    progress_mode,
     require_extra,
     run_simulation,
     seed_int,
@@ -210,7 +211,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             out_dir=out,
             resume=args.resume,
             overwrite=args.overwrite,
-            progress=show_progress(args),
+            progress=progress_mode(args),
             env=args.env,
         )
     if args.json:
@@ -260,23 +261,29 @@ def _parse_models(items: list[str]) -> list[tuple[str, Path]]:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    _require_rl(plots=True)
+    if args.model:  # only the learned rows need torch and stable-baselines3
+        _require_rl(plots=True)
+    else:
+        require_extra("plot", "matplotlib")
     from agents.compare import Budget, compare, markdown_table, write_outputs
-    from agents.ppo import load_trigger
-    from agents.seeds import expand_models
 
-    groups = expand_models(_parse_models(args.model))  # a repeated NAME or a --seeds folder: one row over seeds
-    models = [(name, path) for name, paths in groups.items() for path in paths]
-    config = _model_network(args, models[0][1])[0] if models else load_config(args)
     learned: dict[str, Any] = {}
-    for name, path in models:
-        with user_file(path, "read model"):
-            learned.setdefault(name, []).append(load_trigger(path, config))
+    config = load_config(args)
+    if args.model:
+        from agents.ppo import load_trigger
+        from agents.seeds import expand_models
+
+        groups = expand_models(_parse_models(args.model))  # a repeated NAME or a --seeds folder: one row over seeds
+        models = [(name, path) for name, paths in groups.items() for path in paths]
+        config = _model_network(args, models[0][1])[0]
+        for name, path in models:
+            with user_file(path, "read model"):
+                learned.setdefault(name, []).append(load_trigger(path, config))
     budget = Budget.quick() if args.quick else Budget()
     budget = budget.resized(args.networks, args.periods)
     out = out_dir(args.out)
     check_memory(config, budget.n_networks)
-    comp = compare(config, learned, budget=budget, seed=args.seed, progress=show_progress(args))
+    comp = compare(config, learned, budget=budget, seed=args.seed, progress=progress_mode(args))
     with user_file(out, "write results to"):
         files = write_outputs(comp, out)
     if args.json:

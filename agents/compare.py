@@ -14,6 +14,8 @@ seed and size; where the analysis applies, its prediction is shown next to the s
 from __future__ import annotations
 
 import math
+import sys
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -24,7 +26,7 @@ import numpy as np
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import ResultSet, result_set
-from ebenv.plots import threshold_panels
+from ebenv.plots import spans_decades, threshold_panels
 from ebenv.simulate import SimulationResult, simulate
 from ebenv.sweep import threshold_sweep
 from ebenv.triggers import (
@@ -43,7 +45,9 @@ __all__ = [
     "Comparison",
     "Row",
     "compare",
+    "RowProgress",
     "markdown_table",
+    "row_count",
     "results_payload",
     "seed_row",
     "write_outputs",
@@ -352,19 +356,69 @@ def _ack_rows(
         add(SPLITTING, splitting_params(split.trigger), split.trigger, note=f"{SPLITTING_NOTE}; {split.describe()}")
 
 
+def row_count(config: NetworkConfig, budget: Budget, learned: int = 0) -> int:
+    """The number of rows :func:`compare` makes: the baselines of ``budget`` on ``config`` and
+    ``learned`` learned rows (a group over seeds is one row)."""
+    sync = int(config.channel.synchronous)
+    per = int(budget.per_memory)
+    # never, always, periodic, random, threshold (+ per memory); ACK-error threshold (+ per
+    # delay), error persistence (+ error splitting, synchronous); learned; centralized (synchronous)
+    return 5 + per + 2 + per + sync + learned + sync
+
+
+class RowProgress:
+    """Progress over finished rows or stages, in the user's units, never past its total.
+
+    ``mode``: ``True`` (a bar on the terminal: ``3/15 row``, the last row's name beside it),
+    ``"lines"`` (not a terminal: one short plain line on stderr per finished row) or ``False``
+    (nothing). :meth:`done` past the total is ignored, so the bar never overshoots.
+    """
+
+    def __init__(self, mode: bool | str, total: int, desc: str, unit: str = "row") -> None:
+        self.mode, self.total, self.desc, self.unit, self.n = mode, int(total), desc, unit, 0
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if mode is True:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=self.total, desc=desc, unit=unit)
+
+    def done(self, what: str) -> None:
+        """One more row (or stage) finished: ``what`` names it."""
+        if self.n >= self.total:
+            return
+        self.n += 1
+        if self.bar is not None:
+            self.bar.set_postfix_str(what, refresh=False)
+            self.bar.update(1)
+        elif self.mode == "lines":
+            elapsed = time.perf_counter() - self.t0
+            print(f"{self.desc}: {self.n}/{self.total} done: {what} ({elapsed:.0f} s)", file=sys.stderr)
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
 def compare(
     config: NetworkConfig,
     learned: Mapping[str, Callable | Sequence[Callable]] | None = None,
     *,
     budget: Budget | None = None,
     seed: int = 0,
-    progress: bool = False,
+    progress: bool | str = False,
 ) -> Comparison:
     """Evaluate every baseline and the ``learned`` triggers (name -> trigger) on ``config``.
 
     A ``learned`` value may be a list of triggers (the same method trained with several seeds):
     each is evaluated with the same seed and budget, and they make one row, ``"NAME (n seeds)"``,
     with the mean over the seeds, their spread and per-seed statistics (:func:`seed_row`).
+
+    ``progress``: ``True`` a bar over the rows (:func:`row_count`, plus the threshold sweep of
+    the figure), ``"lines"`` one plain line per finished row on stderr, ``False`` nothing
+    (:class:`RowProgress`).
     """
     from ebenv.analysis import analyze, optimize_threshold
 
@@ -374,23 +428,16 @@ def compare(
         if not members or not all(callable(t) for t in members):
             raise InvalidInputError(f"learned[{name!r}] must be a trigger or a non-empty list of triggers")
     learned = {k: v[0] for k, v in groups.items()}  # the first seed of a group is the one plotted
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
+    bar = RowProgress(progress, row_count(config, budget, len(groups)) + 1, "compare")  # + the threshold sweep
 
-        fixed = 18 if config.channel.synchronous else 16  # the baselines' ticks (tuning and row)
-        total = fixed + sum(map(len, groups.values())) + len(budget.sweep) + budget.analytic_sweep
-        bar = tqdm(total=total, desc="compare", unit="policy")
-
-    def tick() -> None:
-        if bar is not None:
-            bar.update(1)
+    def tick() -> None:  # a tuning step: not a row (the bar counts rows)
+        pass
 
     rows: list[Row] = []
 
     def add(name: str, params: str, trigger: Callable, analytic: Any = None, note: str = "") -> None:
         rows.append(Row(name, params, _evaluate(config, trigger, budget, seed), analytic, note))
-        tick()
+        bar.done(name)
 
     slots = (config.memory or 1) + 1
 
@@ -444,11 +491,9 @@ def compare(
         if len(members) == 1:
             add(name, "", members[0], note="learned (deterministic policy)")
             continue
-        results = []
-        for trigger in members:
-            results.append(_evaluate(config, trigger, budget, seed))
-            tick()
+        results = [_evaluate(config, trigger, budget, seed) for trigger in members]
         rows.append(seed_row(name, members, results))
+        bar.done(rows[-1].name)
     if config.channel.synchronous:
         add(
             CENTRALIZED,
@@ -457,9 +502,9 @@ def compare(
             note="REFERENCE, not a decentralized policy: each period the loops with the largest eps' G eps "
             "(G = L'(B'PB + Q2)L) get one collision-free slot each",
         )
-    sweep, curve = _threshold_sweep(config, budget, seed, tick)
-    if bar is not None:
-        bar.close()
+    sweep, curve = _threshold_sweep(config, budget, seed)
+    bar.done("threshold sweep (the figure)")
+    bar.close()
     return Comparison(config, rows, sweep, curve, best_delta=delta, learned=learned, budget=budget, seed=seed)
 
 
@@ -525,11 +570,17 @@ def _plots(comp: Comparison, rs: ResultSet) -> list[Path]:
     for row in (r for r in comp.rows if r.name == CENTRALIZED):  # the lower reference line
         for ax, key in ((ax_cost, "lqg_cost"), (ax_rel, "reliability")):
             ax.axhline(getattr(row.sim, key), color="black", ls=(0, (6, 3)), lw=1.6, label=row.name)
-    ax_cost.set_title(f"LQG cost, M = {comp.config.M}, R = {comp.config.channel.R}")
+    costs = [p["lqg_cost"] for p in (*comp.sweep, *comp.analytic_curve)]
+    costs += [r.sim.lqg_cost for r in (*lines, *(r for r in comp.rows if r.name == CENTRALIZED))]
+    log = spans_decades(costs)  # one runaway row would flatten every other line on a linear axis
+    if log:
+        ax_cost.set_yscale("log")
+    ax_cost.set_title(f"LQG cost, M = {comp.config.M}, R = {comp.config.channel.R}" + (" (log axis)" if log else ""))
     ax_rel.set_title("reliability")
     handles, labels = ax_rel.get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    fig.tight_layout()
+    # beside the panels, never clipped: save_figure crops to everything drawn (bbox_inches="tight")
+    fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
     written += rs.save_figure(fig, "cost_vs_threshold", dpi=120)
 
     if comp.learned:

@@ -37,6 +37,7 @@ import contextlib
 import math
 import pickle
 import shutil
+import sys
 import time
 import zipfile
 import zlib
@@ -559,48 +560,86 @@ def _network_spec(config: NetworkConfig) -> ObservationSpec:
 # --------------------------------------------------------------------------- training
 
 
-def _make_callbacks(model_meta: dict[str, Any], out: Path, every: int, total: int, progress: bool) -> Any:
-    """The training callback: progress bar, TensorBoard metrics and periodic checkpoints."""
+def _make_callbacks(
+    model_meta: dict[str, Any], out: Path, every: int, total: int, progress: bool | str, window: int = 1
+) -> Any:
+    """The training callback: progress (a bar, or with ``progress="lines"`` a plain line per
+    tenth of the run), TensorBoard metrics and periodic checkpoints. ``window``: the episode
+    length in environment steps, the first averaging window of the live statistics."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Tracker(BaseCallback):
-        """Progress bar with live reward, LQG cost and reliability; metrics to TensorBoard;
-        a checkpoint every ``every`` agent-steps."""
+        """Progress in agent-steps, clipped at ``total`` (SB3 runs whole rollouts, so a run may
+        end past it); live reward, LQG cost and reliability shown once a first full episode
+        window is averaged (the first periods start near x = 0 and cost little); metrics to
+        TensorBoard; a checkpoint every ``every`` agent-steps."""
 
         def __init__(self) -> None:
             super().__init__()
             self.bar = None
             self.ema: dict[str, float] = {}
+            self.first: dict[str, float] = {}  # sums over the first window
+            self.seen = 0  # environment steps averaged so far
             self.next_checkpoint = every
+            self.next_line = 0
             self.last_checkpoint: Path | None = None
             self.t0 = time.perf_counter()
 
         def _on_training_start(self) -> None:
             self.next_checkpoint = (self.num_timesteps // every + 1) * every
-            if progress:
+            self.next_line = (self.num_timesteps * 10 // total + 1) * total / 10
+            if progress is True:
                 from tqdm.auto import tqdm
 
-                self.bar = tqdm(total=total, initial=self.num_timesteps, unit="step", unit_scale=True, desc="PPO")
+                shown = min(self.num_timesteps, total)
+                self.bar = tqdm(total=total, initial=shown, unit="agent-step", unit_scale=True, desc="PPO")
+
+        def _track(self, values: dict[str, float]) -> None:
+            """A plain mean over the first ``window`` steps, then an exponential moving average."""
+            self.seen += 1
+            if self.seen <= window:
+                for key, v in values.items():
+                    self.first[key] = self.first.get(key, 0.0) + v
+                if self.seen == window:
+                    self.ema = {key: v / window for key, v in self.first.items()}
+                return
+            for key, v in values.items():
+                self.ema[key] = 0.99 * self.ema[key] + 0.01 * v
+
+        def _live(self) -> dict[str, str]:
+            if not self.ema:
+                return {"cost": "after the first episode"}
+            return {
+                "reward": f"{self.ema['reward']:.3f}",
+                "cost": f"{self.ema['lqg_cost']:.3f}",
+                "rel": f"{self.ema['reliability']:.3f}",
+            }
 
         def _on_step(self) -> bool:
             res = getattr(self.training_env, "last_result", None)
             if res is not None:
-                values = {
-                    "reward": float(np.mean(self.locals["rewards"])),
-                    "lqg_cost": float(np.mean(res.cost)),
-                    "reliability": float(np.mean(res.delivered)),
-                    "event_rate": float(np.mean(res.event)),
-                }
-                for key, v in values.items():
-                    self.ema[key] = v if key not in self.ema else 0.99 * self.ema[key] + 0.01 * v
+                self._track(
+                    {
+                        "reward": float(np.mean(self.locals["rewards"])),
+                        "lqg_cost": float(np.mean(res.cost)),
+                        "reliability": float(np.mean(res.delivered)),
+                        "event_rate": float(np.mean(res.event)),
+                    }
+                )
             if self.bar is not None:
-                self.bar.update(self.training_env.num_envs)
+                self.bar.update(max(0, min(self.num_timesteps, total) - self.bar.n))  # never past the total
                 if self.n_calls % 20 == 0:
-                    self.bar.set_postfix(
-                        reward=f"{self.ema.get('reward', 0):.3f}",
-                        cost=f"{self.ema.get('lqg_cost', 0):.3f}",
-                        rel=f"{self.ema.get('reliability', 0):.3f}",
-                    )
+                    self.bar.set_postfix(self._live())
+            elif progress == "lines" and self.num_timesteps >= self.next_line:
+                self.next_line += total / 10
+                live = ", ".join(f"{k} {v}" for k, v in self._live().items())
+                done = min(self.num_timesteps, total)
+                print(
+                    f"PPO: {done:,}/{total:,} agent-steps ({100 * done // total}%), {live} "
+                    f"({time.perf_counter() - self.t0:.0f} s)",
+                    file=sys.stderr,
+                    flush=True,
+                )
             if self.num_timesteps >= self.next_checkpoint:
                 path = out / f"checkpoint_{self.num_timesteps}.zip"
                 pressed = _save(self.model, path, model_meta)
@@ -712,7 +751,7 @@ def train(
     settings: TrainSettings | None = None,
     resume: str | Path | None = None,
     overwrite: bool = False,
-    progress: bool = True,
+    progress: bool | str = True,
     tensorboard: bool = True,
     device: str = "cpu",
     env: str = "vec",
@@ -745,7 +784,9 @@ def train(
         resume: a checkpoint (.zip) to continue from; ``out_dir`` may hold its run.
         overwrite: remove the run already in ``out_dir`` (its models, checkpoints, metadata
             and TensorBoard logs; other files stay) before training.
-        progress: show a progress bar with the live mean reward, LQG cost and reliability.
+        progress: ``True`` a progress bar in agent-steps (clipped at ``total_steps``) with the live
+            mean reward, LQG cost and reliability (shown after the first episode); ``"lines"`` a
+            plain line on stderr per tenth of the run (for logs); ``False`` nothing.
         tensorboard: write TensorBoard logs under ``out_dir/tb``.
         env: ``"vec"`` (all loops of ``n_networks`` networks learn, one shared policy) or
             ``"single"`` (``n_networks`` copies of the single-loop Gymnasium env: one loop
@@ -823,10 +864,13 @@ def train(
     return _learn(model, settings, meta, out, progress, reset=resume is None)
 
 
-def _learn(model: Any, settings: TrainSettings, meta: dict[str, Any], out: Path, progress: bool, reset: bool) -> Path:
+def _learn(
+    model: Any, settings: TrainSettings, meta: dict[str, Any], out: Path, progress: bool | str, reset: bool
+) -> Path:
     """Run PPO to ``settings.total_steps`` and save ``model.zip``; on Ctrl-C save
     ``interrupted.zip`` and raise :class:`TrainingInterrupted`."""
-    tracker = _make_callbacks(meta, out, settings.checkpoint_every, settings.total_steps, progress)
+    window = settings.max_cycles or int(meta["config"].get("horizon", 1))  # one episode, in env steps
+    tracker = _make_callbacks(meta, out, settings.checkpoint_every, settings.total_steps, progress, window)
     remaining = settings.total_steps - model.num_timesteps
     try:
         if remaining > 0:

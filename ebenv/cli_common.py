@@ -51,6 +51,7 @@ __all__ = [
     "require_extra",
     "run_simulation",
     "seed_int",
+    "progress_mode",
     "show_progress",
     "simulation_table",
     "user_file",
@@ -190,6 +191,15 @@ def print_json(data: Any) -> None:
 def show_progress(args: argparse.Namespace) -> bool:
     """Whether to draw progress bars: not with ``--json``, and only on a terminal."""
     return not getattr(args, "json", False) and sys.stderr.isatty()
+
+
+def progress_mode(args: argparse.Namespace) -> bool | str:
+    """How a long command reports progress: ``True`` a bar (on a terminal), ``"lines"`` a short
+    plain line on stderr per finished row or stage (not a terminal: a log, a pipe, CI), ``False``
+    nothing (``--json``)."""
+    if getattr(args, "json", False):
+        return False
+    return True if sys.stderr.isatty() else "lines"
 
 
 def fmt(value: float, half: float | None = None) -> str:

@@ -308,13 +308,16 @@ class ResultSet:
         return self.write_text(name, csv_text(rows, fieldnames))
 
     def save_figure(self, fig: Any, stem: str, dpi: int = 110) -> list[Path]:
-        """Stage a matplotlib figure as ``stem.png`` and ``stem.svg``; close it."""
+        """Stage a matplotlib figure as ``stem.png`` and ``stem.svg``; close it.
+
+        Saved with ``bbox_inches="tight"``: the image holds everything drawn, a legend placed
+        beside the axes included (nothing is clipped at the edges)."""
         import matplotlib.pyplot as plt
 
         try:
             paths = []
             for ext in ("png", "svg"):
-                fig.savefig(self.path(f"{stem}.{ext}"), dpi=dpi, format=ext)
+                fig.savefig(self.path(f"{stem}.{ext}"), dpi=dpi, format=ext, bbox_inches="tight")
                 paths.append(self.out / f"{stem}.{ext}")
         finally:
             plt.close(fig)

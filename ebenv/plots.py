@@ -11,13 +11,41 @@ matplotlib (the ``plot`` extra) is imported only when a figure is drawn.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from ebenv.errors import InvalidInputError, MissingExtraError
 from ebenv.validation import check_choice
 
-__all__ = ["grid_columns", "grid_figure", "grid_layout", "grid_metrics", "threshold_panels", "threshold_point"]
+__all__ = [
+    "LOG_COST_RATIO",
+    "grid_columns",
+    "grid_figure",
+    "grid_layout",
+    "grid_metrics",
+    "spans_decades",
+    "threshold_panels",
+    "threshold_point",
+]
+
+#: A cost axis is logarithmic when the costs drawn on it span more than this ratio (max / min):
+#: on a linear axis one runaway value (a starved loop's 767 against costs near 2) flattens
+#: every other line.
+LOG_COST_RATIO = 30.0
+
+
+def spans_decades(values: Iterable[Any], ratio: float = LOG_COST_RATIO) -> bool:
+    """Whether the finite, positive ``values`` span more than ``ratio`` (max / min): draw them on
+    a log axis. Non-finite and non-positive values (a diverged row's ``inf``) are left out."""
+    kept = []
+    for v in values:
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            continue
+        if math.isfinite(f) and f > 0:
+            kept.append(f)
+    return len(kept) >= 2 and max(kept) / min(kept) > ratio
 
 
 def threshold_point(delta: float, res: Any) -> dict[str, float]:

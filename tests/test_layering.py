@@ -118,7 +118,7 @@ def _ebenv_without(modules: list[str], *args: str, timeout: float = 120) -> subp
     [
         ["train", "--steps", "64", "--networks", "2"],
         ["evaluate", "--model", "missing.zip"],
-        ["compare", "--quick"],
+        ["compare", "--quick", "--model", "PPO=missing.zip"],
         ["demo", "--steps", "64"],
     ],
     ids=lambda a: a[0],
@@ -130,6 +130,13 @@ def test_without_the_rl_extra_the_rl_commands_say_how_to_install_it(tmp_path, ar
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert 'pip install "ebenv[rl]"' in lines[0] and 'pip install -e ".[rl]"' in lines[0]
     assert not (tmp_path / "out").exists()  # refused before any work
+
+
+def test_without_the_rl_extra_compare_runs_the_baselines(tmp_path):
+    args = ["compare", "--preset", "two_loops_no_retx", "--quick", "--networks", "4", "--periods", "40"]
+    proc = _ebenv_without(RL_MODULES, *args, "--out", str(tmp_path / "cmp"), "--json", timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "cmp" / "results.csv").is_file() and '"policy": "threshold"' in proc.stdout
 
 
 def test_without_the_rl_extra_every_other_command_works():

@@ -422,3 +422,39 @@ def test_a_network_with_other_memory_or_stages_is_refused(model):
     for other in (paper.replace(memory=5), paper.replace(R=3)):
         with pytest.raises(ModelMismatchError, match="trained on observations"):
             load_trigger(model, other)
+
+
+# --------------------------------------------------------------------------- progress
+
+
+def test_the_training_bar_stops_at_its_total_and_shows_the_cost_after_a_first_episode(tmp_path, monkeypatch):
+    import tqdm.auto
+
+    bars = []
+
+    class Recorded(tqdm.auto.tqdm):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.postfixes = []
+            bars.append(self)
+
+        def set_postfix(self, ordered_dict=None, refresh=True, **kwargs):
+            self.postfixes.append(dict(ordered_dict or {}, **kwargs))
+            super().set_postfix(ordered_dict, refresh, **kwargs)
+
+    monkeypatch.setattr(tqdm.auto, "tqdm", Recorded)
+    # 700 agent-steps: SB3 runs two whole rollouts (1280 agent-steps); the bar must end at 700
+    tiny_train(tmp_path, steps=700, progress=True, max_cycles=40)
+    (bar,) = bars
+    assert bar.total == 700 and bar.n == 700 and bar.unit == "agent-step"
+    # 40 envs x 16 steps a rollout, postfix every 20 steps: step 20 is inside the first 40-step episode
+    assert bar.postfixes[0] == {"cost": "after the first episode"}
+    assert all(set(p) == {"reward", "cost", "rel"} for p in bar.postfixes[2:])
+
+
+def test_training_off_a_terminal_prints_plain_lines_that_never_pass_the_total(tmp_path, capsys):
+    tiny_train(tmp_path, steps=700, progress="lines", max_cycles=40)
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines and all(line.startswith("PPO: ") for line in lines)
+    assert lines[-1].startswith("PPO: 700/700 agent-steps (100%)")
+    assert "after the first episode" in lines[0]
