@@ -37,6 +37,7 @@ from ebenv.triggers import (
     Periodic,
     Random,
     Threshold,
+    access_of,
 )
 from ebenv.validation import check_float, check_int, check_sequence
 
@@ -123,6 +124,14 @@ class Row:
     note: str = ""
     #: per-seed statistics of a row over several trained seeds (:func:`seed_row`); empty otherwise
     seeds: list[dict[str, Any]] = field(default_factory=list)
+    #: the policy's access mode (``"event"``, ``"persistence"``, ``"priority"``): what an event is
+    access: str = "event"
+
+    @property
+    def always_contends(self) -> bool:
+        """A priority-access row whose loops contended in every period: its event rate is 1 by
+        construction and says nothing (``docs/model.md``, section 7); the table shows ``n/a``."""
+        return self.access == "priority" and self.sim.event_rate >= 1.0 - 1e-9
 
     def record(self) -> dict[str, Any]:
         s, a = self.sim, self.analytic
@@ -213,7 +222,8 @@ def seed_row(name: str, triggers: Sequence[Callable], results: Sequence[Simulati
     costs = [r["lqg_cost"] for r in seeds]
     spread = f"min {min(costs):.3f}, max {max(costs):.3f}, std {np.std(costs, ddof=1):.3f} over seeds"
     note = f"learned (deterministic policy), mean of {len(seeds)} training seeds; ± is the 95% CI of that mean"
-    return Row(f"{name} ({len(seeds)} seeds)", spread, _seed_mean(results), note=note, seeds=seeds)
+    access = access_of(triggers[0])
+    return Row(f"{name} ({len(seeds)} seeds)", spread, _seed_mean(results), note=note, seeds=seeds, access=access)
 
 
 @dataclass
@@ -436,7 +446,8 @@ def compare(
     rows: list[Row] = []
 
     def add(name: str, params: str, trigger: Callable, analytic: Any = None, note: str = "") -> None:
-        rows.append(Row(name, params, _evaluate(config, trigger, budget, seed), analytic, note))
+        sim = _evaluate(config, trigger, budget, seed)
+        rows.append(Row(name, params, sim, analytic, note, access=access_of(trigger)))
         bar.done(name)
 
     slots = (config.memory or 1) + 1
@@ -521,6 +532,14 @@ def _with_ci(value: float, half: float, digits: int) -> str:
     return f"{value:.{digits}f} ± {half:.{digits}f}"
 
 
+#: The table's note on the event rate (``docs/model.md``, section 7, defines it per access mode).
+EVENT_RATE_NOTE = (
+    "Event rate: the share of periods in which a loop contends, i.e. is not silent: event access, the "
+    "trigger fires; persistence access, a transmit probability above 0; priority access, a priority above "
+    "the silence cut."
+)
+
+
 def markdown_table(comp: Comparison) -> str:
     lines = [
         "| policy | parameters | LQG cost ± 95% CI | reliability ± 95% CI | event rate ± 95% CI | mean delay "
@@ -531,11 +550,23 @@ def markdown_table(comp: Comparison) -> str:
         r = row.record()
         ac = "" if r["analytic_lqg_cost"] is None else f"{r['analytic_lqg_cost']:.3f}"
         ar = "" if r["analytic_reliability"] is None else f"{r['analytic_reliability']:.4f}"
+        rate = _with_ci(r["event_rate"], r["event_rate_ci"], 3)
+        if row.always_contends:
+            rate = "n/a (contends every period)"
         lines.append(
             f"| {r['policy']} | {r['params']} | {_with_ci(r['lqg_cost'], r['lqg_cost_ci'], 3)} "
             f"| {_with_ci(r['reliability'], r['reliability_ci'], 4)} "
-            f"| {_with_ci(r['event_rate'], r['event_rate_ci'], 3)} | {r['mean_delay']:.2f} | {ac} | {ar} |"
+            f"| {rate} | {r['mean_delay']:.2f} | {ac} | {ar} |"
         )
+    lines += ["", EVENT_RATE_NOTE]
+    always = [row.name for row in comp.rows if row.always_contends]
+    if always:
+        lines += [
+            "",
+            f"{', '.join(always)}: priority access that contends in every period (never silent), so its event "
+            "rate is 1 by construction (n/a above): it says how urgently to send through its priority, not "
+            "whether; its channel use shows in the reliability and the delay.",
+        ]
     for row in comp.rows:
         if row.seeds:
             each = (f"seed {r['seed']}: {_with_ci(r['lqg_cost'], r['lqg_cost_ci'], 3)}" for r in row.seeds)

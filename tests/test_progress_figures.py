@@ -88,3 +88,34 @@ def test_the_row_bar_has_a_total_in_rows_and_never_overshoots(capsys):
     quiet = RowProgress(False, 2, "compare")
     quiet.done("never")
     assert capsys.readouterr().err == ""
+
+
+class AlwaysUrgent(ebenv.triggers.Trigger):
+    """A priority rule that is never silent: every loop contends every period with priority 0 + u."""
+
+    access = "priority"
+    needs_rng = True
+
+    def __call__(self, obs):
+        return obs.rng.random(obs.array.shape[:-1])
+
+    def __repr__(self):
+        return "AlwaysUrgent()"
+
+
+def test_a_priority_row_that_always_contends_shows_no_event_rate_and_says_why():
+    from agents.compare import EVENT_RATE_NOTE, markdown_table
+
+    comp = compare(ebenv.preset(NET), {"always urgent": AlwaysUrgent()}, budget=TINY, seed=0)
+    row = next(r for r in comp.rows if r.name == "always urgent")
+    assert row.access == "priority" and row.sim.event_rate == 1.0 and row.always_contends
+    assert row.record()["event_rate"] == 1.0  # the CSV and JSON keep the number
+    table = markdown_table(comp)
+    line = next(t for t in table.splitlines() if t.startswith("| always urgent |"))
+    assert "n/a (contends every period)" in line
+    assert EVENT_RATE_NOTE in table and "always urgent: priority access that contends in every period" in table
+    # the other rows keep their rates, "always" (event access, rate 1) included: it means "every period fires"
+    always = next(t for t in table.splitlines() if t.startswith("| always |"))
+    assert "n/a" not in always
+    split = next(r for r in comp.rows if r.access == "priority" and r.name != "always urgent")
+    assert split.sim.event_rate < 1.0 and not split.always_contends
