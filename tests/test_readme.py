@@ -35,3 +35,26 @@ def test_each_readme_example_runs_on_its_own(tmp_path, monkeypatch, index):
 def test_readme_test_command_is_what_ci_runs():
     ci = (README.parent / ".ci" / "run").read_text()
     assert "test-command" in ci and "<!-- test-command -->" in README.read_text()
+
+
+def test_readme_says_how_long_the_tests_take_quiet_and_loaded():
+    text = README.read_text()
+    after = text.split("<!-- /test-command -->", 1)[1][:1200]
+    assert "5 to 6 minutes on a quiet" in after and "11 to 15 minutes" in after
+    assert "**Timings under load.**" in text
+
+
+def test_every_virtual_environment_folder_is_ignored():
+    import subprocess
+
+    root = README.parent
+    if not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    names = [".venv", ".venv-py312", ".venv2", ".venv_cpu"]
+    proc = subprocess.run(
+        ["git", "check-ignore", "--no-index", *[f"{n}/bin/python" for n in names]],
+        cwd=root,
+        capture_output=True,
+        text=True,
+    )
+    assert sorted(proc.stdout.split()) == sorted(f"{n}/bin/python" for n in names), proc.stderr
