@@ -47,6 +47,7 @@ from ebenv.cli_common import (
     out_dir,
     positive_int,
     print_json,
+    progress_mode,
     run_simulation,
     seed_int,
     show_progress,
@@ -380,7 +381,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     out = out_dir(args.out)
     with user_file(out, "write results to"):
-        files = reproduce(out, quick=args.quick, seed=args.seed, progress=show_progress(args))
+        files = reproduce(out, quick=args.quick, seed=args.seed, progress=progress_mode(args))
     if args.json:
         print_json({"out": str(out), "files": sorted(str(p) for p in files.values())})
         return 0

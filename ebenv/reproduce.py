@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -200,23 +202,40 @@ def _reading(c: dict[str, Any], budget: str, quick: bool) -> str:
     )
 
 
-def reproduce(out_dir: str | Path, *, quick: bool = False, seed: int = 0, progress: bool = False) -> dict[str, Path]:
-    """Write the results folder (see the module docstring); return the files written."""
+def reproduce(
+    out_dir: str | Path, *, quick: bool = False, seed: int = 0, progress: bool | str = False
+) -> dict[str, Path]:
+    """Write the results folder (see the module docstring); return the files written.
+
+    ``progress``: ``True`` a bar over the points; ``"lines"`` one plain line on stderr per
+    finished stage (Table 1, then each example; for logs); ``False`` nothing.
+    """
     out = writable_dir(out_dir)
     budget = ReproduceBudget.quick() if quick else ReproduceBudget()
     bar = None
-    if progress:
+    if progress is True:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=1 + len(EXAMPLES) * (len(budget.sim_deltas) + budget.analysis_points), desc="reproduce")
+    t0 = time.perf_counter()
+    stages = 1 + len(EXAMPLES)
 
     def tick() -> None:
         if bar is not None:
             bar.update(1)
 
+    def stage(done: int, what: str) -> None:
+        if progress == "lines":
+            print(f"reproduce: {done}/{stages} done: {what} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+            sys.stderr.flush()
+
     t1 = table1(budget, seed)
     tick()
-    curves = [curve(name, budget, seed, tick) for name, _, _ in EXAMPLES]
+    stage(1, "Table 1")
+    curves = []
+    for i, (name, label, _) in enumerate(EXAMPLES, start=2):
+        curves.append(curve(name, budget, seed, tick))
+        stage(i, f"{label} ({name})")
     if bar is not None:
         bar.close()
     words = budget_text(budget, quick)

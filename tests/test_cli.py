@@ -88,6 +88,10 @@ def test_reproduce_quick_reproduces_table1(tmp_path):
     for name in ("two_loops_no_retx", "paper_network", "two_loops_unsaturated", "async_five_loops"):
         assert f"({name}.png)" in report and (tmp_path / f"{name}.svg").is_file()
     assert "p_delta" in out and "report.md" in out
+    # stderr is not a terminal here: one plain line per finished stage instead of a bar
+    lines = err.strip().splitlines()
+    assert [line.split(" done: ")[0] for line in lines] == [f"reproduce: {i}/5" for i in range(1, 6)], err
+    assert lines[0].split(" done: ")[1].startswith("Table 1")
 
 
 def test_train_evaluate_compare(tmp_path):
