@@ -18,6 +18,8 @@ LQG cost that no policy with ``R`` attempts a period can beat, computed (no conf
 from __future__ import annotations
 
 import math
+import sys
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -29,7 +31,7 @@ from ebenv.analysis import BOUND_NAME, BoundResult, lower_bound
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import ResultSet, result_set
-from ebenv.plots import threshold_panels
+from ebenv.plots import spans_decades, threshold_panels
 from ebenv.simulate import SLOT_OUTCOMES, SimulationResult, simulate
 from ebenv.sweep import threshold_sweep
 from ebenv.triggers import (
@@ -41,6 +43,7 @@ from ebenv.triggers import (
     Periodic,
     Random,
     Threshold,
+    access_of,
     information_of,
 )
 from ebenv.validation import check_float, check_int, check_sequence
@@ -52,8 +55,10 @@ __all__ = [
     "against_round_robin",
     "bound_record",
     "compare",
+    "RowProgress",
     "markdown_table",
     "records",
+    "row_count",
     "results_payload",
     "seed_row",
     "write_outputs",
@@ -131,6 +136,14 @@ class Row:
     seeds: list[dict[str, Any]] = field(default_factory=list)
     #: what the policy decides from (:attr:`ebenv.triggers.Trigger.information`)
     information: str = ""
+    #: the policy's access mode (``"event"``, ``"persistence"``, ``"priority"``): what an event is
+    access: str = "event"
+
+    @property
+    def always_contends(self) -> bool:
+        """A priority-access row whose loops contended in every period: its event rate is 1 by
+        construction and says nothing (``docs/model.md``, section 7); the table shows ``n/a``."""
+        return self.access == "priority" and self.sim.event_rate >= 1.0 - 1e-9
 
     def record(self) -> dict[str, Any]:
         s, a = self.sim, self.analytic
@@ -229,7 +242,10 @@ def seed_row(name: str, triggers: Sequence[Callable], results: Sequence[Simulati
     spread = f"min {min(costs):.3f}, max {max(costs):.3f}, std {np.std(costs, ddof=1):.3f} over seeds"
     note = f"learned (deterministic policy), mean of {len(seeds)} training seeds; ± is the 95% CI of that mean"
     info = information_of(triggers[0]) if triggers else ""
-    return Row(f"{name} ({len(seeds)} seeds)", spread, _seed_mean(results), note=note, seeds=seeds, information=info)
+    access = access_of(triggers[0])
+    return Row(
+        f"{name} ({len(seeds)} seeds)", spread, _seed_mean(results), note=note, seeds=seeds, information=info, access=access
+    )
 
 
 @dataclass
@@ -409,19 +425,70 @@ def _schedule_rows(config: NetworkConfig, add: Callable[..., None], tick: Callab
     )
 
 
+def row_count(config: NetworkConfig, budget: Budget, learned: int = 0) -> int:
+    """The number of rows :func:`compare` makes: the baselines of ``budget`` on ``config`` and
+    ``learned`` learned rows (a group over seeds is one row)."""
+    sync = int(config.channel.synchronous)
+    per = int(budget.per_memory)
+    # never, always, periodic, random, threshold (+ per memory); ACK-error threshold (+ per
+    # delay), error persistence (+ error splitting, round robin, max age first: synchronous); learned;
+    # centralized (synchronous)
+    return 5 + per + 2 + per + 3 * sync + learned + sync
+
+
+class RowProgress:
+    """Progress over finished rows or stages, in the user's units, never past its total.
+
+    ``mode``: ``True`` (a bar on the terminal: ``3/15 row``, the last row's name beside it),
+    ``"lines"`` (not a terminal: one short plain line on stderr per finished row) or ``False``
+    (nothing). :meth:`done` past the total is ignored, so the bar never overshoots.
+    """
+
+    def __init__(self, mode: bool | str, total: int, desc: str, unit: str = "row") -> None:
+        self.mode, self.total, self.desc, self.unit, self.n = mode, int(total), desc, unit, 0
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if mode is True:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=self.total, desc=desc, unit=unit)
+
+    def done(self, what: str) -> None:
+        """One more row (or stage) finished: ``what`` names it."""
+        if self.n >= self.total:
+            return
+        self.n += 1
+        if self.bar is not None:
+            self.bar.set_postfix_str(what, refresh=False)
+            self.bar.update(1)
+        elif self.mode == "lines":
+            elapsed = time.perf_counter() - self.t0
+            print(f"{self.desc}: {self.n}/{self.total} done: {what} ({elapsed:.0f} s)", file=sys.stderr)
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
 def compare(
     config: NetworkConfig,
     learned: Mapping[str, Callable | Sequence[Callable]] | None = None,
     *,
     budget: Budget | None = None,
     seed: int = 0,
-    progress: bool = False,
+    progress: bool | str = False,
 ) -> Comparison:
     """Evaluate every baseline and the ``learned`` triggers (name -> trigger) on ``config``.
 
     A ``learned`` value may be a list of triggers (the same method trained with several seeds):
     each is evaluated with the same seed and budget, and they make one row, ``"NAME (n seeds)"``,
     with the mean over the seeds, their spread and per-seed statistics (:func:`seed_row`).
+
+    ``progress``: ``True`` a bar over the rows (:func:`row_count`, plus the threshold sweep of
+    the figure), ``"lines"`` one plain line per finished row on stderr, ``False`` nothing
+    (:class:`RowProgress`).
     """
     from ebenv.analysis import analyze, optimize_threshold
 
@@ -431,24 +498,17 @@ def compare(
         if not members or not all(callable(t) for t in members):
             raise InvalidInputError(f"learned[{name!r}] must be a trigger or a non-empty list of triggers")
     learned = {k: v[0] for k, v in groups.items()}  # the first seed of a group is the one plotted
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
+    bar = RowProgress(progress, row_count(config, budget, len(groups)) + 1, "compare")  # + the threshold sweep
 
-        fixed = 21 if config.channel.synchronous else 16  # the baselines' ticks (tuning and row)
-        total = fixed + sum(map(len, groups.values())) + len(budget.sweep) + budget.analytic_sweep
-        bar = tqdm(total=total, desc="compare", unit="policy")
-
-    def tick() -> None:
-        if bar is not None:
-            bar.update(1)
+    def tick() -> None:  # a tuning step: not a row (the bar counts rows)
+        pass
 
     rows: list[Row] = []
 
     def add(name: str, params: str, trigger: Callable, analytic: Any = None, note: str = "") -> None:
         sim = _evaluate(config, trigger, budget, seed)
-        rows.append(Row(name, params, sim, analytic, note, information=information_of(trigger)))
-        tick()
+        rows.append(Row(name, params, sim, analytic, note, information=information_of(trigger), access=access_of(trigger)))
+        bar.done(name)
 
     slots = (config.memory or 1) + 1
 
@@ -504,11 +564,9 @@ def compare(
         if len(members) == 1:
             add(name, "", members[0], note="learned (deterministic policy)")
             continue
-        results = []
-        for trigger in members:
-            results.append(_evaluate(config, trigger, budget, seed))
-            tick()
+        results = [_evaluate(config, trigger, budget, seed) for trigger in members]
         rows.append(seed_row(name, members, results))
+        bar.done(rows[-1].name)
     if config.channel.synchronous:
         add(
             CENTRALIZED,
@@ -518,8 +576,8 @@ def compare(
             "(G = L'(B'PB + Q2)L) get one collision-free slot each",
         )
     sweep, curve = _threshold_sweep(config, budget, seed, tick)
-    if bar is not None:
-        bar.close()
+    bar.done("threshold sweep (the figure)")
+    bar.close()
     return Comparison(
         config,
         rows,
@@ -636,6 +694,14 @@ def against_round_robin(comp: Comparison) -> str:
     )
 
 
+#: The table's note on the event rate (``docs/model.md``, section 7, defines it per access mode).
+EVENT_RATE_NOTE = (
+    "Event rate: the share of periods in which a loop contends, i.e. is not silent: event access, the "
+    "trigger fires; persistence access, a transmit probability above 0; priority access, a priority above "
+    "the silence cut."
+)
+
+
 def markdown_table(comp: Comparison) -> str:
     rr = next((row.sim.lqg_cost for row in comp.rows if row.name == ROUND_ROBIN), None)
     lossy = comp.config.channel.p_loss > 0
@@ -650,11 +716,14 @@ def markdown_table(comp: Comparison) -> str:
         r = row.record()
         ac = "" if r["analytic_lqg_cost"] is None else f"{r['analytic_lqg_cost']:.3f}"
         ar = "" if r["analytic_reliability"] is None else f"{r['analytic_reliability']:.4f}"
+        rate = _with_ci(r["event_rate"], r["event_rate_ci"], 3)
+        if row.always_contends:
+            rate = "n/a (contends every period)"
         ratio = f"{r['lqg_cost'] / rr:.2f} | " if rr else ""
         lines.append(
             f"| {r['policy']} | {r['information']} | {r['params']} | {_with_ci(r['lqg_cost'], r['lqg_cost_ci'], 3)} "
             f"| {ratio}{_with_ci(r['reliability'], r['reliability_ci'], 4)} "
-            f"| {_with_ci(r['event_rate'], r['event_rate_ci'], 3)} "
+            f"| {rate} "
             f"| {_with_ci(r['deliveries_per_period'], r['deliveries_per_period_ci'], 3)} | {_slots_cell(r, lossy)} "
             f"| {r['mean_delay']:.2f} | {ac} | {ar} |"
         )
@@ -662,6 +731,15 @@ def markdown_table(comp: Comparison) -> str:
         cost = _bound_cost(comp.bound)
         ratio = (f"{comp.bound.lqg_cost / rr:.2f} | " if math.isfinite(comp.bound.lqg_cost) else "| ") if rr else ""
         lines.append(f"| {BOUND_NAME} | n/a | {bound_params(comp.bound)} | {cost} (computed) | {ratio}| | | | | | |")
+    lines += ["", EVENT_RATE_NOTE]
+    always = [row.name for row in comp.rows if row.always_contends]
+    if always:
+        lines += [
+            "",
+            f"{', '.join(always)}: priority access that contends in every period (never silent), so its event "
+            "rate is 1 by construction (n/a above): it says how urgently to send through its priority, not "
+            "whether; its channel use shows in the reliability and the delay.",
+        ]
     for row in comp.rows:
         if row.seeds:
             each = (f"seed {r['seed']}: {_with_ci(r['lqg_cost'], r['lqg_cost_ci'], 3)}" for r in row.seeds)
@@ -705,15 +783,23 @@ def _plots(comp: Comparison, rs: ResultSet) -> list[Path]:
             ax.axhline(getattr(row.sim, key), color="black", ls=(0, (6, 3)), lw=1.6, label=row.name)
     if comp.bound is not None and math.isfinite(comp.bound.lqg_cost):  # the floor no policy goes below
         ax_cost.axhline(comp.bound.lqg_cost, color="black", ls=":", lw=1.6, label=BOUND_NAME)
-    ax_cost.set_title(f"LQG cost, M = {comp.config.M}, R = {comp.config.channel.R}")
+    costs = [p["lqg_cost"] for p in (*comp.sweep, *comp.analytic_curve)]
+    costs += [r.sim.lqg_cost for r in (*lines, *(r for r in comp.rows if r.name == CENTRALIZED))]
+    if comp.bound is not None:
+        costs.append(comp.bound.lqg_cost)
+    log = spans_decades(costs)  # one runaway row would flatten every other line on a linear axis
+    if log:
+        ax_cost.set_yscale("log")
+    ax_cost.set_title(f"LQG cost, M = {comp.config.M}, R = {comp.config.channel.R}" + (" (log axis)" if log else ""))
     ax_rel.set_title("reliability")
     handles, labels = ax_rel.get_legend_handles_labels()
     for handle, label in zip(*ax_cost.get_legend_handles_labels()):  # the bound is on the cost panel only
         if label not in labels:
             handles.append(handle)
             labels.append(label)
-    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    fig.tight_layout()
+    # beside the panels, never clipped: save_figure crops to everything drawn (bbox_inches="tight")
+    fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
     written += rs.save_figure(fig, "cost_vs_threshold", dpi=120)
 
     if comp.learned:
