@@ -244,7 +244,13 @@ def seed_row(name: str, triggers: Sequence[Callable], results: Sequence[Simulati
     info = information_of(triggers[0]) if triggers else ""
     access = access_of(triggers[0])
     return Row(
-        f"{name} ({len(seeds)} seeds)", spread, _seed_mean(results), note=note, seeds=seeds, information=info, access=access
+        f"{name} ({len(seeds)} seeds)",
+        spread,
+        _seed_mean(results),
+        note=note,
+        seeds=seeds,
+        information=info,
+        access=access,
     )
 
 
@@ -507,7 +513,9 @@ def compare(
 
     def add(name: str, params: str, trigger: Callable, analytic: Any = None, note: str = "") -> None:
         sim = _evaluate(config, trigger, budget, seed)
-        rows.append(Row(name, params, sim, analytic, note, information=information_of(trigger), access=access_of(trigger)))
+        rows.append(
+            Row(name, params, sim, analytic, note, information=information_of(trigger), access=access_of(trigger))
+        )
         bar.done(name)
 
     slots = (config.memory or 1) + 1
