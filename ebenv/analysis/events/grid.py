@@ -247,6 +247,7 @@ class GridModel(EventModel):
         # (smooth in c): their polynomial interpolant starts a later solve at one c
         self._window_nodes: tuple[np.ndarray, np.ndarray] | None = None
         self._survival_memo: dict[float, float] = {}
+        self._event_bound: float | None = None
 
     # -- transitions -------------------------------------------------------------------
 
@@ -427,12 +428,32 @@ class GridModel(EventModel):
             self._survival_memo[key] = min(rho, 1.0)
         return self._survival_memo[key]
 
+    def _window_event_bound(self) -> float:
+        """The largest event probability of the window stage over the grid's cells.
+
+        An upper bound on ``g_F`` at every ``c``, computed from the two tails separately
+        (``P(b + z < -a) + P(b + z > a)``), so that it is 0, not a rounding error of
+        ``1 - P(inside)``, where the threshold is out of reach (vanishing noise)."""
+        if self._event_bound is None:
+            b = np.asarray(self.b[self.F], dtype=np.float64)
+            a = float(self.a[self.F])
+            self._event_bound = float(np.max(ndtr(-a - b) + ndtr(b - a)))
+        return self._event_bound
+
+    def never_served(self, c: float) -> bool:
+        """Whether the loop is never delivered once at index ``F``, to double precision:
+        ``1 - c g_F`` rounds to 1 even for the largest ``g_F`` the window allows."""
+        cval = float(np.clip(c, 0.0, 1.0))
+        return cval <= 0.0 or 1.0 - cval * self._window_event_bound() == 1.0
+
     def stability(self, c: float) -> Stability:
         cval = float(np.clip(c, 0.0, 1.0))
         rho_sq = self.A * self.A
         # a zero threshold below F is an event for sure: with c = 1 index F is never reached
         reachable = not (cval >= 1.0 and bool(np.any(self.delta[: self.F] == 0.0)))
-        if cval <= 0.0:
+        if self.never_served(cval):
+            # no event at index F within double precision (the threshold is out of the
+            # noise's reach, or nothing is delivered): lambda_F = 1, the open-loop plant
             return judge(rho_sq, 1.0, reachable=reachable)
         if self.D > 0 and (rho_sq < 1.0 or (rho_sq == 1.0 and bool(np.any(self.pev[self.F] > 0.0)))):
             # |A| < 1, or |A| = 1 with a window event possible (so lambda_F < 1 when c > 0):
@@ -449,7 +470,7 @@ class GridModel(EventModel):
         verdict = self.stability(cval)
         if not verdict.stable:
             return math.inf
-        if cval <= 0.0 or (D == 0 and cval * float(self.pev[1]) <= 0.0):
+        if self.never_served(cval):
             # never delivered (or index F never left): the error is the open-loop state,
             # N(0, W / (1 - A^2)); stability above made |A| < 1
             return self.W * self.Mw / (1.0 - A * A)
