@@ -23,6 +23,7 @@ from ebenv.analysis import chain, coupling
 from ebenv.analysis.contention import exact_contention
 from ebenv.analysis.fixedpoint import FixedPointResult, check_solver_settings, solve_fixed_point
 from ebenv.errors import InvalidInputError
+from ebenv.threads import serial
 
 __all__ = ["NetworkSolution", "solve_network"]
 
@@ -65,6 +66,7 @@ def _fixed_events(g: np.ndarray) -> EventSource:
     return events
 
 
+@serial
 def solve_network(
     events: np.ndarray | EventSource,
     counts: np.ndarray,

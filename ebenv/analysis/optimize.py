@@ -21,6 +21,7 @@ from ebenv.analysis.events import EventModel
 from ebenv.analysis.events.factory import threshold_model
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
+from ebenv.threads import serial
 from ebenv.triggers import Threshold
 
 __all__ = ["OptimizationResult", "optimize_threshold", "thresholds_for_event_probs"]
@@ -31,6 +32,7 @@ def _threshold(delta: float | Sequence[float]) -> Threshold:
     return Threshold(delta if np.ndim(delta) == 0 else tuple(float(d) for d in delta))
 
 
+@serial
 def thresholds_for_event_probs(
     config: NetworkConfig,
     event_probs: Sequence[float],
@@ -110,6 +112,7 @@ class OptimizationResult:
     evaluations: int
 
 
+@serial
 def optimize_threshold(
     config: NetworkConfig,
     objective: str = "reliability",
