@@ -22,6 +22,7 @@ no ``__init__``, listed before the framework's base class) and calls
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -242,11 +243,48 @@ def _increasing(name: str, values: Sequence[Any], check_one: Callable[[str, Any]
     return tuple(out)
 
 
+#: The smallest positive transmit probability the channel realises: it draws float32 uniforms
+#: ``u`` (multiples of ``2**-24``) and transmits when ``u < p`` with ``p`` in float32, so ``p``
+#: acts as :func:`channel_probability` ``(p)``, a multiple of ``2**-24`` (0 for ``p < 1e-45``).
+CHANNEL_RESOLUTION = 2.0**-24
+
+
+def channel_probability(p: float) -> float:
+    """The transmit probability that the engine's coins realise for ``p`` in ``[0, 1]``:
+    ``ceil(float32(p) * 2**24) / 2**24``."""
+    return math.ceil(float(np.float32(p)) * 2**24) / 2**24
+
+
+def _resolvable(name: str, v: float, zero: bool = True) -> None:
+    """A positive probability below :data:`CHANNEL_RESOLUTION` is an ``InvalidInputError``
+    (``zero``: the message says that 0 is allowed)."""
+    if 0 < v < CHANNEL_RESOLUTION:
+        allowed = "0 or at least" if zero else "at least"
+        raise InvalidInputError(
+            f"{name} must be {allowed} 2**-24 = {CHANNEL_RESOLUTION:.3g}, the smallest transmit probability "
+            f"the channel's float32 coins realise, got {v!r}"
+        )
+
+
 def _persistence_level(name: str, v: Any) -> Any:
-    """One scalar persistence level: a number in ``(0, 1]``, else ``InvalidInputError`` naming ``name``."""
+    """One scalar persistence level: a number in ``[2**-24, 1]`` (``(0, 1]`` as the channel
+    realises it), else ``InvalidInputError`` naming ``name``."""
     if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating) or not 0 < v <= 1:
         raise InvalidInputError(f"{name} must be a number in (0, 1], got {v!r}")
+    _resolvable(name, float(v), zero=False)
     return v
+
+
+def _distinct_on_the_channel(levels: tuple[float, ...]) -> tuple[float, ...]:
+    """Checked increasing ``levels`` that the channel also tells apart (:func:`channel_probability`)."""
+    for i in range(1, len(levels)):
+        if channel_probability(levels[i]) <= channel_probability(levels[i - 1]):
+            raise InvalidInputError(
+                f"persistence_levels must be strictly increasing as the channel realises them (float32 coins, "
+                f"steps of 2**-24): persistence_levels[{i}] = {levels[i]!r} acts as "
+                f"{channel_probability(levels[i])!r}, as persistence_levels[{i - 1}] = {levels[i - 1]!r} does"
+            )
+    return levels
 
 
 def _is_profile(value: Any) -> bool:
@@ -290,7 +328,7 @@ def check_persistence_levels(levels: Any, R: int | None = None) -> tuple[Any, ..
         )
     if any(_is_profile(v) for v in levels):
         return _check_profiles(list(levels), R)
-    return _increasing("persistence_levels", levels, _persistence_level, "level in (0, 1]")
+    return _distinct_on_the_channel(_increasing("persistence_levels", levels, _persistence_level, "level in (0, 1]"))
 
 
 def _check_profiles(items: list[Any], R: int | None) -> tuple[tuple[float, ...], ...]:
@@ -306,6 +344,8 @@ def _check_profiles(items: list[Any], R: int | None) -> tuple[tuple[float, ...],
                     f"(one per attempt), got {len(values)} in {v!r}"
                 )
             profile = tuple(check_probability(f"persistence_levels[{i}][{r}]", q) for r, q in enumerate(values))
+            for r, q in enumerate(profile):
+                _resolvable(f"persistence_levels[{i}][{r}]", q)
             if not any(q > 0 for q in profile):
                 raise InvalidInputError(
                     f"persistence_levels[{i}] must have a probability > 0 in some attempt "
@@ -317,11 +357,14 @@ def _check_profiles(items: list[Any], R: int | None) -> tuple[tuple[float, ...],
                     f"persistence_levels[{i}] must be a number in (0, 1] or a profile of R = {R} "
                     f"probabilities in [0, 1], got {v!r}"
                 )
+            _resolvable(f"persistence_levels[{i}]", float(v), zero=False)
             profile = (float(v),) * R
-        if profile in out:
-            raise InvalidInputError(
-                f"persistence_levels[{i}] repeats persistence_levels[{out.index(profile)}] ({list(profile)})"
-            )
+        realised = [tuple(channel_probability(q) for q in prof) for prof in out]
+        here = tuple(channel_probability(q) for q in profile)
+        if here in realised:
+            j = realised.index(here)
+            same = "repeats" if profile == out[j] else "acts on the channel (float32 coins, steps of 2**-24) as"
+            raise InvalidInputError(f"persistence_levels[{i}] {same} persistence_levels[{j}] ({list(out[j])})")
         out.append(profile)
     return tuple(out)
 
