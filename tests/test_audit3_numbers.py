@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 import sys
+import warnings
 
 import pytest
 
@@ -69,3 +71,93 @@ def test_case6_the_limit_is_lifted_afterwards():
     with one_blas_thread(), one_blas_thread():
         assert all(d["num_threads"] == 1 for d in threadpool_info())
     assert [d["num_threads"] for d in threadpool_info()] == before
+
+
+# --------------------------------------------------------------------------- case 8
+
+
+@pytest.mark.parametrize(
+    ("levels", "named"),
+    [
+        ([1e-50], "persistence_levels[0] must be at least 2**-24"),
+        ([1e-9, 0.5], "persistence_levels[0] must be at least 2**-24"),
+        ([0.1, 0.1 + 1e-12], "persistence_levels[1] = 0.100000000001"),
+        ([(0.1, 0.2), (0.1 + 1e-12, 0.2)], "persistence_levels[1] acts on the channel"),
+        ([(0.0, 1e-50), 0.5], "persistence_levels[0][1] must be 0 or at least 2**-24"),
+    ],
+)
+def test_case8_levels_the_channel_cannot_realise_are_refused(levels, named):
+    import ebenv
+    from ebenv.errors import InvalidInputError
+
+    two_slots = ebenv.preset("two_loops_no_retx").replace(R=2)
+    with pytest.raises(InvalidInputError, match=re.escape(named)):
+        ebenv.SingleLoopEnv(two_slots, action_mode="persistence", persistence_levels=levels)
+
+
+def test_case8_the_smallest_level_transmits():
+    """2**-24 is the channel's resolution: accepted, and the table holds it exactly."""
+    import ebenv
+    from ebenv.envs.base import CHANNEL_RESOLUTION, channel_probability
+
+    env = ebenv.SingleLoopEnv("two_loops_no_retx", action_mode="persistence", persistence_levels=[2**-24, 0.5])
+    assert float(env.actions.table[1]) == CHANNEL_RESOLUTION == channel_probability(2**-24)
+    assert channel_probability(0.1) == pytest.approx(0.1, abs=2**-24)
+
+
+# --------------------------------------------------------------------------- case 7
+
+
+def _pair(p_alpha: float) -> NetworkConfig:
+    return NetworkConfig((LoopConfig(A=0.9, B=1.0),) * 2, ChannelConfig(R=3, p_alpha=p_alpha), memory=3)
+
+
+@pytest.mark.parametrize("p_alpha", [0.95, 0.999, 1.0])
+def test_case7_saturated_pair_is_flagged(p_alpha):
+    """Two loops that collide in every slot stay in lockstep: the decoupling does not hold,
+    and the result says so (analysis 0.2432 / 1.7006 against simulation 0.2325 / 1.886 at 1)."""
+    from ebenv.analysis import DecouplingWarning
+
+    with pytest.warns(DecouplingWarning, match="lockstep"):
+        res = analyze(_pair(p_alpha), trigger=Threshold(1.0))
+    assert res.extra["decoupling_valid"] is False and res.extra["lockstep"] >= 0.65
+
+
+@pytest.mark.parametrize(
+    "preset", ["paper_network", "two_loops_no_retx", "two_loops_unsaturated", "async_five_loops", "mixed_plants"]
+)
+def test_case7_presets_are_inside_the_criterion(preset):
+    import ebenv
+    from ebenv.analysis import DecouplingWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DecouplingWarning)
+        res = analyze(ebenv.preset(preset), event_probs=[0.5, 0.5])
+    assert res.extra["decoupling_valid"] is True
+
+
+def test_case7_no_flag_without_two_contenders():
+    """One loop, or loops that never have events, cannot collide in lockstep."""
+    from ebenv.analysis import DecouplingWarning
+
+    alone = NetworkConfig((LoopConfig(A=0.9, B=1.0),), ChannelConfig(R=3, p_alpha=1.0), memory=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DecouplingWarning)
+        assert analyze(alone, trigger=Threshold(1.0)).extra["decoupling_valid"] is True
+        assert analyze(_pair(1.0), trigger=Never()).extra["decoupling_valid"] is True
+
+
+@pytest.mark.slow
+def test_case7_the_flag_marks_the_error():
+    """Inside the criterion the analysis is within 1% of simulation; at p_alpha = 1 the cost is
+    more than 5% below it (the error the flag reports)."""
+    import ebenv
+
+    for p_alpha, inside in ((0.7, True), (1.0, False)):
+        cfg = _pair(p_alpha)
+        sim = ebenv.simulate(cfg, Threshold(1.0), n_networks=128, n_periods=3000, seed=0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            res = analyze(cfg, trigger=Threshold(1.0))
+        gap = res.lqg_cost / sim.lqg_cost - 1.0
+        assert (abs(gap) < 0.01) if inside else (gap < -0.05), (p_alpha, gap)

@@ -27,7 +27,7 @@ Modules, one job each:
 See ``docs/analysis.md`` for the derivation and the corrections to the paper.
 """
 
-from ebenv.analysis.api import AnalysisResult, analyze
+from ebenv.analysis.api import LOCKSTEP_LIMIT, AnalysisResult, DecouplingWarning, analyze, lockstep_probability
 from ebenv.analysis.chain import (
     attempt_probs,
     delay_pmf,
@@ -49,7 +49,9 @@ from ebenv.analysis.network import NetworkSolution, solve_network
 from ebenv.analysis.optimize import optimize_threshold, thresholds_for_event_probs
 
 __all__ = [
+    "LOCKSTEP_LIMIT",
     "AnalysisResult",
+    "DecouplingWarning",
     "EventModel",
     "FixedPointResult",
     "GridModel",
@@ -63,6 +65,7 @@ __all__ = [
     "delivery_prob",
     "event_models",
     "interdelivery_pmf",
+    "lockstep_probability",
     "mean_delay",
     "optimize_threshold",
     "solve_fixed_point",

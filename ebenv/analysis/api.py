@@ -33,7 +33,27 @@ from ebenv.errors import InvalidInputError
 from ebenv.outputs import plain
 from ebenv.threads import serial
 
-__all__ = ["AnalysisResult", "analyze"]
+__all__ = ["LOCKSTEP_LIMIT", "AnalysisResult", "DecouplingWarning", "analyze", "lockstep_probability"]
+
+#: The decoupling criterion (``docs/analysis.md``, "Where the decoupling breaks down"): when two
+#: loops that contend in the same period both stay undelivered with probability
+#: :func:`lockstep_probability` ``>= LOCKSTEP_LIMIT``, colliding loops stay in lockstep and
+#: their events are correlated, which the analysis does not model. Measured on two A = 0.9
+#: loops under ``Threshold(1)``: cost 4.6% to 21% below simulation at or above the limit, at
+#: most 3.2% below it.
+LOCKSTEP_LIMIT = 0.65
+
+
+class DecouplingWarning(RuntimeWarning):
+    """The network is outside the validity of the analysis' decoupling assumption
+    (:data:`LOCKSTEP_LIMIT`): the result is an approximation with a large error."""
+
+
+def lockstep_probability(p_alpha: Sequence[float]) -> float:
+    """``prod_r (p_r^2 + (1 - p_r)^2)``: the probability that two loops contending in the same
+    ``R`` slots are never alone in one of them, so both stay undelivered (1 at ``p_alpha = 1``)."""
+    p = np.asarray(p_alpha, dtype=np.float64)
+    return float(np.prod(p * p + (1.0 - p) * (1.0 - p)))
 
 
 @dataclass
@@ -321,7 +341,7 @@ def _solve(config: NetworkConfig, groups: Groups, classes: Classes, *, tol: floa
             f"problem(s) (worst residual {float(np.max(fp.residual)):.3g} > tol {tol:.3g}); the result has "
             "converged=False: try a larger max_iter or a looser tol",
             RuntimeWarning,
-            stacklevel=3,
+            stacklevel=4,  # the caller of analyze (through the one-BLAS-thread wrapper)
         )
     return sol
 
@@ -363,6 +383,18 @@ def _pool(
     if ses:
         se = np.max(np.stack(ses), axis=0)
     fp = sol.fixed_point
+    lockstep = lockstep_probability(config.channel.p_alpha)
+    saturated = bool(lockstep >= LOCKSTEP_LIMIT and np.count_nonzero(rate_loop > 0.0) >= 2)
+    if saturated:
+        warnings.warn(
+            f"the analysis' decoupling assumption does not hold here: two loops with events in the same period both "
+            f"stay undelivered with probability {lockstep:.4g} >= {LOCKSTEP_LIMIT} (p_alpha = "
+            f"{list(config.channel.p_alpha)}), so colliding loops stay in lockstep and their events are correlated; "
+            "the analysis overestimates the reliability and underestimates the cost (docs/analysis.md, "
+            "'Where the decoupling breaks down'); simulate this network (ebenv.simulate) for its numbers",
+            DecouplingWarning,
+            stacklevel=4,  # the caller of analyze (through the one-BLAS-thread wrapper)
+        )
     return AnalysisResult(
         reliability=float(np.mean(rel_loop)),
         reliability_per_loop=rel_loop,
@@ -393,5 +425,11 @@ def _pool(
         stable_per_loop=stable_loop,
         stable=bool(np.all(stable_loop)) if stable_loop is not None else None,
         stability_reason_per_loop=reasons,
-        extra={"R": config.channel.R, "M": M, "contention": classes.contention},
+        extra={
+            "R": config.channel.R,
+            "M": M,
+            "contention": classes.contention,
+            "lockstep": lockstep,
+            "decoupling_valid": not saturated,
+        },
     )
