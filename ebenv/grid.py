@@ -38,6 +38,7 @@ import itertools
 import json
 import math
 import os
+import re
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -51,7 +52,7 @@ from ebenv.backends import AHEAD, check_backend, map_unordered
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import dumps_json, loads_json, result_set, writable_dir, write_json
-from ebenv.validation import check_choice, check_float, check_int, describe
+from ebenv.validation import check_choice, check_float, check_int, check_sequence, describe
 
 __all__ = [
     "AXES",
@@ -475,6 +476,57 @@ def _cell(value: Any) -> str:
 # --------------------------------------------------------------------------- storage
 
 
+#: The metrics of a row by method (``_analysis_metrics``, ``_simulation_metrics``); the
+#: simulation's per-stage busy columns are matched by :data:`_BUSY`.
+_ROW_KEYS = {
+    "analysis": ("analysis_reliability", "analysis_lqg_cost", "analysis_stable", "analysis_converged"),
+    "simulation": (
+        "sim_seed",
+        "simulation_reliability",
+        "simulation_reliability_ci",
+        "simulation_lqg_cost",
+        "simulation_lqg_cost_ci",
+        "simulation_event_rate",
+        "simulation_event_rate_ci",
+        "simulation_diverged",
+    ),
+}
+_BUSY = re.compile(r"simulation_busy_prob_[1-9][0-9]*(_ci)?")
+
+
+def _row_problem(row: Any, params: Mapping[str, Any], method: str) -> str | None:
+    """What is wrong with a stored ``row`` of a point of ``params`` (``None``: nothing).
+
+    A row holds the point's parameters, the metrics of ``method`` and nothing else: numbers
+    (``inf`` allowed, ``nan`` stored as ``null``), ``True``/``False`` (``null`` for an
+    undefined verdict) and the simulation seed, an integer ``>= 0``.
+    """
+    if row is None:
+        return 'it has no "row"'
+    if not isinstance(row, dict):
+        return f'its "row" must be an object, got {row!r}'
+    wanted = [k for m in ("analysis", "simulation") if method in (m, "both") for k in _ROW_KEYS[m]]
+    missing = [k for k in (*params, *wanted) if k not in row]
+    if missing:
+        return f"its row lacks {', '.join(missing)}"
+    busy = method != "analysis"
+    unknown = [k for k in row if k not in params and k not in wanted and not (busy and _BUSY.fullmatch(str(k)))]
+    if unknown:
+        return f"its row has unknown columns {', '.join(map(str, unknown))}"
+    for k, v in row.items():
+        if k in params:
+            ok = v == params[k]
+        elif k == "sim_seed":
+            ok = isinstance(v, int) and not isinstance(v, bool) and v >= 0
+        elif k.endswith(("_stable", "_converged", "_diverged")):
+            ok = v is None or isinstance(v, bool)
+        else:
+            ok = v is None or (isinstance(v, int | float) and not isinstance(v, bool) and not math.isnan(v))
+        if not ok:
+            return f"row[{k!r}] = {v!r} is not a value the sweep writes"
+    return None
+
+
 class _Store:
     """The resumable folder: ``sweep-settings.json`` and one ``points/<key>.json`` per point."""
 
@@ -515,6 +567,11 @@ class _Store:
             raise InvalidInputError(
                 f"point file {str(path)!r} belongs to another sweep (other settings or parameters); "
                 "use another output folder or remove this one"
+            )
+        problem = _row_problem(doc.get("row"), params, self.settings["method"])
+        if problem is not None:
+            raise InvalidInputError(
+                f"point file {str(path)!r} is damaged: {problem}; remove it and rerun to evaluate the point again"
             )
         return doc["row"]
 
@@ -650,7 +707,8 @@ def grid(
         seed: the sweep seed; each point's seed is :func:`point_seed` of it.
         delta: the threshold where ``delta`` is not an axis.
         contention: the analysis' busy-channel model (see :func:`ebenv.analyze`).
-        shared_random_numbers: axes left out of the seed derivation (common random numbers).
+        shared_random_numbers: axes left out of the seed derivation (common random numbers): a
+            sequence of axis names, or one name.
         out: a folder to store every finished point in, and to resume from (``None``: keep
             nothing). The table itself is written by :meth:`GridResult.write`.
         workers: with the default backend, 1 evaluates here and more use a local process
@@ -727,7 +785,10 @@ def _checked_settings(
         "seed": check_int("seed", seed, minimum=0),
     }
     method = check_choice("method", method, METHODS)
-    shared = [check_choice("shared_random_numbers", s, AXES) for s in shared]
+    if isinstance(shared, str):
+        shared = [shared]  # one axis name, not its letters
+    names = check_sequence("shared_random_numbers", shared, what="axis names")
+    shared = [check_choice("shared_random_numbers", s, AXES) for s in names]
     settings = _settings(base, method, budget, check_float("delta", delta, low=0.0), shared)
     settings["contention"] = check_choice("contention", contention, ("auto", "bianchi", "exact"))
     return settings

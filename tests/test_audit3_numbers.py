@@ -161,3 +161,75 @@ def test_case7_the_flag_marks_the_error():
             res = analyze(cfg, trigger=Threshold(1.0))
         gap = res.lqg_cost / sim.lqg_cost - 1.0
         assert (abs(gap) < 0.01) if inside else (gap < -0.05), (p_alpha, gap)
+
+
+# --------------------------------------------------------------------------- case 9
+
+GRID_BUDGET = {"n_networks": 4, "n_periods": 40, "burn_in": 5, "seed": 3}
+
+
+def _edit_point(tmp_path, method, edit):
+    """Run a one-point sweep into ``tmp_path``, edit its point file, return the rerun's error."""
+    import json
+
+    import ebenv
+    from ebenv.grid import grid
+
+    base = ebenv.preset("two_loops_no_retx")
+    grid(base, {"M": [2]}, method=method, out=tmp_path, **GRID_BUDGET)
+    (point,) = (tmp_path / "points").glob("*.json")
+    doc = json.loads(point.read_text())
+    edit(doc)
+    point.write_text(json.dumps(doc))
+    from ebenv.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError) as info:
+        grid(base, {"M": [2]}, method=method, out=tmp_path, **GRID_BUDGET)
+    message = str(info.value)
+    assert "\n" not in message and str(point) in message and "damaged" in message
+    return message
+
+
+@pytest.mark.parametrize(
+    ("method", "edit", "named"),
+    [
+        ("analysis", lambda d: d["row"].update(analysis_reliability="nan"), "analysis_reliability"),
+        ("analysis", lambda d: d["row"].update(analysis_lqg_cost=float("nan")), "analysis_lqg_cost"),
+        ("both", lambda d: d["row"].update(simulation_reliability="nan"), "simulation_reliability"),
+        ("both", lambda d: d["row"].update(sim_seed=-1), "sim_seed"),
+        ("both", lambda d: d["row"].update(simulation_diverged="no"), "simulation_diverged"),
+        ("analysis", lambda d: d["row"].update(M=3), "'M'"),
+        ("analysis", lambda d: d["row"].pop("analysis_converged"), "lacks analysis_converged"),
+        ("analysis", lambda d: d["row"].update(extra=1), "unknown columns extra"),
+        ("analysis", lambda d: d.pop("row"), 'no "row"'),
+        ("analysis", lambda d: d.update(row=5), '"row" must be an object'),
+    ],
+)
+def test_case9_damaged_point_files_are_refused(tmp_path, method, edit, named):
+    assert named in _edit_point(tmp_path, method, edit)
+
+
+def test_case9_an_intact_point_file_is_reused(tmp_path):
+    import ebenv
+    from ebenv.grid import grid
+
+    base = ebenv.preset("two_loops_no_retx")
+    first = grid(base, {"A": [1.0, 1.6]}, out=tmp_path, **GRID_BUDGET)  # inf cost at A = 1.6
+    again = grid(base, {"A": [1.0, 1.6]}, out=tmp_path, **GRID_BUDGET)
+    assert (again.evaluated, again.reused) == (0, 2) and again.rows == first.rows
+
+
+# --------------------------------------------------------------------------- case 19 (grid)
+
+
+def test_case19_one_shared_axis_name_is_a_name():
+    import ebenv
+    from ebenv.errors import InvalidInputError
+    from ebenv.grid import grid
+
+    base = ebenv.preset("two_loops_no_retx")
+    one = grid(base, {"delta": [0.5, 1.0]}, shared_random_numbers="delta", **GRID_BUDGET)
+    listed = grid(base, {"delta": [0.5, 1.0]}, shared_random_numbers=["delta"], **GRID_BUDGET)
+    assert one.rows == listed.rows and one.rows[0]["sim_seed"] == one.rows[1]["sim_seed"]
+    with pytest.raises(InvalidInputError, match="shared_random_numbers"):
+        grid(base, {"delta": [1.0]}, shared_random_numbers="bogus", **GRID_BUDGET)
