@@ -39,7 +39,7 @@ class SimulationResult:
             ``d_k`` the periods since the last delivery after period k's outcome.
         mean_delay: ``E[d_k]`` (exact, not from the truncated histogram).
         lqg_cost: mean stage cost ``x'Q1x + u'Q2u`` over loops; ``lqg_cost_per_loop``.
-            ``inf`` (half-width NaN) for a loop that diverged in any network, and then for the
+            ``inf`` (half-width ``inf`` too) for a loop that diverged in any network, and then for the
             network mean too.
         event_rate: fraction of samples that were events; ``event_rate_per_loop``.
         diverged: some loop diverged in some network (a :class:`DivergenceWarning` was issued).
@@ -180,13 +180,15 @@ def _divergence(engine: NetworkEngine) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _mark_diverged(summary: dict[str, tuple[np.ndarray, np.ndarray]], per_loop: np.ndarray) -> None:
-    """The LQG cost of a diverged loop is infinite, and so is the network mean (half-width NaN)."""
+    """The LQG cost of a diverged loop is infinite, and so is the network mean; so are their
+    half-widths (an infinite estimate is not known to any finite precision; ``nan`` would say
+    "undefined", and the command line shows ``inf``)."""
     cost, half = summary["lqg_cost_per_loop"]
     cost, half = cost.copy(), half.copy()
     cost[per_loop] = np.inf
-    half[per_loop] = np.nan
+    half[per_loop] = np.inf
     summary["lqg_cost_per_loop"] = (cost, half)
-    summary["lqg_cost"] = (np.asarray(np.inf), np.asarray(np.nan))
+    summary["lqg_cost"] = (np.asarray(np.inf), np.asarray(np.inf))
 
 
 def _divergence_message(engine: NetworkEngine, per_loop: np.ndarray, at: np.ndarray) -> str:

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import warnings
 
+import numpy as np
 import pytest
 
 from ebenv.analysis import analyze
@@ -233,3 +234,18 @@ def test_case19_one_shared_axis_name_is_a_name():
     assert one.rows == listed.rows and one.rows[0]["sim_seed"] == one.rows[1]["sim_seed"]
     with pytest.raises(InvalidInputError, match="shared_random_numbers"):
         grid(base, {"delta": [1.0]}, shared_random_numbers="bogus", **GRID_BUDGET)
+
+
+# --------------------------------------------------------------------------- case 10
+
+
+def test_case10_an_infinite_cost_has_an_infinite_half_width():
+    import ebenv
+    from ebenv.simulate import DivergenceWarning
+
+    cfg = NetworkConfig((LoopConfig(A=1.5, B=1.0),) * 2, ChannelConfig(R=1, p_alpha=0.5), memory=1)
+    with pytest.warns(DivergenceWarning):
+        res = ebenv.simulate(cfg, Never(), n_networks=4, n_periods=200, seed=0)
+    assert res.lqg_cost == math.inf and res.ci["lqg_cost"] == math.inf
+    assert np.all(res.lqg_cost_per_loop == math.inf) and np.all(res.ci["lqg_cost_per_loop"] == math.inf)
+    assert res.to_dict()["ci"]["lqg_cost"] == math.inf
