@@ -249,3 +249,56 @@ def test_case10_an_infinite_cost_has_an_infinite_half_width():
     assert res.lqg_cost == math.inf and res.ci["lqg_cost"] == math.inf
     assert np.all(res.lqg_cost_per_loop == math.inf) and np.all(res.ci["lqg_cost_per_loop"] == math.inf)
     assert res.to_dict()["ci"]["lqg_cost"] == math.inf
+
+
+# --------------------------------------------------------------------------- case 14
+
+
+def _busy_over_all_slots(tx, counts, offsets, T):
+    """The frame-wide formula the analysis used before: every loop's load in every slot."""
+    from ebenv.analysis.coupling import product_excluding_self, slot_load
+
+    R = tx.shape[-1]
+    load = slot_load(tx, offsets, T)
+    free_excl = product_excluding_self(1.0 - load, np.asarray(counts, float)[..., None], axis=-2)
+    slots = np.broadcast_to((np.asarray(offsets)[..., None] + np.arange(R)) % T, tx.shape)
+    return 1.0 - np.take_along_axis(free_excl, slots, axis=-1)
+
+
+@pytest.mark.parametrize(("K", "R", "T"), [(1, 1, 1), (3, 2, 3), (4, 3, 7), (5, 2, 2)])
+def test_case14_pairwise_busy_equals_the_frame_wide_one(K, R, T):
+    from ebenv.analysis.coupling import busy_async_offsets
+
+    rng = np.random.default_rng(K * 100 + R * 10 + T)
+    tx = rng.uniform(0, 0.6, size=(6, K, R))
+    counts = rng.integers(0, 4, size=(6, K)).astype(float)
+    offsets = rng.integers(0, T, size=(6, K))
+    np.testing.assert_allclose(
+        busy_async_offsets(tx, counts, offsets, T), _busy_over_all_slots(tx, counts, offsets, T), rtol=0, atol=1e-14
+    )
+
+
+def test_case14_long_frames_are_analysed_quickly():
+    """T = 3000 and 100000 (both valid) were refused as "out of memory" (29.1 TiB); T = 1000
+    took 135 s. Now well under a second each, and the busy probability falls like 1/T."""
+    import time
+
+    import ebenv
+
+    base = ebenv.preset("async_five_loops")
+    assert analyze(base, trigger=Threshold(1.0)).reliability == pytest.approx(0.2055, abs=5e-5)
+    for T in (1000, 3000, 100_000):
+        start = time.perf_counter()
+        res = analyze(base.replace(T=T), trigger=Threshold(1.0))
+        assert time.perf_counter() - start < 20
+        assert res.converged and 0 <= max(res.busy_prob) < 10.0 / T
+
+
+def test_case14_an_offset_average_too_large_is_refused_before_allocating():
+    from ebenv.errors import InvalidInputError
+
+    cfg = NetworkConfig((LoopConfig(A=0.9, B=1.0),) * 2000, ChannelConfig(R=2, p_alpha=0.01, T=3000), memory=1)
+    with pytest.raises(InvalidInputError, match=r"channel\.T = 3000.*GiB.*offset_samples") as info:
+        analyze(cfg, event_probs=[0.5, 0.5])
+    assert "\n" not in str(info.value)
+    assert analyze(cfg, event_probs=[0.5, 0.5], async_method="mean_field").converged

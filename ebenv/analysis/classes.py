@@ -20,7 +20,18 @@ from ebenv.analysis.events import EventModel
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 
-__all__ = ["ASYNC_METHODS", "CONTENTIONS", "Classes", "Groups", "group_models", "layout", "offset_problems"]
+__all__ = [
+    "ANALYSIS_MEMORY",
+    "ASYNC_METHODS",
+    "CONTENTIONS",
+    "Classes",
+    "Groups",
+    "group_models",
+    "layout",
+    "occupied_offsets",
+    "offset_average_bytes",
+    "offset_problems",
+]
 
 ASYNC_METHODS = ("offsets", "mean_field")
 CONTENTIONS = ("auto", "bianchi", "exact")
@@ -52,7 +63,7 @@ class Classes:
         class_model: ``(K,)``, the group of each class.
         counts: ``(B, K)``, loops of each class in each problem.
         weights: ``(B,)``, the problems' weights (sum 1).
-        offsets: ``(1, K)`` offset of each class, or ``None`` (synchronous / mean field).
+        offsets: ``(1, K)`` or ``(B, K)`` offset of each class, or ``None`` (synchronous / mean field).
         loop_class: ``(M,)``, each loop's class when there is one problem, else ``None``.
         contention: ``"bianchi"`` or ``"exact"`` (``"auto"`` resolved).
     """
@@ -109,30 +120,100 @@ def offset_problems(
 
     Exact enumeration (multinomial weights) when there are at most ``max_combinations``
     configurations, else ``samples`` configurations drawn uniformly (equal weights). The
-    third value says whether the enumeration was exact.
+    third value says whether the enumeration was exact. (:func:`occupied_offsets` gives the
+    same configurations without the empty offsets; :func:`layout` uses that.)
+    """
+    counts, offsets, class_model, weights, exact = occupied_offsets(group_sizes, T, max_combinations, samples, seed)
+    U = len(group_sizes)
+    dense = np.zeros((counts.shape[0], U * T))
+    rows = np.broadcast_to(np.arange(counts.shape[0])[:, None], counts.shape)
+    np.add.at(dense, (rows, class_model[None, :] * T + offsets), counts)
+    return dense, weights, exact
+
+
+def occupied_offsets(
+    group_sizes: list[int], T: int, max_combinations: int, samples: int, seed: int | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """The offset configurations of :func:`offset_problems` as their occupied offsets only.
+
+    A configuration of ``n_u`` loops of group ``u`` occupies at most ``n_u`` of the ``T``
+    offsets, so each problem needs ``K = sum_u min(n_u, T)`` classes whatever ``T`` is (the
+    analysis' memory and time no longer grow with the frame).
+
+    Returns:
+        ``counts (B, K)``, ``offsets (B, K)`` (classes of a problem that hold no loop have
+        count 0), ``class_model (K,)`` (the group of each class), ``weights (B,)`` and whether
+        the enumeration was exact.
     """
     per_group = [math.comb(n + T - 1, T - 1) for n in group_sizes]
     total = math.prod(per_group)
+    widths = [min(n, T) for n in group_sizes]
+    class_model = np.repeat(np.arange(len(group_sizes)), widths)
+    starts = np.concatenate([[0], np.cumsum(widths)[:-1]]).astype(np.int64)
     if total <= max_combinations:
         comps = [_compositions(n, T) for n in group_sizes]
-        counts, weights = [], []
+        rows: list[tuple[list[float], list[int]]] = []
+        weights = []
         log_T = math.log(T)
         for combo in itertools.product(*comps):
-            row = np.concatenate([np.asarray(c, dtype=np.float64) for c in combo])
+            cnt: list[float] = []
+            off: list[int] = []
             logw = 0.0
-            for n, comp in zip(group_sizes, combo, strict=True):
+            for n, width, comp in zip(group_sizes, widths, combo, strict=True):
+                used = [t for t, k in enumerate(comp) if k > 0]
+                cnt += [float(comp[t]) for t in used] + [0.0] * (width - len(used))
+                off += used + [0] * (width - len(used))
                 logw += math.lgamma(n + 1) - sum(math.lgamma(k + 1) for k in comp) - n * log_T
-            counts.append(row)
+            rows.append((cnt, off))
             weights.append(math.exp(logw))
         w = np.asarray(weights)
-        return np.asarray(counts), w / w.sum(), True
+        counts = np.array([r[0] for r in rows], dtype=np.float64)
+        offsets = np.array([r[1] for r in rows], dtype=np.int64)
+        return counts, offsets, class_model, w / w.sum(), True
     rng = np.random.default_rng(seed)
-    counts = np.zeros((samples, len(group_sizes) * T))
+    counts = np.zeros((samples, int(sum(widths))))
+    offsets = np.zeros((samples, int(sum(widths))), dtype=np.int64)
     for u, n in enumerate(group_sizes):
-        draws = rng.integers(0, T, size=(samples, n))
-        for t in range(T):
-            counts[:, u * T + t] = np.sum(draws == t, axis=1)
-    return counts, np.full(samples, 1.0 / samples), False
+        draws = np.sort(rng.integers(0, T, size=(samples, n)), axis=1)
+        for b in range(samples):
+            used, k = np.unique(draws[b], return_counts=True)
+            counts[b, starts[u] : starts[u] + used.size] = k
+            offsets[b, starts[u] : starts[u] + used.size] = used
+    return counts, offsets, class_model, np.full(samples, 1.0 / samples), False
+
+
+#: Memory that the per-class arrays of one analysis may take (:func:`offset_average_bytes`).
+ANALYSIS_MEMORY = 4 * 2**30
+
+
+def offset_average_bytes(group_sizes: list[int], T: int, R: int, problems: int) -> int:
+    """Memory of the largest arrays of an analysis averaged over random offsets, in bytes.
+
+    ``8 B K (M + 6 R K)``: ``B`` offset configurations of ``K = sum_u min(n_u, T)`` occupied
+    offsets each; the loops' weights on the classes (``M B K``) and the pairwise slot loads of
+    the busy probabilities (about six ``B K R K`` arrays alive at once).
+    """
+    M = sum(group_sizes)
+    K = sum(min(n, T) for n in group_sizes)
+    return 8 * problems * K * (M + 6 * R * K)
+
+
+def _check_offset_average_size(group_sizes: list[int], T: int, R: int, max_combinations: int, samples: int) -> None:
+    """Refuse, before any allocation, an offset average larger than :data:`ANALYSIS_MEMORY`."""
+    total = math.prod(math.comb(n + T - 1, T - 1) for n in group_sizes)
+    exact = total <= max_combinations
+    problems = total if exact else samples
+    need = offset_average_bytes(group_sizes, T, R, problems)
+    if need > ANALYSIS_MEMORY:
+        M = sum(group_sizes)
+        fewer = "max_offset_combinations" if exact else "offset_samples"
+        raise InvalidInputError(
+            f"the analysis averaged over random offsets of M = {M} loops (R = {R}, channel.T = {T}) would need "
+            f"about {need / 2**30:.3g} GiB (8 B x {problems} offset configurations x K x (M + 6 R K), "
+            f"K = {sum(min(n, T) for n in group_sizes)} occupied offsets), more than the "
+            f"{ANALYSIS_MEMORY / 2**30:.0f} GiB allowed: use fewer loops, a smaller {fewer} (now {problems}), "
+            "async_method='mean_field', or given channel.offsets"
+        )
 
 
 def layout(
@@ -173,9 +254,10 @@ def layout(
         offsets = offs[None, :]
     else:
         mode = "async_offset_average"
-        counts, weights, _exact = offset_problems(groups.sizes, ch.T, max_offset_combinations, offset_samples, seed)
-        class_model = np.repeat(np.arange(U), ch.T)
-        offsets = np.tile(np.arange(ch.T), U)[None, :]
+        _check_offset_average_size(groups.sizes, ch.T, ch.R, max_offset_combinations, offset_samples)
+        counts, offsets, class_model, weights, _exact = occupied_offsets(
+            groups.sizes, ch.T, max_offset_combinations, offset_samples, seed
+        )
         loop_class = None
     if contention not in CONTENTIONS:
         raise InvalidInputError(f"contention must be 'auto', 'bianchi' or 'exact', got {contention!r}")

@@ -74,6 +74,11 @@ def slot_load(tx: np.ndarray, offsets: np.ndarray, T: int) -> np.ndarray:
 def busy_async_offsets(tx: np.ndarray, counts: np.ndarray, offsets: np.ndarray, T: int) -> np.ndarray:
     """Busy probability per class and stage for given sampling offsets, ``(..., K, R)``.
 
+    Stage ``r`` of class ``a`` is in slot ``s = (o_a + r) mod T``; class ``b`` occupies it
+    with its stage ``(s - o_b) mod T`` when that is below ``R`` (at most one, since ``T >= R``).
+    Only the ``K x R x K`` (class, stage, other class) pairs are formed, never the frame's
+    ``T`` slots, so the cost does not grow with ``T``.
+
     Args:
         tx: per-class, per-stage transmission probabilities ``(..., K, R)``.
         counts: loops per class.
@@ -81,10 +86,18 @@ def busy_async_offsets(tx: np.ndarray, counts: np.ndarray, offsets: np.ndarray, 
         T: slots per frame (``T >= R``).
     """
     tx = np.asarray(tx, dtype=np.float64)
-    R = tx.shape[-1]
-    load = slot_load(tx, offsets, T)  # (..., K, T)
-    counts = np.asarray(counts, dtype=np.float64)[..., None]
-    free_excl = product_excluding_self(1.0 - load, counts, axis=-2)  # (..., K, T)
-    slots = (np.asarray(offsets, dtype=np.int64)[..., None] + np.arange(R)) % T  # (..., K, R)
-    slots = np.broadcast_to(slots, tx.shape)
-    return 1.0 - np.take_along_axis(free_excl, slots, axis=-1)
+    K, R = tx.shape[-2:]
+    offsets = np.broadcast_to(np.asarray(offsets, dtype=np.int64), tx.shape[:-1])
+    counts = np.broadcast_to(np.asarray(counts, dtype=np.float64), tx.shape[:-1])
+    slot = (offsets[..., :, None] + np.arange(R)) % T  # (..., K_a, R)
+    stage = (slot[..., None] - offsets[..., None, None, :]) % T  # (..., K_a, R, K_b)
+    padded = np.concatenate([tx, np.zeros(tx.shape[:-1] + (1,))], axis=-1)  # (..., K_b, R + 1)
+    idx = np.where(stage < R, stage, R)
+    # load[..., a, r, b] = padded[..., b, idx[..., a, r, b]]
+    flat = np.moveaxis(idx, -1, -3).reshape(idx.shape[:-3] + (K, K * R))  # (..., K_b, K_a * R)
+    load = np.take_along_axis(padded, flat, axis=-1).reshape(idx.shape[:-3] + (K, K, R))  # (..., b, a, r)
+    load = np.moveaxis(load, -3, -1)  # (..., K_a, R, K_b)
+    expo = counts[..., None, None, :] - np.eye(K)[:, None, :]  # the other loops: n_b - [b == a]
+    with np.errstate(invalid="ignore"):
+        powered = np.where(expo > 0, (1.0 - load) ** np.maximum(expo, 0.0), 1.0)
+    return 1.0 - np.prod(powered, axis=-1)
