@@ -113,6 +113,19 @@ def _pair(p_alpha: float) -> NetworkConfig:
     return NetworkConfig((LoopConfig(A=0.9, B=1.0),) * 2, ChannelConfig(R=3, p_alpha=p_alpha), memory=3)
 
 
+def test_case7_the_criterion():
+    from ebenv.analysis import LOCKSTEP_LIMIT, lockstep_probability
+
+    assert lockstep_probability([1.0] * 3) == 1.0 and lockstep_probability([0.0] * 3) == 0.0
+    assert lockstep_probability([0.01] * 2) < 1e-3  # rare transmissions fail alone, not together
+    assert lockstep_probability([0.2] * 5) < 0.05  # the paper's channel
+    inside = {(1, 0.7): 0.49, (3, 0.9): 0.551}  # measured cost error 2.0%, 3.2%
+    outside = {(1, 0.8): 0.64, (3, 0.95): 0.741}  # 4.6%, 7.3%
+    for (R, p), value in (inside | outside).items():
+        assert lockstep_probability([p] * R) == pytest.approx(value, abs=5e-4)
+        assert (value < LOCKSTEP_LIMIT) == ((R, p) in inside)
+
+
 @pytest.mark.parametrize("p_alpha", [0.95, 0.999, 1.0])
 def test_case7_saturated_pair_is_flagged(p_alpha):
     """Two loops that collide in every slot stay in lockstep: the decoupling does not hold,
@@ -121,7 +134,7 @@ def test_case7_saturated_pair_is_flagged(p_alpha):
 
     with pytest.warns(DecouplingWarning, match="lockstep"):
         res = analyze(_pair(p_alpha), trigger=Threshold(1.0))
-    assert res.extra["decoupling_valid"] is False and res.extra["lockstep"] >= 0.65
+    assert res.extra["decoupling_valid"] is False and res.extra["lockstep"] >= 0.6
 
 
 @pytest.mark.parametrize(

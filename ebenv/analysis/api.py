@@ -35,13 +35,13 @@ from ebenv.threads import serial
 
 __all__ = ["LOCKSTEP_LIMIT", "AnalysisResult", "DecouplingWarning", "analyze", "lockstep_probability"]
 
-#: The decoupling criterion (``docs/analysis.md``, "Where the decoupling breaks down"): when two
-#: loops that contend in the same period both stay undelivered with probability
-#: :func:`lockstep_probability` ``>= LOCKSTEP_LIMIT``, colliding loops stay in lockstep and
-#: their events are correlated, which the analysis does not model. Measured on two A = 0.9
-#: loops under ``Threshold(1)``: cost 4.6% to 21% below simulation at or above the limit, at
-#: most 3.2% below it.
-LOCKSTEP_LIMIT = 0.65
+#: The decoupling criterion (``docs/analysis.md``, "Where the decoupling breaks down"): when
+#: two loops that contend in the same period fail together through each other's collisions
+#: with probability :func:`lockstep_probability` ``>= LOCKSTEP_LIMIT``, colliding loops stay in
+#: lockstep and their events are correlated, which the analysis does not model. Measured on
+#: two A = 0.9 loops under ``Threshold(1)`` (R = 1 and 3, F = 3 and unlimited): the cost 4.6%
+#: to 21% below simulation at or above the limit, at most 3.2% below it.
+LOCKSTEP_LIMIT = 0.6
 
 
 class DecouplingWarning(RuntimeWarning):
@@ -50,10 +50,12 @@ class DecouplingWarning(RuntimeWarning):
 
 
 def lockstep_probability(p_alpha: Sequence[float]) -> float:
-    """``prod_r (p_r^2 + (1 - p_r)^2)``: the probability that two loops contending in the same
-    ``R`` slots are never alone in one of them, so both stay undelivered (1 at ``p_alpha = 1``)."""
+    """``prod_r (p_r^2 + (1 - p_r)^2) - prod_r (1 - p_r)^2``: how much more likely two loops
+    contending in the same ``R`` slots are to both stay undelivered (no slot with exactly one
+    of them) than if each contended alone (both never transmit). 1 at ``p_alpha = 1``, where
+    they collide in every slot; near 0 for rare transmissions."""
     p = np.asarray(p_alpha, dtype=np.float64)
-    return float(np.prod(p * p + (1.0 - p) * (1.0 - p)))
+    return float(np.prod(p * p + (1.0 - p) * (1.0 - p)) - np.prod((1.0 - p) * (1.0 - p)))
 
 
 @dataclass
@@ -387,8 +389,8 @@ def _pool(
     saturated = bool(lockstep >= LOCKSTEP_LIMIT and np.count_nonzero(rate_loop > 0.0) >= 2)
     if saturated:
         warnings.warn(
-            f"the analysis' decoupling assumption does not hold here: two loops with events in the same period both "
-            f"stay undelivered with probability {lockstep:.4g} >= {LOCKSTEP_LIMIT} (p_alpha = "
+            f"the analysis' decoupling assumption does not hold here: two loops with events in the same period "
+            f"fail together through their collisions with probability {lockstep:.4g} >= {LOCKSTEP_LIMIT} (p_alpha = "
             f"{list(config.channel.p_alpha)}), so colliding loops stay in lockstep and their events are correlated; "
             "the analysis overestimates the reliability and underestimates the cost (docs/analysis.md, "
             "'Where the decoupling breaks down'); simulate this network (ebenv.simulate) for its numbers",
