@@ -43,7 +43,7 @@ rule                                transmits, in every attempt of the period, w
 Randomness. Randomised triggers (``EventProbability``, ``Random``, ``ErrorSplitting`` with
 ``retry < 1``) draw from ``Observation.rng``: inside the engine (``simulate``, the single-loop env's other loops) that
 is the engine's seeded generator. With :meth:`Trigger.decide_array` pass it explicitly,
-``trigger.decide_array(batch, env.spec, rng=env.np_random, step=env.period)``; a randomised
+``trigger.decide_array(batch, env.obs_spec, rng=env.np_random, step=env.period)``; a randomised
 trigger called without ``rng`` raises :class:`ValueError` instead of drawing from an unseeded
 generator. ``Periodic`` needs ``step`` (the period index) the same way.
 """
@@ -187,7 +187,7 @@ class Trigger:
 
         Args:
             array: observation vectors (see :mod:`ebenv.core.observation`).
-            spec: their layout (``env.spec``).
+            spec: their layout (``env.obs_spec``).
             rng: the run's seeded generator (``env.np_random``); required by randomised triggers.
             step: the index ``k`` of the period being decided (``env.period``); required by
                 :class:`Periodic`, 0 when omitted for the others.
@@ -198,7 +198,7 @@ class Trigger:
         if rng is None and self.needs_rng:
             raise InvalidInputError(
                 f"{self!r} draws random numbers: pass the run's seeded generator, "
-                "e.g. decide_array(batch, env.spec, rng=env.np_random)"
+                "e.g. decide_array(batch, env.obs_spec, rng=env.np_random)"
             )
         if step is None and self.needs_step:
             raise InvalidInputError(f"{self!r} depends on the period index: pass step=, e.g. step=env.period")

@@ -32,6 +32,7 @@ __all__ = [
     "check_matrix",
     "check_probabilities",
     "check_probability",
+    "check_seed",
     "check_sequence",
     "describe",
     "is_real_number",
@@ -109,6 +110,14 @@ def check_int(
     if (minimum is not None and number < minimum) or (maximum is not None and number > maximum):
         raise InvalidInputError(f"{wanted}, got {number}")
     return number
+
+
+def check_seed(name: str, value: Any) -> int | None:
+    """A random seed: ``None`` (fresh entropy) or an integer ``>= 0`` (not a boolean), as an
+    ``int``; anything else an ``InvalidInputError`` naming ``name`` (not numpy's own error)."""
+    if value is None:
+        return None
+    return check_int(name, value, minimum=0, hint=" or None")
 
 
 def check_float(

@@ -52,7 +52,7 @@ def test_learned_trigger_runs_in_simulate_and_the_env(trained):
     env = ebenv.parallel_env(max_cycles=5)
     obs, _ = env.reset(seed=0)
     batch = np.stack([obs[a] for a in env.possible_agents])
-    decisions = trigger.decide_array(batch, env.spec)
+    decisions = trigger.decide_array(batch, env.obs_spec)
     assert decisions.shape == (10,) and decisions.dtype == bool
     p = trigger.transmit_probability(batch)
     assert np.all((p >= 0) & (p <= 1)) and np.array_equal(decisions, p > 0.5)

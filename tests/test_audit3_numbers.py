@@ -315,3 +315,102 @@ def test_case14_an_offset_average_too_large_is_refused_before_allocating():
         analyze(cfg, event_probs=[0.5, 0.5])
     assert "\n" not in str(info.value)
     assert analyze(cfg, event_probs=[0.5, 0.5], async_method="mean_field").converged
+
+
+# --------------------------------------------------------------------------- case 18
+
+MODES = [
+    {},
+    {"action_mode": "persistence"},
+    {"action_mode": "priority"},
+    {"action_mode": "priority", "priority_levels": [0, 1, 2]},
+]
+
+
+@pytest.mark.parametrize("options", MODES)
+def test_case18_gymnasium_check_env_passes(options):
+    """``spec`` is Gymnasium's (None when built directly); the layout is ``obs_spec``."""
+    from gymnasium.utils.env_checker import check_env
+
+    import ebenv
+
+    env = ebenv.SingleLoopEnv("paper_network", **options)
+    assert env.spec is None and env.obs_spec.size == env.observation_space.shape[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # the checker's advice on infinite Box bounds
+        check_env(env)
+
+
+def test_case18_check_env_through_make_tests_the_render_modes():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    import ebenv
+
+    env = gym.make(ebenv.ENV_ID, action_mode="persistence")
+    assert env.unwrapped.spec.id == ebenv.ENV_ID
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        check_env(env.unwrapped)
+
+
+def test_case18_pettingzoo_keeps_spec_as_a_deprecated_alias():
+    import ebenv
+
+    env = ebenv.parallel_env()
+    with pytest.warns(DeprecationWarning, match="obs_spec"):
+        assert env.spec is env.obs_spec
+
+
+# --------------------------------------------------------------------------- case 20
+
+
+def _faces_reset():
+    import gymnasium as gym
+
+    import ebenv
+
+    return {
+        "single": lambda s: ebenv.SingleLoopEnv("two_loops_no_retx").reset(seed=s),
+        "parallel": lambda s: ebenv.parallel_env("two_loops_no_retx").reset(seed=s),
+        "aec": lambda s: ebenv.env("two_loops_no_retx").reset(seed=s),
+        "make_vec": lambda s: gym.make_vec(ebenv.ENV_ID, num_envs=2).reset(seed=s),
+        "simulate": lambda s: ebenv.simulate(
+            ebenv.preset("two_loops_no_retx"), Never(), n_networks=1, n_periods=2, seed=s
+        ),
+    }
+
+
+@pytest.mark.parametrize("seed", [-1, -5, 1.5, True, "3"])
+@pytest.mark.parametrize("face", ["single", "parallel", "aec", "make_vec", "simulate"])
+def test_case20_bad_seeds_are_the_projects_error(face, seed):
+    from ebenv.errors import InvalidInputError
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(InvalidInputError, match=r"^seed must be an integer >= 0 or None(, got | \(one for all)"):
+            _faces_reset()[face](seed)
+
+
+def test_case20_bad_seeds_of_the_sb3_vecenv():
+    from ebenv.envs.vec import NetworkVecEnv
+    from ebenv.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match="seed must be an integer >= 0"):
+        NetworkVecEnv("two_loops_no_retx", seed=-1)
+    vec = NetworkVecEnv("two_loops_no_retx", seed=0)
+    vec.seed(-3)
+    with pytest.raises(InvalidInputError, match="seed must be an integer >= 0"):
+        vec.reset()
+
+
+def test_case20_good_seeds_still_work():
+    import ebenv
+
+    env = ebenv.SingleLoopEnv("two_loops_no_retx")
+    a, _ = env.reset(seed=np.int64(7))
+    b, _ = env.reset(seed=7)
+    assert env.np_random_seed == 7 and np.array_equal(a, b)
+    par = ebenv.parallel_env("two_loops_no_retx")
+    par.reset(seed=2**70)
+    assert par.np_random_seed == 2**70

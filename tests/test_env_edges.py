@@ -288,7 +288,7 @@ def test_env_generator_is_the_engine_generator():
 
 
 def test_decide_array_needs_rng_and_step_where_it_matters():
-    spec = ebenv.parallel_env().spec
+    spec = ebenv.parallel_env().obs_spec
     batch = np.zeros((10, spec.size), dtype=np.float32)
     for trig in (EventProbability(0.5), Random(0.5)):
         with pytest.raises(ValueError, match="rng=env.np_random"):
@@ -308,7 +308,7 @@ def parallel_trace(trigger, seed):
     out = []
     while env.agents:
         batch = np.stack([obs[a] for a in env.possible_agents])
-        events = trigger.decide_array(batch, env.spec, rng=env.np_random, step=env.period)
+        events = trigger.decide_array(batch, env.obs_spec, rng=env.np_random, step=env.period)
         obs, rew, _, _, _ = env.step({a: int(e) for a, e in zip(env.possible_agents, events)})
         out.append(np.concatenate([batch.ravel(), events, list(rew.values())]))
     return np.concatenate(out).tobytes()
@@ -321,7 +321,8 @@ def aec_trace(trigger, seed):
     out = []
     for _ in env.agent_iter():
         obs, rew, term, trunc, _ = env.last()
-        act = None if term or trunc else int(trigger.decide_array(obs, par.spec, rng=par.np_random, step=par.period))
+        spec = par.obs_spec
+        act = None if term or trunc else int(trigger.decide_array(obs, spec, rng=par.np_random, step=par.period))
         env.step(act)
         out.append(np.append(obs, [rew, -1 if act is None else act]))
     return np.concatenate(out).tobytes()
@@ -332,7 +333,7 @@ def single_trace(trigger, seed):
     obs, _ = env.reset(seed=seed)
     out = []
     for _ in range(30):
-        act = int(trigger.decide_array(obs, env.spec, rng=env.np_random, step=env.period))
+        act = int(trigger.decide_array(obs, env.obs_spec, rng=env.np_random, step=env.period))
         obs, rew, _, _, _ = env.step(act)
         out.append(np.append(obs, [rew, act]))
     return np.concatenate(out).tobytes()

@@ -62,7 +62,7 @@ def test_trained_policy_evaluates_through_simulate(trained):
     obs, _ = env.reset(seed=1)
     batch = np.stack([obs[a] for a in env.possible_agents])[None].repeat(3, axis=0)  # (3, 2, d)
     batch[1] *= 4.0
-    decisions = trigger.decide_array(batch, env.spec)
+    decisions = trigger.decide_array(batch, env.obs_spec)
     logits = trigger.logits(batch)
     assert decisions.shape == (3, 2) and np.array_equal(decisions, logits.argmax(-1) == 1)
     p = trigger.transmit_probability(batch)

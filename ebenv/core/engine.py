@@ -95,6 +95,7 @@ from ebenv.core.slots import SlotCode, SlotRecorder
 from ebenv.core.splitting import contend_priority
 from ebenv.core.timeline import Timeline
 from ebenv.errors import InvalidInputError
+from ebenv.validation import check_seed
 
 __all__ = [
     "ACCESS_MODES",
@@ -467,6 +468,7 @@ class NetworkEngine:
         self._safe = self.plant.overflow_safe(self.divergence_bound)
         self._cnt_dtype = np.uint8 if M < 255 else np.uint32
         #: the engine's only random generator; ``reset(seed)`` reseeds this same object.
+        seed = check_seed("seed", seed)
         self.rng = np.random.default_rng(seed)
         self.k = 0
         #: when True, :attr:`slot_codes` holds what each loop of network 0 did in each slot of
@@ -491,6 +493,7 @@ class NetworkEngine:
             offsets: asynchronous mode: ``(N, M)`` or ``(M,)`` sampling offsets; default the
                 configured ones, else uniform in ``[0, T)`` per network and loop.
         """
+        seed = check_seed("seed", seed)
         if seed is not None:
             self._reseed(seed)
         M, N, n, R = self.M, self.N, self.n, self.R

@@ -149,7 +149,7 @@ class Observation:
         if self._rng is None:
             raise InvalidInputError(
                 "this observation has no random generator: pass rng= (e.g. "
-                "trigger.decide_array(batch, env.spec, rng=env.np_random)) so that seeded runs are reproducible"
+                "trigger.decide_array(batch, env.obs_spec, rng=env.np_random)) so that seeded runs are reproducible"
             )
         return self._rng
 

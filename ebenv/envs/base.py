@@ -49,7 +49,7 @@ from ebenv.envs.checks import (
 from ebenv.envs.render import SlotLog, ansi_line, timeline_image
 from ebenv.errors import InvalidInputError
 from ebenv.triggers import Threshold, access_of
-from ebenv.validation import check_float, check_int, check_probability, check_sequence
+from ebenv.validation import check_float, check_int, check_probability, check_seed, check_sequence
 
 __all__ = [
     "ACTION_MODES",
@@ -776,7 +776,7 @@ class EngineAdapter:
     """Mixin of every face: the engine, its options and its generator.
 
     Attributes set by :meth:`_setup`: ``config`` (the network, horizon resolved),
-    ``reward_mode``, ``tx_cost``, ``engine``, ``spec`` (the observation layout),
+    ``reward_mode``, ``tx_cost``, ``engine``, ``obs_spec`` (the observation layout, a property),
     ``render_mode``, ``actions`` (the :class:`ActionMap`), ``action_mode``,
     ``persistence_levels`` and ``priority_levels`` (each ``()`` outside its mode; the latter
     ``None`` for continuous priorities).
@@ -788,7 +788,6 @@ class EngineAdapter:
 
     config: NetworkConfig
     engine: NetworkEngine
-    spec: Any
     actions: ActionMap
     reward_mode: str
     tx_cost: float
@@ -865,17 +864,25 @@ class EngineAdapter:
         """The seed of the last ``reset(seed=...)``; ``-1`` while unknown (never seeded, or set directly)."""
         return -1 if self._np_random_seed is None else self._np_random_seed
 
-    def _reseed(self, seed: int | None) -> None:
-        """Record the seed that ``reset(seed=...)`` passes on to the engine (``None``: keep)."""
+    def _reseed(self, seed: int | None) -> int | None:
+        """Check and record the seed that ``reset(seed=...)`` passes on to the engine
+        (``None``: keep); returns it checked (an ``int`` ``>= 0``, not a boolean).
+
+        Raises:
+            InvalidInputError: naming ``seed``.
+        """
+        seed = check_seed("seed", seed)
         if seed is not None:
-            self._np_random_seed = int(seed)
+            self._np_random_seed = seed
+        return seed
 
     @property
     def obs_spec(self) -> ObservationSpec:
         """The observation layout (:class:`~ebenv.core.observation.ObservationSpec`) for triggers.
 
-        The same as ``spec`` on the faces built directly; Gymnasium's ``make``/``make_vec``
-        overwrite ``spec`` with their ``EnvSpec``, this name stays.
+        ``spec`` is not this: on the Gymnasium faces it is Gymnasium's ``EnvSpec`` (``None``
+        when the env is built directly), which ``gymnasium.utils.env_checker`` and the
+        wrappers read.
         """
         return self.engine.spec
 

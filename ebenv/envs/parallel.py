@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -124,7 +125,7 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
     ## Randomness
     ``np_random`` *is* the engine's generator (one object, reseeded in place by
     ``reset(seed=...)``). Triggers that draw random numbers must draw from it:
-    ``trigger.decide_array(batch, env.spec, rng=env.np_random, step=env.period)``.
+    ``trigger.decide_array(batch, env.obs_spec, rng=env.np_random, step=env.period)``.
 
     ## Arguments
     * ``config``: a :class:`~ebenv.config.NetworkConfig` or a preset name (default
@@ -185,9 +186,8 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
         self.horizon = self.config.horizon
         self.possible_agents = [f"loop_{j}" for j in range(self.config.M)]
         self.agent_name_mapping = {a: j for j, a in enumerate(self.possible_agents)}
-        self.spec = self.engine.spec
         self.state_space = state_space(self.config)
-        self._obs_space = observation_space(self.spec)
+        self._obs_space = observation_space(self.obs_spec)
         self._act_space = self.actions.space()
         self._renderer = Renderer(self.engine, render_mode)
         self._episode = Episode()
@@ -209,6 +209,7 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode; ``seed`` reseeds :attr:`np_random`; ``options``: see the class docstring."""
         offsets = reset_offsets(options, self.config, unknown="warn")
+        seed = self._reseed(seed)
         self.engine.reset(seed=seed, offsets=offsets)
         self.agents = self.possible_agents[:]
         self._t = 0
@@ -276,6 +277,17 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
 
     def close(self) -> None:
         pass
+
+    @property
+    def spec(self) -> Any:
+        """Deprecated alias of :attr:`obs_spec` (PettingZoo has no ``spec`` of its own; the
+        Gymnasium faces keep ``spec`` for Gymnasium's ``EnvSpec``)."""
+        warnings.warn(
+            "EventNetworkParallelEnv.spec is deprecated: use env.obs_spec, the name every face has",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.obs_spec
 
 
 def parallel_env(config: NetworkConfig | str | None = None, **options: Any) -> EventNetworkParallelEnv:

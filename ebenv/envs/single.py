@@ -114,7 +114,6 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
             priority_levels=priority_levels,
         )
         self._setup_learner(loop, others, self.config.M)
-        self.spec = self.engine.spec
         self.observation_space = observation_space(self.engine.spec)
         self.action_space = self.actions.space()
         self._renderer = Renderer(self.engine, render_mode)
@@ -127,7 +126,7 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode; ``seed`` reseeds :attr:`np_random` in place; ``options``: ``{"offsets": ...}``."""
         offsets = reset_offsets(options, self.config)
-        self._reseed(seed)
+        seed = self._reseed(seed)
         self.engine.reset(seed=seed, offsets=offsets)
         self._t = 0
         self._episode.state = "running"

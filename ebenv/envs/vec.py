@@ -158,7 +158,7 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         """Reset every network (with the seed of :meth:`seed` and the options of ``set_options``)."""
         seed = self._seeds[0] if self._seeds[0] is not None else None
         offsets = reset_offsets(self._options[0] or None, self.config, self.n_networks)
-        self._reseed(seed)
+        seed = self._reseed(seed)
         self.engine.reset(seed=seed, offsets=offsets)
         self._reset_seeds()
         self._reset_options()

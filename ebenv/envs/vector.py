@@ -69,6 +69,7 @@ from ebenv.envs.base import (
 )
 from ebenv.envs.checks import PRIORITY_KEY, neutral_info, reset_offsets
 from ebenv.errors import InvalidInputError
+from ebenv.validation import describe
 
 __all__ = ["EventLoopVectorEnv"]
 
@@ -183,10 +184,11 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         """
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)):
             raise InvalidInputError(
-                f"seed must be an int or None (the sub-environments share one generator), got {type(seed).__name__}"
+                "seed must be an integer >= 0 or None (one for all: the sub-environments share one generator), "
+                f"got {describe(seed)}"
             )
         offsets = reset_offsets(options, self.config, self.num_envs)
-        self._reseed(seed)
+        seed = self._reseed(seed)
         self.engine.reset(seed=seed, offsets=offsets)
         self._steps[:] = 0
         self._ended[:] = False
