@@ -26,14 +26,14 @@ from ebenv.simulate import SimulationResult, simulate
 __version__ = "0.1.0"
 
 if ENV_ID not in _gym.registry:
-    # gym.make adds TimeLimit(max_episode_steps): the default network's horizon, so that it ends
-    # an episode in the same step as the env's own truncation; make_vec builds the batched
-    # ebenv.envs.vector.EventLoopVectorEnv (see docs/model.md)
+    # no max_episode_steps: the env truncates itself at its horizon (config.horizon or
+    # max_cycles), so gym.make honours a horizon of any length instead of cutting it at a
+    # registered TimeLimit; make_vec builds the batched ebenv.envs.vector.EventLoopVectorEnv
+    # (see docs/model.md)
     _gym.register(
         id=ENV_ID,
         entry_point="ebenv.envs.single:SingleLoopEnv",
         vector_entry_point="ebenv.envs.vector:EventLoopVectorEnv",
-        max_episode_steps=preset("paper_network").horizon,
     )
 
 __all__ = [

@@ -414,3 +414,27 @@ def test_case20_good_seeds_still_work():
     par = ebenv.parallel_env("two_loops_no_retx")
     par.reset(seed=2**70)
     assert par.np_random_seed == 2**70
+
+
+# --------------------------------------------------------------------------- case 21
+
+
+@pytest.mark.parametrize("length", ["max_cycles", "horizon"])
+def test_case21_gym_make_honours_a_long_horizon(length):
+    """``max_cycles=1500`` or a configuration with horizon 2000 ran 1000 steps (a registered
+    TimeLimit); now the episode is the requested length, in gym.make and make_vec."""
+    import gymnasium as gym
+
+    import ebenv
+
+    base = ebenv.preset("two_loops_no_retx")
+    if length == "max_cycles":
+        kwargs, steps = {"config": base, "max_cycles": 1500}, 1500
+    else:
+        kwargs, steps = {"config": base.replace(horizon=2000)}, 2000
+    env = gym.make(ebenv.ENV_ID, **kwargs)
+    env.reset(seed=0)
+    ends = [i for i in range(1, steps + 1) if any(env.step(0)[2:4])]
+    assert ends == [steps]
+    vec = gym.make_vec(ebenv.ENV_ID, num_envs=2, **kwargs)
+    assert vec.horizon == steps

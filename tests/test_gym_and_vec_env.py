@@ -81,18 +81,16 @@ def test_ppo_trains_a_few_thousand_steps_on_the_vec_env():
     assert action.shape == (80,) and set(np.unique(action)) <= {0, 1}
 
 
-def test_registration_time_limit_agrees_with_the_env_truncation():
-    assert gym.spec(ebenv.ENV_ID).max_episode_steps == ebenv.preset("paper_network").horizon
-    for presets in ebenv.presets():  # the limit is every preset's horizon: no earlier cut
-        assert ebenv.preset(presets).horizon == gym.spec(ebenv.ENV_ID).max_episode_steps
+def test_registration_leaves_the_episode_length_to_the_env():
+    assert gym.spec(ebenv.ENV_ID).max_episode_steps is None  # no TimeLimit cutting long horizons
     env = gym.make(ebenv.ENV_ID, max_cycles=5)
-    assert isinstance(env, gym.wrappers.TimeLimit)
-    for episode in range(2):  # the env truncates at its horizon, the wrapper agrees, once
+    assert not isinstance(env, gym.wrappers.TimeLimit)
+    for episode in range(2):  # the env truncates at its horizon, once
         env.reset(seed=episode)
         flags = [env.step(1)[2:4] for _ in range(5)]
         assert flags == [(False, False)] * 4 + [(False, True)]
-    long = gym.make(ebenv.ENV_ID, max_cycles=1500, max_episode_steps=1500)
-    assert long.spec.max_episode_steps == 1500
+    limited = gym.make(ebenv.ENV_ID, max_cycles=50, max_episode_steps=3)  # an explicit limit still applies
+    assert isinstance(limited, gym.wrappers.TimeLimit) and limited.spec.max_episode_steps == 3
 
 
 def test_vec_env_attribute_methods_honour_indices():

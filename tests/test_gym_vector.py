@@ -31,11 +31,11 @@ def make(num_envs=3, **kwargs):
 
 def test_make_vec_builds_the_batched_env_with_the_registered_limits():
     spec = gym.spec(ebenv.ENV_ID)
-    assert spec.max_episode_steps == ebenv.preset("paper_network").horizon
+    assert spec.max_episode_steps is None  # the episode is the env's horizon
     assert spec.vector_entry_point == "ebenv.envs.vector:EventLoopVectorEnv"
     env = make(4)
     assert isinstance(env, VectorEnv) and type(env) is EventLoopVectorEnv
-    assert env.num_envs == 4 and env.engine.N == 4 and env.horizon == spec.max_episode_steps
+    assert env.num_envs == 4 and env.engine.N == 4 and env.horizon == ebenv.preset("paper_network").horizon
     assert env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
     assert env.spec.id == ebenv.ENV_ID
     assert type(gym.make_vec(ebenv.ENV_ID, num_envs=2)) is EventLoopVectorEnv  # the default mode

@@ -50,10 +50,10 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
     (``docs/model.md``); the observation and reward of that step are finite. ``step`` raises
     after either until ``reset``.
 
-    ``gym.make("ebenv/EventLoop-v0")`` adds Gymnasium's ``TimeLimit`` with the registered
-    ``max_episode_steps`` = 1000, the horizon of every preset: it truncates in the same step as
-    the env (never twice, never earlier) for any horizon up to 1000. For a longer horizon
-    pass ``max_episode_steps=`` the same value (or ``-1``, no wrapper) to ``gym.make``.
+    ``gym.make("ebenv/EventLoop-v0")`` adds no ``TimeLimit`` (nothing is registered as
+    ``max_episode_steps``): the episode is exactly the env's horizon, of any length
+    (``max_cycles=1500`` or a configuration with ``horizon = 2000`` run to the end). An
+    explicit ``gym.make(..., max_episode_steps=K)`` adds ``TimeLimit(K)`` as usual.
 
     ``np_random`` is the engine's generator (one object, reseeded in place by
     ``reset(seed=...)``): the other loops' trigger draws from it, and so should anything that

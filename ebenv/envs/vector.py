@@ -25,8 +25,8 @@ its ``_key`` mask (all True), and, where an episode ends by divergence, ``diverg
 
 Episodes and autoreset (``metadata["autoreset_mode"]`` is ``AutoresetMode.NEXT_STEP``, the
 Gymnasium default). A sub-environment is truncated after ``min(horizon, max_episode_steps)``
-steps (``horizon``: ``config.horizon`` or ``max_cycles``; ``make_vec`` passes the registered
-``max_episode_steps``, as ``gym.make`` wraps the single env in ``TimeLimit``) and terminated
+steps (``horizon``: ``config.horizon`` or ``max_cycles``; ``max_episode_steps`` only when
+given to ``make_vec``, as ``gym.make`` adds ``TimeLimit`` only then) and terminated
 when a loop of its network diverges. In the step after it ended, its action is ignored and it
 returns the first observation of a new episode, reward 0, ``terminated = truncated = False``
 and neutral infos (the reset infos of the single env). When every sub-environment restarts
