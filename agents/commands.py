@@ -42,13 +42,22 @@ class _StartSlots:
     """``--persistence-levels P1,..@from[=S1,..]``: levels times start attempts, expanded by
     :func:`~ebenv.envs.base.start_slot_profiles` once the network's ``R`` is known."""
 
-    def __init__(self, levels: list[float], starts: list[int] | None) -> None:
-        self.levels, self.starts = levels, starts
+    def __init__(self, levels: list[float], starts: list[int] | None, text: str = "") -> None:
+        self.levels, self.starts, self.text = levels, starts, text
 
     def profiles(self, R: int) -> list[list[float]]:
-        from ebenv.envs.base import levels_to_json, start_slot_profiles
+        """The profiles on a network of ``R`` attempts per period.
 
-        return levels_to_json(start_slot_profiles(self.levels, R, self.starts))
+        Raises:
+            UsageError: a start attempt beyond ``R``, naming ``--persistence-levels``.
+        """
+        from ebenv.envs.base import levels_to_json, start_slot_profiles
+        from ebenv.errors import InvalidInputError
+
+        try:
+            return levels_to_json(start_slot_profiles(self.levels, R, self.starts))
+        except InvalidInputError as exc:
+            raise UsageError(f"--persistence-levels {self.text}: {exc} (the network has R = {R})") from None
 
 
 def _persistence_levels(text: str) -> list[float] | _StartSlots:
@@ -64,12 +73,12 @@ def _persistence_levels(text: str) -> list[float] | _StartSlots:
         if not at:
             return levels
         if tail == "from":
-            return _StartSlots(levels, None)
+            return _StartSlots(levels, None, text)
         if tail.startswith("from="):
             starts = [int(v) for v in tail[len("from=") :].split(",")]
             if any(s < 1 for s in starts) or starts != sorted(set(starts)):
                 raise InvalidInputError(f"start attempts must be increasing integers >= 1, got {tail[5:]!r}")
-            return _StartSlots(levels, starts)
+            return _StartSlots(levels, starts, text)
         raise InvalidInputError(f"after '@' expected 'from' or 'from=S1,S2,..' (start attempts), got {tail!r}")
     except ValueError as exc:  # from float()/int() or from the checks (an InvalidInputError)
         reason = (
@@ -165,6 +174,25 @@ def _train_many_seeds(args: argparse.Namespace, config: NetworkConfig, settings:
     return 0
 
 
+def _check_mode_levels(args: argparse.Namespace, settings: Any, R: int) -> None:
+    """``--persistence-levels`` and ``--priority-levels`` belong to their action mode: with
+    another one they would be ignored, so they are an error. The mode's levels are then
+    checked against the network's ``R`` (before the run folder is made)."""
+    from ebenv.envs.base import ActionMap
+
+    mode = settings.action_mode
+    for option, value, wanted in (
+        ("--persistence-levels", args.persistence_levels, "persistence"),
+        ("--priority-levels", args.priority_levels, "priority"),
+    ):
+        if value is not None and mode != wanted:
+            raise UsageError(
+                f"{option} goes with --action-mode {wanted}; this run trains in --action-mode {mode}, which would "
+                "ignore it"
+            )
+    ActionMap(mode, settings.persistence_levels, R, settings.priority_levels)
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     _require_rl("tensorboard")
     from agents.ppo import TrainSettings, train
@@ -187,6 +215,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         flags["persistence_levels"] = args.persistence_levels.profiles(config.channel.R)
     data |= {k: v for k, v in flags.items() if v is not None}
     settings = TrainSettings.from_mapping(data)
+    _check_mode_levels(args, settings, config.channel.R)
     if args.seeds is not None:
         return _train_many_seeds(args, config, settings)
     if args.workers is not None or args.address is not None or args.backend != "serial":

@@ -438,3 +438,49 @@ def test_case21_gym_make_honours_a_long_horizon(length):
     assert ends == [steps]
     vec = gym.make_vec(ebenv.ENV_ID, num_envs=2, **kwargs)
     assert vec.horizon == steps
+
+
+# --------------------------------------------------------------------------- case 19
+
+
+def _train(capsys, tmp_path, *flags):
+    from ebenv.cli import main
+
+    code = main(["train", "--preset", "two_loops_no_retx", "--steps", "10", "--out", str(tmp_path / "run"), *flags])
+    err = capsys.readouterr().err.strip()
+    return code, err
+
+
+@pytest.mark.parametrize(
+    ("flags", "words"),
+    [
+        (["--persistence-levels", "0.1,0.2"], ["--persistence-levels", "--action-mode persistence", "event"]),
+        (["--priority-levels", "0,1"], ["--priority-levels", "--action-mode priority", "event"]),
+        (
+            ["--action-mode", "priority", "--persistence-levels", "0.1"],
+            ["--persistence-levels", "--action-mode persistence", "priority"],
+        ),
+        (["--action-mode", "persistence", "--persistence-levels", "0.1@from=9"], ["--persistence-levels", "R = 1"]),
+        (["--action-mode", "priority", "--priority-levels", "-100,0"], ["priority_levels[0] = -100", "never"]),
+    ],
+)
+def test_case19_level_options_are_checked_against_the_run(capsys, tmp_path, flags, words):
+    pytest.importorskip("torch")
+    pytest.importorskip("stable_baselines3")
+    code, err = _train(capsys, tmp_path, *flags)
+    assert code == 2 and "\n" not in err and not (tmp_path / "run").exists(), err
+    for w in words:
+        assert w in err, err
+
+
+def test_case19_unreachable_priority_classes_are_refused():
+    import ebenv
+    from ebenv.envs.base import priority_cut
+    from ebenv.envs.checks import priority_text
+    from ebenv.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match=r"priority_levels\[0\] = -100 is below -\(R - 1\) = 0 \(R = 1\)"):
+        ebenv.parallel_env("two_loops_no_retx", action_mode="priority", priority_levels=[-100, 0])
+    ebenv.parallel_env("two_loops_no_retx", action_mode="priority", priority_levels=[0, 1])  # reachable
+    ebenv.parallel_env("paper_network", action_mode="priority", priority_levels=[-4, 0])  # R = 5: cut -4
+    assert "silent below 0)" in priority_text((-1.0, 4.0), priority_cut(1))  # was "-0"

@@ -207,7 +207,7 @@ def priority_cut(R: int) -> float:
     Raises:
         InvalidInputError: ``R`` is not an integer >= 1.
     """
-    return -float(check_int("R", R, minimum=1) - 1)
+    return float(1 - check_int("R", R, minimum=1))  # 0.0, not -0.0, for R = 1
 
 
 def check_priority_levels(levels: Any) -> tuple[float, ...]:
@@ -226,6 +226,21 @@ def check_priority_levels(levels: Any) -> tuple[float, ...]:
             f"(e.g. {list(DEFAULT_PRIORITY_LEVELS)}), got {levels!r}"
         )
     return _increasing("priority_levels", levels, check_float, "priority class")
+
+
+def _check_reachable_classes(levels: tuple[float, ...], R: int) -> None:
+    """Refuse a priority class that no window of a frame of ``R`` slots reaches.
+
+    Class ``L`` sends ``L + u``, ``u ~ U[0, 1)``; below :func:`priority_cut` ``(R)`` no window
+    ever comes, so such a loop would have an event every period and never an attempt.
+    """
+    cut = priority_cut(R)
+    for i, level in enumerate(levels):
+        if level < cut:
+            raise InvalidInputError(
+                f"priority_levels[{i}] = {level:g} is below -(R - 1) = {cut:g} (R = {R}): no window of the frame's "
+                f"{R} slot(s) reaches that class, so its loops would never be served; classes must be >= {cut:g}"
+            )
 
 
 def _increasing(name: str, values: Sequence[Any], check_one: Callable[[str, Any], Any], what: str) -> tuple[float, ...]:
@@ -474,6 +489,8 @@ class ActionMap:
         self.mode = check_action_mode(mode)
         persistence = check_persistence_levels(levels, R)
         priority = None if priority_levels is None else check_priority_levels(priority_levels)
+        if priority is not None and R is not None:
+            _check_reachable_classes(priority, R)
         self.continuous = self.mode == "priority" and priority is None
         self.bounds: tuple[float, float] | None = None
         self.cut: float | None = None
