@@ -193,8 +193,9 @@ def show_progress(args: argparse.Namespace) -> bool:
 
 
 def fmt(value: float, half: float | None = None) -> str:
-    """``value`` to four decimals, with ``± half`` when a confidence half-width is known."""
-    if half is None or (isinstance(half, float) and math.isnan(half)):
+    """``value`` to four decimals, with ``± half`` when a confidence half-width is known (not
+    for an infinite value, whose half-width is infinite too: ``inf``)."""
+    if half is None or (isinstance(half, float) and math.isnan(half)) or not math.isfinite(value):
         return f"{value:.4f}"
     return f"{value:.4f} ± {half:.4f}"
 
