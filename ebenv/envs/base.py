@@ -831,13 +831,13 @@ class EngineAdapter:
             InvalidInputError: a bad option; ``action_mode="priority"`` on an asynchronous network.
         """
         self.config = resolve_options(config, reward, tx_cost, max_cycles)
-        self.actions = ActionMap(action_mode, persistence_levels, self.config.channel.R, priority_levels)
-        if self.actions.mode == "priority" and not self.config.channel.synchronous:
+        if check_action_mode(action_mode) == "priority" and not self.config.channel.synchronous:
             raise InvalidInputError(
                 "action_mode='priority' needs a synchronous network (ChannelConfig.T unset): the splitting "
                 "window is common to the loops' slots, which an asynchronous frame does not align; use "
                 "action_mode='event' or 'persistence'"
             )
+        self.actions = ActionMap(action_mode, persistence_levels, self.config.channel.R, priority_levels)
         self.reward_mode = reward
         self.tx_cost = float(tx_cost)
         self.engine = NetworkEngine(
