@@ -91,9 +91,9 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
             classes of the priority mode's class variant: finite, strictly increasing numbers
             (e.g. :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`).
 
-    ``np_random`` is the engine's generator; ``spec_obs`` (also ``obs_spec``) the observation
-    layout; ``period`` the engine's frame counter (for ``Periodic`` triggers:
-    ``trigger.decide_array(obs.reshape(N, M, -1), vec.spec_obs, rng=vec.np_random,
+    ``np_random`` is the engine's generator; ``obs_spec`` (the name of every face; ``spec_obs``
+    is the same) the observation layout; ``period`` the engine's frame counter (for ``Periodic`` triggers:
+    ``trigger.decide_array(obs.reshape(N, M, -1), vec.obs_spec, rng=vec.np_random,
     step=vec.period)``). ``set_options({"offsets": ...})`` before ``reset()`` fixes the
     asynchronous offsets (``(M,)`` or ``(N, M)``). See the module docstring for the
     attribute methods and their ``indices``.
