@@ -24,7 +24,8 @@ Guarantees (``docs/scaling.md``):
 * **Resumable.** With ``out``, each finished point is written at once, atomically, to
   ``out/points/<key>.json``; a rerun skips the points already there. The sweep's settings
   (base network, method, budget, seed) are kept in ``out/sweep-settings.json`` and in every
-  point file; a folder holding another sweep's points is refused, never reused silently.
+  point file; a folder holding another sweep's points is refused, never reused silently,
+  and so is a damaged point file (its row is checked before it is reused).
 
 The evaluation of one point, :func:`evaluate_point`, is a pure top-level function of a
 picklable :class:`PointTask`, run through :func:`ebenv.backends.map_unordered` in this
