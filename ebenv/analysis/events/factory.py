@@ -61,7 +61,7 @@ def describe_trigger(trigger: Any) -> AnalysisModel:
         f"analyze(trigger={trigger!r}): give an ebenv.triggers trigger (or an object with "
         f"analysis_model()); read as {legacy!r}",
         DeprecationWarning,
-        stacklevel=5,
+        stacklevel=6,  # the caller of analyze (through the one-BLAS-thread wrapper)
     )
     return legacy.analysis_model()
 
