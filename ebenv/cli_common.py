@@ -203,8 +203,9 @@ def progress_mode(args: argparse.Namespace) -> bool | str:
 
 
 def fmt(value: float, half: float | None = None) -> str:
-    """``value`` to four decimals, with ``± half`` when a confidence half-width is known."""
-    if half is None or (isinstance(half, float) and math.isnan(half)):
+    """``value`` to four decimals, with ``± half`` when a confidence half-width is known (not
+    for an infinite value, whose half-width is infinite too: ``inf``)."""
+    if half is None or (isinstance(half, float) and math.isnan(half)) or not math.isfinite(value):
         return f"{value:.4f}"
     return f"{value:.4f} ± {half:.4f}"
 

@@ -31,7 +31,7 @@ Modules, one job each:
 See ``docs/analysis.md`` for the derivation and the corrections to the paper.
 """
 
-from ebenv.analysis.api import AnalysisResult, analyze
+from ebenv.analysis.api import LOCKSTEP_LIMIT, AnalysisResult, DecouplingWarning, analyze, lockstep_probability
 from ebenv.analysis.bound import BOUND_NAME, BoundResult, lower_bound
 from ebenv.analysis.chain import (
     attempt_probs,
@@ -55,8 +55,10 @@ from ebenv.analysis.optimize import optimize_threshold, thresholds_for_event_pro
 
 __all__ = [
     "BOUND_NAME",
+    "LOCKSTEP_LIMIT",
     "AnalysisResult",
     "BoundResult",
+    "DecouplingWarning",
     "EventModel",
     "FixedPointResult",
     "GridModel",
@@ -71,6 +73,7 @@ __all__ = [
     "event_models",
     "interdelivery_pmf",
     "lower_bound",
+    "lockstep_probability",
     "mean_delay",
     "optimize_threshold",
     "solve_fixed_point",

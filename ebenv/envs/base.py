@@ -22,6 +22,7 @@ no ``__init__``, listed before the framework's base class) and calls
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -48,7 +49,7 @@ from ebenv.envs.checks import (
 from ebenv.envs.render import SlotLog, ansi_line, timeline_image
 from ebenv.errors import InvalidInputError
 from ebenv.triggers import Threshold, access_of
-from ebenv.validation import check_float, check_int, check_probability, check_sequence
+from ebenv.validation import check_float, check_int, check_probability, check_seed, check_sequence
 
 __all__ = [
     "ACTION_MODES",
@@ -206,7 +207,7 @@ def priority_cut(R: int) -> float:
     Raises:
         InvalidInputError: ``R`` is not an integer >= 1.
     """
-    return -float(check_int("R", R, minimum=1) - 1)
+    return float(1 - check_int("R", R, minimum=1))  # 0.0, not -0.0, for R = 1
 
 
 def check_priority_levels(levels: Any) -> tuple[float, ...]:
@@ -227,6 +228,21 @@ def check_priority_levels(levels: Any) -> tuple[float, ...]:
     return _increasing("priority_levels", levels, check_float, "priority class")
 
 
+def _check_reachable_classes(levels: tuple[float, ...], R: int) -> None:
+    """Refuse a priority class that no window of a frame of ``R`` slots reaches.
+
+    Class ``L`` sends ``L + u``, ``u ~ U[0, 1)``; below :func:`priority_cut` ``(R)`` no window
+    ever comes, so such a loop would have an event every period and never an attempt.
+    """
+    cut = priority_cut(R)
+    for i, level in enumerate(levels):
+        if level < cut:
+            raise InvalidInputError(
+                f"priority_levels[{i}] = {level:g} is below -(R - 1) = {cut:g} (R = {R}): no window of the frame's "
+                f"{R} slot(s) reaches that class, so its loops would never be served; classes must be >= {cut:g}"
+            )
+
+
 def _increasing(name: str, values: Sequence[Any], check_one: Callable[[str, Any], Any], what: str) -> tuple[float, ...]:
     """``values`` as a tuple of floats, each checked by ``check_one(f"{name}[i]", value)``, at
     least one and strictly increasing, else ``InvalidInputError`` naming ``name`` (``what``: one
@@ -242,11 +258,48 @@ def _increasing(name: str, values: Sequence[Any], check_one: Callable[[str, Any]
     return tuple(out)
 
 
+#: The smallest positive transmit probability the channel realises: it draws float32 uniforms
+#: ``u`` (multiples of ``2**-24``) and transmits when ``u < p`` with ``p`` in float32, so ``p``
+#: acts as :func:`channel_probability` ``(p)``, a multiple of ``2**-24`` (0 for ``p < 1e-45``).
+CHANNEL_RESOLUTION = 2.0**-24
+
+
+def channel_probability(p: float) -> float:
+    """The transmit probability that the engine's coins realise for ``p`` in ``[0, 1]``:
+    ``ceil(float32(p) * 2**24) / 2**24``."""
+    return math.ceil(float(np.float32(p)) * 2**24) / 2**24
+
+
+def _resolvable(name: str, v: float, zero: bool = True) -> None:
+    """A positive probability below :data:`CHANNEL_RESOLUTION` is an ``InvalidInputError``
+    (``zero``: the message says that 0 is allowed)."""
+    if 0 < v < CHANNEL_RESOLUTION:
+        allowed = "0 or at least" if zero else "at least"
+        raise InvalidInputError(
+            f"{name} must be {allowed} 2**-24 = {CHANNEL_RESOLUTION:.3g}, the smallest transmit probability "
+            f"the channel's float32 coins realise, got {v!r}"
+        )
+
+
 def _persistence_level(name: str, v: Any) -> Any:
-    """One scalar persistence level: a number in ``(0, 1]``, else ``InvalidInputError`` naming ``name``."""
+    """One scalar persistence level: a number in ``[2**-24, 1]`` (``(0, 1]`` as the channel
+    realises it), else ``InvalidInputError`` naming ``name``."""
     if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating) or not 0 < v <= 1:
         raise InvalidInputError(f"{name} must be a number in (0, 1], got {v!r}")
+    _resolvable(name, float(v), zero=False)
     return v
+
+
+def _distinct_on_the_channel(levels: tuple[float, ...]) -> tuple[float, ...]:
+    """Checked increasing ``levels`` that the channel also tells apart (:func:`channel_probability`)."""
+    for i in range(1, len(levels)):
+        if channel_probability(levels[i]) <= channel_probability(levels[i - 1]):
+            raise InvalidInputError(
+                f"persistence_levels must be strictly increasing as the channel realises them (float32 coins, "
+                f"steps of 2**-24): persistence_levels[{i}] = {levels[i]!r} acts as "
+                f"{channel_probability(levels[i])!r}, as persistence_levels[{i - 1}] = {levels[i - 1]!r} does"
+            )
+    return levels
 
 
 def _is_profile(value: Any) -> bool:
@@ -290,7 +343,7 @@ def check_persistence_levels(levels: Any, R: int | None = None) -> tuple[Any, ..
         )
     if any(_is_profile(v) for v in levels):
         return _check_profiles(list(levels), R)
-    return _increasing("persistence_levels", levels, _persistence_level, "level in (0, 1]")
+    return _distinct_on_the_channel(_increasing("persistence_levels", levels, _persistence_level, "level in (0, 1]"))
 
 
 def _check_profiles(items: list[Any], R: int | None) -> tuple[tuple[float, ...], ...]:
@@ -306,6 +359,8 @@ def _check_profiles(items: list[Any], R: int | None) -> tuple[tuple[float, ...],
                     f"(one per attempt), got {len(values)} in {v!r}"
                 )
             profile = tuple(check_probability(f"persistence_levels[{i}][{r}]", q) for r, q in enumerate(values))
+            for r, q in enumerate(profile):
+                _resolvable(f"persistence_levels[{i}][{r}]", q)
             if not any(q > 0 for q in profile):
                 raise InvalidInputError(
                     f"persistence_levels[{i}] must have a probability > 0 in some attempt "
@@ -317,11 +372,14 @@ def _check_profiles(items: list[Any], R: int | None) -> tuple[tuple[float, ...],
                     f"persistence_levels[{i}] must be a number in (0, 1] or a profile of R = {R} "
                     f"probabilities in [0, 1], got {v!r}"
                 )
+            _resolvable(f"persistence_levels[{i}]", float(v), zero=False)
             profile = (float(v),) * R
-        if profile in out:
-            raise InvalidInputError(
-                f"persistence_levels[{i}] repeats persistence_levels[{out.index(profile)}] ({list(profile)})"
-            )
+        realised = [tuple(channel_probability(q) for q in prof) for prof in out]
+        here = tuple(channel_probability(q) for q in profile)
+        if here in realised:
+            j = realised.index(here)
+            same = "repeats" if profile == out[j] else "acts on the channel (float32 coins, steps of 2**-24) as"
+            raise InvalidInputError(f"persistence_levels[{i}] {same} persistence_levels[{j}] ({list(out[j])})")
         out.append(profile)
     return tuple(out)
 
@@ -431,6 +489,8 @@ class ActionMap:
         self.mode = check_action_mode(mode)
         persistence = check_persistence_levels(levels, R)
         priority = None if priority_levels is None else check_priority_levels(priority_levels)
+        if priority is not None and R is not None:
+            _check_reachable_classes(priority, R)
         self.continuous = self.mode == "priority" and priority is None
         self.bounds: tuple[float, float] | None = None
         self.cut: float | None = None
@@ -733,7 +793,7 @@ class EngineAdapter:
     """Mixin of every face: the engine, its options and its generator.
 
     Attributes set by :meth:`_setup`: ``config`` (the network, horizon resolved),
-    ``reward_mode``, ``tx_cost``, ``engine``, ``spec`` (the observation layout),
+    ``reward_mode``, ``tx_cost``, ``engine``, ``obs_spec`` (the observation layout, a property),
     ``render_mode``, ``actions`` (the :class:`ActionMap`), ``action_mode``,
     ``persistence_levels`` and ``priority_levels`` (each ``()`` outside its mode; the latter
     ``None`` for continuous priorities).
@@ -745,7 +805,6 @@ class EngineAdapter:
 
     config: NetworkConfig
     engine: NetworkEngine
-    spec: Any
     actions: ActionMap
     reward_mode: str
     tx_cost: float
@@ -772,13 +831,13 @@ class EngineAdapter:
             InvalidInputError: a bad option; ``action_mode="priority"`` on an asynchronous network.
         """
         self.config = resolve_options(config, reward, tx_cost, max_cycles)
-        self.actions = ActionMap(action_mode, persistence_levels, self.config.channel.R, priority_levels)
-        if self.actions.mode == "priority" and not self.config.channel.synchronous:
+        if check_action_mode(action_mode) == "priority" and not self.config.channel.synchronous:
             raise InvalidInputError(
                 "action_mode='priority' needs a synchronous network (ChannelConfig.T unset): the splitting "
                 "window is common to the loops' slots, which an asynchronous frame does not align; use "
                 "action_mode='event' or 'persistence'"
             )
+        self.actions = ActionMap(action_mode, persistence_levels, self.config.channel.R, priority_levels)
         self.reward_mode = reward
         self.tx_cost = float(tx_cost)
         self.engine = NetworkEngine(
@@ -822,17 +881,25 @@ class EngineAdapter:
         """The seed of the last ``reset(seed=...)``; ``-1`` while unknown (never seeded, or set directly)."""
         return -1 if self._np_random_seed is None else self._np_random_seed
 
-    def _reseed(self, seed: int | None) -> None:
-        """Record the seed that ``reset(seed=...)`` passes on to the engine (``None``: keep)."""
+    def _reseed(self, seed: int | None) -> int | None:
+        """Check and record the seed that ``reset(seed=...)`` passes on to the engine
+        (``None``: keep); returns it checked (an ``int`` ``>= 0``, not a boolean).
+
+        Raises:
+            InvalidInputError: naming ``seed``.
+        """
+        seed = check_seed("seed", seed)
         if seed is not None:
-            self._np_random_seed = int(seed)
+            self._np_random_seed = seed
+        return seed
 
     @property
     def obs_spec(self) -> ObservationSpec:
         """The observation layout (:class:`~ebenv.core.observation.ObservationSpec`) for triggers.
 
-        The same as ``spec`` on the faces built directly; Gymnasium's ``make``/``make_vec``
-        overwrite ``spec`` with their ``EnvSpec``, this name stays.
+        ``spec`` is not this: on the Gymnasium faces it is Gymnasium's ``EnvSpec`` (``None``
+        when the env is built directly), which ``gymnasium.utils.env_checker`` and the
+        wrappers read.
         """
         return self.engine.spec
 

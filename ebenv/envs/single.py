@@ -50,10 +50,10 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
     (``docs/model.md``); the observation and reward of that step are finite. ``step`` raises
     after either until ``reset``.
 
-    ``gym.make("ebenv/EventLoop-v0")`` adds Gymnasium's ``TimeLimit`` with the registered
-    ``max_episode_steps`` = 1000, the horizon of every preset: it truncates in the same step as
-    the env (never twice, never earlier) for any horizon up to 1000. For a longer horizon
-    pass ``max_episode_steps=`` the same value (or ``-1``, no wrapper) to ``gym.make``.
+    ``gym.make("ebenv/EventLoop-v0")`` adds no ``TimeLimit`` (nothing is registered as
+    ``max_episode_steps``): the episode is exactly the env's horizon, of any length
+    (``max_cycles=1500`` or a configuration with ``horizon = 2000`` run to the end). An
+    explicit ``gym.make(..., max_episode_steps=K)`` adds ``TimeLimit(K)`` as usual.
 
     ``np_random`` is the engine's generator (one object, reseeded in place by
     ``reset(seed=...)``): the other loops' trigger draws from it, and so should anything that
@@ -114,7 +114,6 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
             priority_levels=priority_levels,
         )
         self._setup_learner(loop, others, self.config.M)
-        self.spec = self.engine.spec
         self.observation_space = observation_space(self.engine.spec)
         self.action_space = self.actions.space()
         self._renderer = Renderer(self.engine, render_mode)
@@ -127,7 +126,7 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode; ``seed`` reseeds :attr:`np_random` in place; ``options``: ``{"offsets": ...}``."""
         offsets = reset_offsets(options, self.config)
-        self._reseed(seed)
+        seed = self._reseed(seed)
         self.engine.reset(seed=seed, offsets=offsets)
         self._t = 0
         self._episode.state = "running"

@@ -94,9 +94,9 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
             classes of the priority mode's class variant: finite, strictly increasing numbers
             (e.g. :data:`~ebenv.envs.base.DEFAULT_PRIORITY_LEVELS`).
 
-    ``np_random`` is the engine's generator; ``spec_obs`` (also ``obs_spec``) the observation
-    layout; ``period`` the engine's frame counter (for ``Periodic`` triggers:
-    ``trigger.decide_array(obs.reshape(N, M, -1), vec.spec_obs, rng=vec.np_random,
+    ``np_random`` is the engine's generator; ``obs_spec`` (the name of every face; ``spec_obs``
+    is the same) the observation layout; ``period`` the engine's frame counter (for ``Periodic`` triggers:
+    ``trigger.decide_array(obs.reshape(N, M, -1), vec.obs_spec, rng=vec.np_random,
     step=vec.period)``). ``set_options({"offsets": ...})`` before ``reset()`` fixes the
     asynchronous offsets (``(M,)`` or ``(N, M)``). See the module docstring for the
     attribute methods and their ``indices``.
@@ -161,7 +161,7 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         """Reset every network (with the seed of :meth:`seed` and the options of ``set_options``)."""
         seed = self._seeds[0] if self._seeds[0] is not None else None
         offsets = reset_offsets(self._options[0] or None, self.config, self.n_networks)
-        self._reseed(seed)
+        seed = self._reseed(seed)
         self.engine.reset(seed=seed, offsets=offsets)
         self._reset_seeds()
         self._reset_options()

@@ -25,8 +25,8 @@ an episode ends by divergence in this step), at reset and at every step: exactly
 
 Episodes and autoreset (``metadata["autoreset_mode"]`` is ``AutoresetMode.NEXT_STEP``, the
 Gymnasium default). A sub-environment is truncated after ``min(horizon, max_episode_steps)``
-steps (``horizon``: ``config.horizon`` or ``max_cycles``; ``make_vec`` passes the registered
-``max_episode_steps``, as ``gym.make`` wraps the single env in ``TimeLimit``) and terminated
+steps (``horizon``: ``config.horizon`` or ``max_cycles``; ``max_episode_steps`` only when
+given to ``make_vec``, as ``gym.make`` adds ``TimeLimit`` only then) and terminated
 when a loop of its network diverges. In the step after it ended, its action is ignored and it
 returns the first observation of a new episode, reward 0, ``terminated = truncated = False``
 and neutral infos (the reset infos of the single env). When every sub-environment restarts
@@ -69,6 +69,7 @@ from ebenv.envs.base import (
 )
 from ebenv.envs.checks import PRIORITY_KEY, neutral_info, reset_offsets
 from ebenv.errors import InvalidInputError
+from ebenv.validation import describe
 
 __all__ = ["EventLoopVectorEnv"]
 
@@ -183,10 +184,11 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
         """
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)):
             raise InvalidInputError(
-                f"seed must be an int or None (the sub-environments share one generator), got {type(seed).__name__}"
+                "seed must be an integer >= 0 or None (one for all: the sub-environments share one generator), "
+                f"got {describe(seed)}"
             )
         offsets = reset_offsets(options, self.config, self.num_envs)
-        self._reseed(seed)
+        seed = self._reseed(seed)
         self.engine.reset(seed=seed, offsets=offsets)
         self._steps[:] = 0
         self._ended[:] = False
