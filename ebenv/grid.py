@@ -505,28 +505,48 @@ _ROW_KEYS = {
 _BUSY = re.compile(r"simulation_busy_prob_[1-9][0-9]*(_ci)?")
 
 
-def _row_problem(row: Any, params: Mapping[str, Any], method: str) -> str | None:
+def _row_problem(row: Any, params: Mapping[str, Any], method: str, policies: Sequence[str] = ()) -> str | None:
     """What is wrong with a stored ``row`` of a point of ``params`` (``None``: nothing).
 
-    A row holds the point's parameters, the metrics of ``method`` and nothing else: numbers
-    (``inf`` allowed, ``nan`` stored as ``null``), ``True``/``False`` (``null`` for an
-    undefined verdict) and the simulation seed, an integer ``>= 0``.
+    A row holds the point's parameters, the metrics of ``method`` (or, in a sweep of named
+    ``policies``, every policy's columns of :func:`ebenv.policies.policy_metrics`) and nothing
+    else: numbers (``inf`` allowed, ``nan`` stored as ``null``), ``True``/``False`` (``null`` for
+    an undefined verdict), the simulation seed, an integer ``>= 0``, and in a policy sweep the
+    tuned parameters and the winners' names as strings.
     """
     if row is None:
         return 'it has no "row"'
     if not isinstance(row, dict):
         return f'its "row" must be an object, got {row!r}'
-    wanted = [k for m in ("analysis", "simulation") if method in (m, "both") for k in _ROW_KEYS[m]]
+    if policies:
+        from ebenv.policies import POLICIES
+
+        columns = tuple(f"{POLICIES[n].column}_" for n in policies)
+        wanted = ["sim_seed", *(f"{c}lqg_cost" for c in columns)]
+        named = ("best_decentralized", "best_event_triggered")
+        known = columns + ("best_",)
+    else:
+        wanted = [k for m in ("analysis", "simulation") if method in (m, "both") for k in _ROW_KEYS[m]]
+        named, known = (), ()
     missing = [k for k in (*params, *wanted) if k not in row]
     if missing:
         return f"its row lacks {', '.join(missing)}"
-    busy = method != "analysis"
-    unknown = [k for k in row if k not in params and k not in wanted and not (busy and _BUSY.fullmatch(str(k)))]
+    busy = method != "analysis" and not policies
+    unknown = [
+        k
+        for k in row
+        if k not in params
+        and k not in wanted
+        and not (busy and _BUSY.fullmatch(str(k)))
+        and not str(k).startswith(known or ("\0",))
+    ]
     if unknown:
         return f"its row has unknown columns {', '.join(map(str, unknown))}"
     for k, v in row.items():
         if k in params:
             ok = v == params[k]
+        elif policies and (k in named or k.endswith("_params")):
+            ok = v is None or isinstance(v, str)
         elif k == "sim_seed":
             ok = isinstance(v, int) and not isinstance(v, bool) and v >= 0
         elif k.endswith(("_stable", "_converged", "_diverged")):
@@ -579,7 +599,7 @@ class _Store:
                 f"point file {str(path)!r} belongs to another sweep (other settings or parameters); "
                 "use another output folder or remove this one"
             )
-        problem = _row_problem(doc.get("row"), params, self.settings["method"])
+        problem = _row_problem(doc.get("row"), params, self.settings["method"], self.settings.get("policies", ()))
         if problem is not None:
             raise InvalidInputError(
                 f"point file {str(path)!r} is damaged: {problem}; remove it and rerun to evaluate the point again"
