@@ -5,7 +5,8 @@ Three frozen dataclasses describe a network completely:
 * :class:`LoopConfig` -- one linear plant ``x+ = A x + B u + w`` with its LQG weights;
 * :class:`ChannelConfig` -- the shared channel: ``R`` contention slots per sampling period,
   p-persistent CSMA with persistence ``p_alpha`` (one value per slot), synchronous or
-  asynchronous (a frame of ``T`` slots with per-loop sampling offsets), packet loss;
+  asynchronous (a frame of ``T`` slots with per-loop sampling offsets), packet loss, and the
+  ``backoff_slots`` of backoff access;
 * :class:`NetworkConfig` -- the loops, the channel, the trigger memory ``F`` and the episode
   horizon.
 
@@ -62,6 +63,10 @@ ArrayLike = float | int | Sequence[float] | Sequence[Sequence[float]] | np.ndarr
 MAX_LOOPS = 100_000
 #: Most contention slots per period (``R``): the engine counts attempts in ``uint8``.
 MAX_SLOTS = 255
+#: The default ``backoff_slots`` (``B``) of a channel: 16 mini-slots.
+DEFAULT_BACKOFF_SLOTS = 16
+#: The largest ``backoff_slots``.
+MAX_BACKOFF_SLOTS = 65536
 #: Longest asynchronous frame (``T`` slots): the engine keeps per-slot arrays of the frame.
 MAX_FRAME = 100_000
 #: Largest state or input dimension of a loop.
@@ -227,6 +232,10 @@ class ChannelConfig:
             loop, or ``None`` to draw them uniformly at every reset.
         p_loss: probability, in ``[0, 1]``, that a packet alone in its slot is still lost
             (independently); the sender sees no ACK and keeps contending.
+        backoff_slots: ``B``, the mini-slots of a backoff window, an integer in
+            ``[1, 65536]`` (default :data:`DEFAULT_BACKOFF_SLOTS`); only used by backoff access
+            (``NetworkEngine(..., access="backoff")``, :mod:`ebenv.core.backoff`), where a
+            loop's decision is its backoff in ``[0, B)`` mini-slots before each data slot.
     """
 
     R: int
@@ -234,6 +243,7 @@ class ChannelConfig:
     T: int | None = None
     offsets: tuple[int, ...] | None = None
     p_loss: float = 0.0
+    backoff_slots: int = DEFAULT_BACKOFF_SLOTS
 
     def __post_init__(self) -> None:
         values = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -257,10 +267,12 @@ class ChannelConfig:
             out["T"] = self.T
         if self.offsets is not None:
             out["offsets"] = list(self.offsets)
+        if self.backoff_slots != DEFAULT_BACKOFF_SLOTS:
+            out["backoff_slots"] = self.backoff_slots
         return out
 
 
-_CHANNEL_FIELDS = ("R", "p_alpha", "T", "offsets", "p_loss")
+_CHANNEL_FIELDS = ("R", "p_alpha", "T", "offsets", "p_loss", "backoff_slots")
 
 
 def _p_alpha(value: Any, R: int, names: _Names) -> tuple[float, ...]:
@@ -309,6 +321,12 @@ def _channel_values(values: Mapping[str, Any], names: _Names) -> dict[str, Any]:
         "T": T,
         "offsets": _offsets(values.get("offsets"), T, names),
         "p_loss": check_probability(names("p_loss"), values.get("p_loss", 0.0)),
+        "backoff_slots": check_int(
+            names("backoff_slots"),
+            values.get("backoff_slots", DEFAULT_BACKOFF_SLOTS),
+            minimum=1,
+            maximum=MAX_BACKOFF_SLOTS,
+        ),
     }
 
 
@@ -377,7 +395,7 @@ class NetworkConfig:
         """Return a copy with some fields changed, validated again.
 
         Besides the dataclass fields (``loops``, ``channel``, ``memory``, ``horizon``) this
-        accepts channel fields directly (``R``, ``p_alpha``, ``T``, ``offsets``, ``p_loss``)
+        accepts channel fields directly (``R``, ``p_alpha``, ``T``, ``offsets``, ``p_loss``, ``backoff_slots``)
         and ``M`` to resize a homogeneous network (every loop copies loop 0).
         """
         channel_changes = {k: changes.pop(k) for k in list(changes) if k in _CHANNEL_FIELDS}

@@ -90,6 +90,6 @@ def test_bad_probabilities_are_named(value: np.ndarray, words: str) -> None:
 
 
 def test_access_is_validated() -> None:
-    assert ACCESS_MODES == ("event", "persistence", "priority")
+    assert ACCESS_MODES == ("event", "persistence", "priority", "backoff")
     with pytest.raises(InvalidInputError, match="access must be one of event, persistence"):
         NetworkEngine(ebenv.preset("paper_network"), 1, access="csma")

@@ -24,7 +24,8 @@ slots that start there, spilling into the next frame when ``o_j + R > T``. A loo
 Parts. The loops' matrices and the arithmetic of closing a period are :class:`~ebenv.core.plant.Plant`;
 where each loop's attempts fall in an asynchronous frame is :class:`~ebenv.core.timeline.Timeline`;
 the contention of a synchronous frame's ``R`` slots is :func:`~ebenv.core.contention.contend`
-(p-persistence) or :func:`~ebenv.core.splitting.contend_priority` (``access="priority"``);
+(p-persistence), :func:`~ebenv.core.splitting.contend_priority` (``access="priority"``) or
+:func:`~ebenv.core.backoff.contend_backoff` (``access="backoff"``);
 the slot record for rendering is :class:`~ebenv.core.slots.SlotRecorder` with the codes
 :class:`~ebenv.core.slots.SlotCode`; masked copies are :func:`~ebenv.core.blend.blend`. This class
 holds the state and runs the frames: synchronous (:meth:`NetworkEngine._step_sync`, slots
@@ -87,6 +88,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ebenv.config import NetworkConfig
+from ebenv.core.backoff import contend_backoff
 from ebenv.core.blend import Mask, Planes, blend, blend_planes, clear, select
 from ebenv.core.contention import contend, record_details
 from ebenv.core.observation import Observation, ObservationSpec
@@ -117,8 +119,10 @@ DIVERGENCE_BOUND = 1e10
 
 #: What a step's decisions may be (:class:`NetworkEngine`'s ``access``): ``"event"`` booleans
 #: (contention with the configured ``p_alpha``), ``"persistence"`` transmit probabilities or
-#: ``"priority"`` priorities (window splitting, :mod:`ebenv.core.splitting`; synchronous only).
-ACCESS_MODES = ("event", "persistence", "priority")
+#: ``"priority"`` priorities (window splitting, :mod:`ebenv.core.splitting`; synchronous only),
+#: ``"backoff"`` backoffs in mini-slots (carrier-sense backoff, :mod:`ebenv.core.backoff`;
+#: synchronous only).
+ACCESS_MODES = ("event", "persistence", "priority", "backoff")
 
 
 class DivergenceWarning(RuntimeWarning):
@@ -439,6 +443,13 @@ class NetworkEngine:
               splitting of :mod:`ebenv.core.splitting` (highest priorities first, no
               p-persistence). The transmission uniforms are still drawn (and not used), so the
               plant noise is the same sequence as in the other modes for the same seed.
+            * ``"backoff"`` (synchronous networks only): ``(N, M)`` real backoffs in mini-slots,
+              negative where the loop is silent (no event), else in ``[0, B)`` with ``B`` the
+              channel's ``backoff_slots``; before each data slot the pending loops count their
+              backoff ``floor(b)`` down and the earliest transmits (carrier-sense backoff,
+              :mod:`ebenv.core.backoff`). The transmission uniforms redraw the backoff of a
+              transmitter without ACK; no other number is drawn, so the plant noise is the same
+              sequence as in the other modes for the same seed.
 
     Use :meth:`reset`, then alternate :meth:`observation` and :meth:`step`.
     """
@@ -470,6 +481,12 @@ class NetworkEngine:
                 "access='priority' needs a synchronous network (its splitting window is common to the "
                 "loops' slots, which an asynchronous frame does not align); use access='event' or "
                 "'persistence'"
+            )
+        if access == "backoff" and not config.channel.synchronous:
+            raise InvalidInputError(
+                "access='backoff' needs a synchronous network (the loops count their backoff down over the "
+                "same mini-slots before the same data slots, which an asynchronous frame does not align); use "
+                "access='event' or 'persistence'"
             )
         #: what decisions are: ``"event"`` booleans, ``"persistence"`` transmit probabilities or
         #: ``"priority"`` priorities
@@ -594,6 +611,8 @@ class NetworkEngine:
         self._persist = np.zeros((R, M, N), dtype=np.float32) if persistence and not self.synchronous else None
         # priority access: the decided (M, N) priorities
         self._priority = np.full((M, N), -np.inf) if self.access == "priority" else None
+        # backoff access: the decided (M, N) backoff counters (mini-slots; any value where silent)
+        self._backoff = np.zeros((M, N)) if self.access == "backoff" else None
         # the next state of a close: x, eps, s (swapped with the state in sync mode), d, outcome and
         # busy fraction; asynchronous: planes in the layout of the state's
         self._scratch_planes = None if self.synchronous else self._new_planes()
@@ -907,6 +926,8 @@ class NetworkEngine:
             return self._probabilities(value)
         if self._priority is not None:
             return self._priorities(value)
+        if self._backoff is not None:
+            return self._backoffs(value)
         arr = np.asarray(value)
         if arr.shape != (self.N, self.M):
             arr = arr.reshape(self.N, self.M) if arr.size == self.N * self.M else None
@@ -965,6 +986,30 @@ class NetworkEngine:
             )
         np.copyto(self._priority, arr.T, casting="unsafe")
         return self._priority > -np.inf
+
+    def _backoffs(self, value: object) -> np.ndarray:
+        """Backoff access: check ``(N, M)`` real backoffs (negative: silent; else in ``[0, B)``),
+        store their mini-slots ``floor(b)`` in ``_backoff`` as ``(M, N)`` and return the
+        ``(M, N)`` events (backoff >= 0)."""
+        B = self.config.channel.backoff_slots
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "iuf":
+            raise InvalidInputError(
+                f"with access='backoff' decisions must be real backoffs (negative: silent), got dtype {arr.dtype}"
+            )
+        if arr.shape != (self.N, self.M):
+            raise InvalidInputError(
+                f"with access='backoff' decisions must have shape (N, M) = ({self.N}, {self.M}), got {arr.shape}"
+            )
+        if np.isnan(arr).any() or (arr >= B).any():
+            shown = "NaN" if np.isnan(arr).any() else f"{arr[arr >= B].flat[0]:g}"
+            raise InvalidInputError(
+                f"with access='backoff' decisions must be backoffs below backoff_slots = {B} (negative: "
+                f"silent), got {shown}"
+            )
+        event = arr.T >= 0
+        np.floor(arr.T, out=self._backoff, casting="unsafe")
+        return event
 
     def step(self, decisions: Decisions) -> StepResult:
         """Advance every network by one frame.
@@ -1067,11 +1112,14 @@ class NetworkEngine:
         u = self.rng.random(out=self._u, dtype=np.float32)
         u_loss = None if self._u_loss is None else self.rng.random(out=self._u_loss, dtype=np.float32)
         att, alone, cnt = self._att, self._alone, self._cnt
-        if self._priority is None:
-            contend(u, u_loss, self._p_contend, self.p_loss, self.active, att, alone, cnt)
-        else:
+        if self._priority is not None:
             kept = None if u_loss is None else u_loss >= self.p_loss
             contend_priority(self._priority, kept, self.active, att, alone, cnt)
+        elif self._backoff is not None:
+            kept = None if u_loss is None else u_loss >= self.p_loss
+            contend_backoff(self._backoff, u, self.config.channel.backoff_slots, kept, self.active, att, alone, cnt)
+        else:
+            contend(u, u_loss, self._p_contend, self.p_loss, self.active, att, alone, cnt)
         np.logical_or.reduce(alone, axis=0, out=self.delivered)
         if self.record_slots:
             self._recorder.record(slice(0, R), att[:, :, 0], alone[:, :, 0], cnt[:, 0], cnt[:, 0] >= 2)

@@ -97,7 +97,7 @@ RENDER_MODES = ("human", "ansi", "rgb_array")
 #: (:func:`priority_cut`); with ``priority_levels`` the classes ``Discrete(1 + K)``, 0 = silent,
 #: ``a >= 1`` = priority ``priority_levels[a - 1] + u``, ``u ~ U[0, 1)``; both contend by window
 #: splitting, :mod:`ebenv.core.splitting`). They are the engine's access modes, one for one.
-ACTION_MODES = ACCESS_MODES
+ACTION_MODES = tuple(mode for mode in ACCESS_MODES if mode != "backoff")  # backoff: not yet a face
 
 #: The default persistence levels of ``action_mode="persistence"``. Doublings from 0.1 to 0.8:
 #: ``1 / p`` (the number of contenders a persistence ``p`` suits best) spans 1.25 to 10, the
