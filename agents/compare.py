@@ -5,7 +5,8 @@ threshold with the lowest LQG cost (found with the analytic evaluator, confirmed
 simulation), thresholds per memory index optimised with the analytic evaluator, the
 ACK-informed error threshold (constant, and one value per delay with the full budget), the
 tuned error-dependent persistence rule and, on synchronous networks, the tuned error splitting
-rule (priority access; both :mod:`ebenv.baselines`), the static round robin (service shares
+rule (priority access) and error backoff rule (carrier-sense backoff access; all
+:mod:`ebenv.baselines`), the static round robin (service shares
 tuned on its exact analysis) and max age first (dedicated slots, broadcast ACKs; both
 synchronous networks), any learned PPO triggers and, last, the centralized scheduler: a
 lower reference that is *not* a decentralized policy (synchronous networks only). Each row
@@ -315,6 +316,20 @@ SPLITTING_NOTE = (
 )
 
 
+#: Name of the error backoff row (synchronous networks only) and what the rule does.
+BACKOFF = "error backoff (tuned)"
+BACKOFF_NOTE = (
+    "backoff floor(B exp(-c/scale)) mini-slots for the error cost c = eps' G eps > Delta; before each data slot "
+    "the earliest pending loop transmits (carrier-sense backoff, smallest first, no scheduler)"
+)
+
+
+def backoff_params(rule: Any) -> str:
+    """The parameters column of an :class:`~ebenv.triggers.ErrorBackoff` row."""
+    text = f"B={rule.slots}, scale={rule.scale:.2f}"
+    return text + (f", Delta={rule.delta:.2f}" if rule.delta else "")
+
+
 def splitting_params(rule: Any) -> str:
     """The parameters column of an :class:`~ebenv.triggers.ErrorSplitting` row."""
     text = f"first={rule.first:.2f}, ratio={rule.ratio:.3f}, retry={rule.retry:.2f}"
@@ -329,7 +344,7 @@ def _ack_rows(
     They are tuned on seed ``seed + 1`` with the search budget and evaluated, like every row,
     on ``seed``."""
     from ebenv.analysis import analyze
-    from ebenv.baselines import tune_error_persistence, tune_error_splitting, tune_error_threshold
+    from ebenv.baselines import tune_error_backoff, tune_error_persistence, tune_error_splitting, tune_error_threshold
 
     search = {
         "n_networks": budget.search_networks,
@@ -372,6 +387,9 @@ def _ack_rows(
         split = tune_error_splitting(config, **search)
         tick()
         add(SPLITTING, splitting_params(split.trigger), split.trigger, note=f"{SPLITTING_NOTE}; {split.describe()}")
+        back = tune_error_backoff(config, **search)
+        tick()
+        add(BACKOFF, backoff_params(back.trigger), back.trigger, note=f"{BACKOFF_NOTE}; {back.describe()}")
 
 
 #: Names of the schedule rows (synchronous networks): the static round robin and max age first.
@@ -435,7 +453,7 @@ def compare(
     if progress:
         from tqdm.auto import tqdm
 
-        fixed = 21 if config.channel.synchronous else 16  # the baselines' ticks (tuning and row)
+        fixed = 23 if config.channel.synchronous else 16  # the baselines' ticks (tuning and row)
         total = fixed + sum(map(len, groups.values())) + len(budget.sweep) + budget.analytic_sweep
         bar = tqdm(total=total, desc="compare", unit="policy")
 

@@ -9,6 +9,8 @@ error-dependent persistence rule and the error splitting rule.
   lowest LQG cost, by a coordinate search over simulations with common random numbers.
 * :func:`tune_error_splitting` -- the :class:`~ebenv.triggers.ErrorSplitting` (priority
   access, synchronous networks) with the lowest LQG cost, the same way.
+* :func:`tune_error_backoff` -- the :class:`~ebenv.triggers.ErrorBackoff` (backoff access,
+  synchronous networks) with the lowest LQG cost, the same way.
 * :func:`tune_round_robin` -- the service shares of a :class:`~ebenv.triggers.RoundRobin`
   (a static schedule, synchronous networks) with the lowest exact analytic cost.
 
@@ -29,14 +31,16 @@ import numpy as np
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.simulate import simulate
-from ebenv.triggers import ErrorPersistence, ErrorSplitting, ErrorThreshold, RoundRobin, Trigger
+from ebenv.triggers import ErrorBackoff, ErrorPersistence, ErrorSplitting, ErrorThreshold, RoundRobin, Trigger
 from ebenv.validation import check_choice, check_float, check_int
 
 __all__ = [
+    "BACKOFF_STARTS",
     "PERSISTENCE_STARTS",
     "SPLITTING_MAX_RETRY",
     "SPLITTING_STARTS",
     "Tuned",
+    "tune_error_backoff",
     "tune_error_persistence",
     "tune_error_splitting",
     "tune_error_threshold",
@@ -56,6 +60,12 @@ PERSISTENCE_STARTS = (
 #: the paper's network, ``R = 5``), and a later, finer start (near the best of one slot,
 #: ``R = 1``); both retry after a failure with probability 0.8.
 SPLITTING_STARTS = ((math.exp(2.0), math.exp(0.5), 0.8), (math.exp(2.6), math.exp(0.4), 0.8))
+
+#: Where :func:`tune_error_backoff` starts: the ``scale`` of the error cost over which the
+#: backoff falls by a factor ``e`` (with ``delta = 0``). On the paper's network with
+#: ``B = 16`` mini-slots a coarse grid (1, 2, 4, 8, 16, 32) was best at 4; 8 suits wider
+#: cost ranges (the double integrators of ``mixed_plants``).
+BACKOFF_STARTS = (4.0, 8.0)
 
 #: The largest ``retry`` :func:`tune_error_splitting` tries: a deterministic rule (``retry = 1``)
 #: can lock a cluster of loops out for good, a rare collapse a short search need not see.
@@ -417,6 +427,82 @@ def tune_error_splitting(
     )
     params = params_of(best)
     return Tuned(ErrorSplitting(config, **params), evaluate(params), "simulation", len(cache), history)
+
+
+def tune_error_backoff(
+    config: NetworkConfig,
+    *,
+    starts: Sequence[float] | None = None,
+    tune: Sequence[str] = ("scale", "delta"),
+    steps: Sequence[float] = (0.5, 0.2),
+    n_networks: int = 64,
+    n_periods: int = 1000,
+    burn_in: int = 100,
+    seed: int = 0,
+) -> Tuned:
+    """The :class:`~ebenv.triggers.ErrorBackoff` with the lowest simulated LQG cost on ``config``.
+
+    A coordinate search, as :func:`tune_error_splitting`'s, from the cheapest of ``starts``
+    (default :data:`BACKOFF_STARTS`, ``scale`` values, with ``delta = 0``) over the parameters
+    ``tune``: ``scale`` is multiplied and divided by ``1 + step``, ``delta`` likewise (set to
+    ``step`` from 0); each ``step`` in turn, keeping a move when it lowers the cost. Every
+    candidate is simulated with the same ``seed`` (common random numbers). The channel's
+    ``backoff_slots`` is the network's, not searched.
+
+    Args:
+        config: the network (synchronous only).
+        starts: ``scale`` starting points (each ``> 0``); the search starts from the cheapest.
+        tune: the parameters searched, a subset of ``scale``, ``delta``.
+        steps: relative step sizes, each in ``(0, 10]``, used in this order.
+        n_networks, n_periods, burn_in, seed: the simulation budget of the search.
+
+    Returns:
+        :class:`Tuned` with the rule and its search cost on the search budget (evaluate it on
+        another seed before reporting it).
+
+    Raises:
+        InvalidInputError: a bad argument, or an asynchronous network (no backoff access).
+    """
+    n_networks, n_periods, burn_in, seed = _check_search(n_networks, n_periods, burn_in, seed)
+    ErrorBackoff(config)  # refuses an asynchronous network (or no network) before any simulation
+    raw = list(BACKOFF_STARTS if starts is None else starts)
+    if not raw:
+        raise InvalidInputError("starts must be a non-empty list of scale values (> 0)")
+    points = [
+        {"scale": check_float(f"starts[{i}]", v, low=0.0, low_open=True), "delta": 0.0} for i, v in enumerate(raw)
+    ]
+    steps = [check_float(f"steps[{i}]", s, low=0.0, high=10.0, low_open=True) for i, s in enumerate(steps)]
+    if not steps:
+        raise InvalidInputError("steps must hold at least one step in (0, 10]")
+    allowed = ("scale", "delta")
+    names = [check_choice(f"tune[{i}]", n, allowed) for i, n in enumerate(tune)]
+    if not names or len(set(names)) != len(names):
+        raise InvalidInputError(f"tune must name distinct parameters among {', '.join(allowed)}, got {tune!r}")
+    history: list[tuple[dict[str, Any], float]] = []
+    cache: dict[tuple[float, ...], float] = {}
+
+    def evaluate(params: dict[str, float]) -> float:
+        key = tuple(round(params[n], 9) for n in allowed)
+        if key not in cache:
+            cache[key] = _search_cost(config, ErrorBackoff(config, **params), n_networks, n_periods, burn_in, seed)
+            history.append((dict(params), cache[key]))
+        return cache[key]
+
+    start = min(points, key=evaluate)
+    bounds = {"scale": (1e-6, None), "delta": (0.0, None)}
+
+    def params_of(x: Sequence[float]) -> dict[str, float]:
+        return start | dict(zip(names, map(float, x)))
+
+    best = _coordinate_search(
+        lambda x: evaluate(params_of(x)),
+        [start[n] for n in names],
+        [bounds[n] for n in names],
+        steps=steps,
+        relative=True,
+    )
+    params = params_of(best)
+    return Tuned(ErrorBackoff(config, **params), evaluate(params), "simulation", len(cache), history)
 
 
 def interval_cost(loop: Any, h: int) -> float:

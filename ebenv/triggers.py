@@ -45,12 +45,17 @@ rule                                transmits, in every attempt of the period, w
                                     failure, silent with probability ``1 - retry``): the
                                     splitting protocol serves the largest costs first
                                     (``access = "priority"``, synchronous networks)
+``ErrorBackoff(config, ..)``        backoff ``floor(B exp(-c / scale))`` mini-slots when the
+                                    error cost ``c > delta`` (silent otherwise): the
+                                    carrier-sense backoff serves the smallest backoffs, the
+                                    largest costs, first (``access = "backoff"``,
+                                    synchronous networks)
 ==================================  =======================================================
 
 Information. Every policy says what it decides from in :attr:`Trigger.information`:
 ``"static"`` (nothing but the period index: ``Periodic``, ``Always``, ``Never``, ``Random``,
 ``RoundRobin``), ``"own"`` (its own loop's errors, ACKs and sensed busy slots: ``Threshold``,
-``EventProbability``, ``ErrorThreshold``, ``ErrorPersistence``), ``"broadcast"`` (also what
+``EventProbability``, ``ErrorThreshold``, ``ErrorPersistence``, ``ErrorBackoff``), ``"broadcast"`` (also what
 every sensor hears: the gateway's ACKs of every loop, ``MaxAgeFirst``; the slot outcomes
 that set the splitting window, ``ErrorSplitting``) or ``"central"`` (every loop's state:
 ``CentralizedScheduler``, a reference). :attr:`Trigger.decentralized` follows from it.
@@ -84,6 +89,7 @@ __all__ = [
     "AnalysisModel",
     "Always",
     "CentralizedScheduler",
+    "ErrorBackoff",
     "ErrorPersistence",
     "ErrorSplitting",
     "ErrorThreshold",
@@ -944,6 +950,88 @@ class ErrorSplitting(Trigger):
             "delta": self.delta,
             "retry": self.retry,
         }
+
+
+class ErrorBackoff(Trigger):
+    """Error backoff: a carrier-sense backoff that shrinks with the error's cost, so the loops
+    whose errors cost most take the frame's data slots first, with no scheduler.
+
+    An access rule (``access = "backoff"``, see :class:`~ebenv.core.engine.NetworkEngine`'s
+    ``access`` and :mod:`ebenv.core.backoff`; synchronous networks only). With the error cost
+    ``c = eps' G_j eps`` of :class:`ErrorSplitting` (``eps = x_k - xhat_{k|k-1}`` the
+    ACK-informed error; ``c = |eps|^2`` on the paper's scalar loops) a loop contends when
+    ``c > delta``, with the backoff
+
+        ``b = min(floor(B exp(-c / scale)), B - 1)``
+
+    mini-slots (``B`` the channel's ``backoff_slots``), and is silent otherwise. Before each
+    data slot the pending loops count their backoff down and the smallest goes; the others
+    defer keeping theirs, and a transmitter without ACK redraws (:mod:`ebenv.core.backoff`).
+    So a frame serves the contenders in the order of their costs, up to ``R`` of them, every
+    data slot used while someone is pending, as :class:`CentralizedScheduler` does but from
+    each loop's own error only: collisions happen only between loops whose backoffs fall in
+    the same mini-slot.
+
+    What a sensor needs to know, all of it locally: its own error ``eps`` (it follows the
+    estimate through the ACKs of its own packets), its loop's ``G_j`` and carrier sensing of
+    the mini-slots (whether the channel is busy). It needs no other loop's ACK or state
+    (:attr:`information` ``"own"``). Deterministic (the protocol's redraws use the engine's
+    uniforms).
+
+    Tune ``scale`` and ``delta`` per network with :func:`ebenv.baselines.tune_error_backoff`.
+
+    Example::
+
+        import ebenv
+        from ebenv.triggers import ErrorBackoff
+
+        cfg = ebenv.preset("paper_network")  # backoff_slots = 16
+        rule = ErrorBackoff(cfg, scale=8.0)
+        res = ebenv.simulate(cfg, rule, n_networks=64, n_periods=1000, seed=2)
+
+    Args:
+        config: the network (synchronous only): the loops' ``G_j`` and ``backoff_slots``.
+        scale: the cost over which the backoff falls by a factor ``e``, ``> 0``.
+        delta: event threshold on ``c``, ``>= 0`` (``c <= delta``: silent).
+
+    Raises:
+        InvalidInputError: a parameter out of range, or an asynchronous network.
+    """
+
+    access = "backoff"
+    information = "own"  # its own error and carrier sensing of the mini-slots
+
+    def __init__(self, config: NetworkConfig, scale: float = 8.0, delta: float = 0.0) -> None:
+        self.scale = check_float("ErrorBackoff.scale", scale, low=0.0, low_open=True)
+        self.delta = check_float("ErrorBackoff.delta", delta, low=0.0)
+        self._cost = _ErrorCost(
+            config,
+            "ErrorBackoff",
+            "the loops count their backoff down over the same mini-slots before the same data slots",
+        )
+        self.M, self.R = self._cost.M, self._cost.R
+        #: the channel's ``backoff_slots`` ``B``
+        self.slots = config.channel.backoff_slots
+
+    def error_cost(self, obs: Observation) -> np.ndarray:
+        """``(N, M)`` error cost ``c = eps' G_j eps`` of every loop."""
+        return self._cost(obs)
+
+    def backoff(self, cost: np.ndarray) -> np.ndarray:
+        """The backoffs of error costs ``cost``: ``min(floor(B exp(-c / scale)), B - 1)`` where
+        ``c > delta``, ``-1`` (silent) elsewhere (and for NaN)."""
+        c = np.asarray(cost, dtype=np.float64)
+        event = c > self.delta
+        with np.errstate(over="ignore", invalid="ignore"):
+            b = np.minimum(np.floor(self.slots * np.exp(-np.where(event, c, 0.0) / self.scale)), self.slots - 1)
+        return np.where(event, b, -1.0)
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        self._cost.check(obs)
+        return self.backoff(self.error_cost(obs))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"trigger": "ErrorBackoff", "scale": self.scale, "delta": self.delta}
 
 
 #: Triggers whose decisions an asynchronous engine may batch over sampling offsets.

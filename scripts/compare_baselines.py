@@ -10,7 +10,8 @@ table each, without the threshold sweep: never, always, periodic (best period by
 the paper's threshold (analytic optimum, confirmed by simulation), the ACK-error threshold
 (constant: analytic optimum with unlimited memory, confirmed by simulation; per delay: by
 simulation), the tuned error persistence rule (coordinate search by simulation), the tuned
-error splitting rule (priority access, coordinate search by simulation; synchronous networks),
+error splitting rule (priority access, coordinate search by simulation; synchronous networks), the
+tuned error backoff rule (carrier-sense backoff access, likewise),
 the round robin (shares tuned on its exact analysis) and max age first (dedicated slots;
 synchronous networks), the centralized reference (synchronous networks) and, not a policy, the
 average-rate lower bound (``ebenv.analysis.lower_bound``: no policy with ``R`` attempts a period
@@ -43,9 +44,25 @@ def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> li
     import warnings
 
     import ebenv
-    from agents.compare import CENTRALIZED, MAX_AGE, ROUND_ROBIN, SPLITTING, Row, round_robin_params, splitting_params
+    from agents.compare import (
+        BACKOFF,
+        CENTRALIZED,
+        MAX_AGE,
+        ROUND_ROBIN,
+        SPLITTING,
+        Row,
+        backoff_params,
+        round_robin_params,
+        splitting_params,
+    )
     from ebenv.analysis import analyze, optimize_threshold
-    from ebenv.baselines import tune_error_persistence, tune_error_splitting, tune_error_threshold, tune_round_robin
+    from ebenv.baselines import (
+        tune_error_backoff,
+        tune_error_persistence,
+        tune_error_splitting,
+        tune_error_threshold,
+        tune_round_robin,
+    )
     from ebenv.core.engine import DivergenceWarning
     from ebenv.simulate import simulate
     from ebenv.triggers import Always, CentralizedScheduler, MaxAgeFirst, Never, Periodic, Threshold, information_of
@@ -103,6 +120,8 @@ def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> li
     if cfg.channel.synchronous:  # priority access and dedicated slots need a common slot grid
         split = tune_error_splitting(cfg, seed=a.search_seed, **search)
         add(SPLITTING, splitting_params(split.trigger), split.trigger, split.describe())
+        back = tune_error_backoff(cfg, seed=a.search_seed, **search)
+        add(BACKOFF, backoff_params(back.trigger), back.trigger, back.describe())
         rr = tune_round_robin(cfg)
         add(ROUND_ROBIN, round_robin_params(rr.trigger), rr.trigger, rr.describe(), analyze(cfg, trigger=rr.trigger))
         add(MAX_AGE, f"{min(cfg.channel.R, cfg.M)} dedicated slot(s) a period", MaxAgeFirst(cfg), "broadcast ACKs")
