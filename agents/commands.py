@@ -170,6 +170,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from agents.ppo import TrainSettings, train
 
     config = load_config(args)
+    if args.backoff_slots is not None:  # recorded with the model (its network)
+        config = config.replace(backoff_slots=args.backoff_slots)
     data = _read_settings(args.settings)
     flags = {
         "reward": args.reward,
@@ -333,10 +335,18 @@ def register(sub: Any) -> None:
     p.add_argument("--env", choices=["vec", "single"], default="vec", help="all loops learn (vec) or one (single)")
     p.add_argument(
         "--action-mode",
-        choices=["event", "persistence", "priority"],
-        help="learn when to transmit (event, default), silence / a persistence level per period (persistence) "
-        "or the priority itself, a number in [-R, R + 3], silent below -(R - 1) (priority: window splitting, "
-        "synchronous networks; with --priority-levels silence / one of those classes instead)",
+        choices=["event", "persistence", "priority", "backoff"],
+        help="learn when to transmit (event, default), silence / a persistence level per period (persistence), "
+        "the priority itself, a number in [-R, R + 3], silent below -(R - 1) (priority: window splitting, "
+        "synchronous networks; with --priority-levels silence / one of those classes instead) or the backoff, "
+        "a number in [-1, 1]: silent below 0, else floor(a B) of the B mini-slots (backoff: carrier-sense "
+        "backoff, synchronous networks)",
+    )
+    p.add_argument(
+        "--backoff-slots",
+        type=positive_int,
+        metavar="B",
+        help="the network's backoff_slots (mini-slots of a backoff window, default 16) for --action-mode backoff",
     )
     p.add_argument(
         "--persistence-levels",

@@ -36,6 +36,7 @@ from ebenv.triggers import Trigger
 __all__ = [
     "DamagedModelError",
     "LearnedAccess",
+    "LearnedBackoff",
     "LearnedPriority",
     "LearnedTrigger",
     "ModelMismatchError",
@@ -168,6 +169,10 @@ def recorded_action(meta: dict[str, Any], path: str | Path = "model") -> tuple[s
         return "event", ()
     if action["mode"] == "priority" and "levels" in action and action["levels"] is None:
         return "priority", None
+    if action["mode"] == "backoff":  # one continuous action, no levels
+        if action.get("levels", None) is not None:
+            raise DamagedModelError(where, f"'action.levels' of the backoff mode must be null, got {action!r}", _META)
+        return "backoff", None
     check = check_priority_levels if action["mode"] == "priority" else check_persistence_levels
     try:
         return action["mode"], check(action.get("levels"))
@@ -428,3 +433,60 @@ class LearnedPriority(LearnedAccess):
     def __repr__(self) -> str:
         levels = "continuous" if self.levels is None else list(self.levels)
         return f"LearnedPriority({self.name!r}, levels={levels})"
+
+
+class LearnedBackoff(LearnedPriority):
+    """A stable-baselines3 policy of ``action_mode="backoff"`` used as a learned-backoff trigger.
+
+    It returns ``(N, M)`` backoffs in mini-slots for the engine's carrier-sense backoff and has
+    ``access = "backoff"`` (:func:`ebenv.simulate` builds its engine in that mode: synchronous
+    networks only). The policy's action is a Gaussian over ``Box(-1, 1, (1,))``
+    (:data:`~ebenv.envs.base.BACKOFF_BOUNDS`): deterministic, its mean; otherwise
+    ``mean + std * z`` with ``z`` standard normal from ``obs.rng``. Either is clipped to the
+    bounds, as SB3 clips, and mapped as the environments map it: silent (``-1``) below 0, else
+    ``min(floor(a B), B - 1)`` mini-slots with ``B = backoff_slots`` (the network's: the action
+    is a fraction of the window, so a model runs on any ``B``).
+
+    Args:
+        policy: the SB3 policy (``model.policy``) with a ``Box(-1, 1, (1,))`` action.
+        spec: the observation layout the policy was trained on.
+        backoff_slots: the ``B`` of the network it runs on.
+        deterministic: the mean (default); otherwise a draw from the policy's distribution.
+        name: shown in tables.
+    """
+
+    access = "backoff"
+    #: its own observation and carrier sensing of the mini-slots (as :class:`~ebenv.triggers.ErrorBackoff`)
+    information = "own"
+
+    def __init__(
+        self,
+        policy: Any,
+        spec: ObservationSpec,
+        backoff_slots: int,
+        *,
+        deterministic: bool = True,
+        name: str = "PPO backoff",
+    ) -> None:
+        LearnedTrigger.__init__(self, policy, spec, deterministic=deterministic, name=name)
+        self._map = ActionMap("backoff", R=spec.R, backoff_slots=backoff_slots)
+        self.continuous, self.levels, self.table = True, None, None
+        self.bounds, self.cut = self._map.bounds, self._map.cut
+        #: the window ``B`` of the network it runs on
+        self.backoff_slots = self._map.backoff_slots
+        self.needs_rng = not deterministic
+
+    def backoffs(self, actions: np.ndarray) -> np.ndarray:
+        """Continuous actions as the environments send them: clipped, ``-1`` below 0, else mini-slots."""
+        return self.priorities(actions)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "trigger": self.name,
+            "deterministic": self.deterministic,
+            "access": self.access,
+            "backoff_slots": self.backoff_slots,
+        }
+
+    def __repr__(self) -> str:
+        return f"LearnedBackoff({self.name!r}, B={self.backoff_slots})"

@@ -51,6 +51,7 @@ from agents.policy import (
     FORMAT,
     DamagedModelError,
     LearnedAccess,
+    LearnedBackoff,
     LearnedPriority,
     LearnedTrigger,
     ModelMismatchError,
@@ -64,6 +65,7 @@ from agents.policy import (
 from ebenv.config import NetworkConfig, preset
 from ebenv.core.observation import ObservationSpec
 from ebenv.envs.base import (
+    BACKOFF_BOUNDS,
     DEFAULT_PERSISTENCE_LEVELS,
     check_action_mode,
     check_persistence_levels,
@@ -311,6 +313,8 @@ class TrainSettings:
         continuous priority action)."""
         if self.action_mode == "priority" and self.priority_levels is None:
             return {"mode": "priority", "levels": None}
+        if self.action_mode == "backoff":
+            return {"mode": "backoff", "levels": None}
         levels = {"persistence": self.persistence_levels, "priority": self.priority_levels}.get(self.action_mode, [])
         return {"mode": self.action_mode, "levels": levels_to_json(levels)}
 
@@ -493,6 +497,8 @@ def _action_space(mode: str, levels: tuple[Any, ...] | None, R: int) -> Any:
     ``Box`` of :func:`~ebenv.envs.base.priority_bounds` (``levels`` ``None``)."""
     from gymnasium import spaces
 
+    if mode == "backoff":
+        return spaces.Box(*BACKOFF_BOUNDS, shape=(1,), dtype=np.float32)
     if levels is None:
         low, high = priority_bounds(R)
         return spaces.Box(low, high, shape=(1,), dtype=np.float32)
@@ -658,7 +664,7 @@ def _one_source(given: TrainSettings, settings: TrainSettings | None) -> TrainSe
 def _levels_text(mode: str, levels: list[Any] | None, *, bare: bool = False) -> str:
     """`` and <mode>_levels [...]`` (`` and [...]`` if ``bare``), `` (continuous priorities)`` or ``""``."""
     if levels is None:
-        return " (continuous priorities)"
+        return " (continuous backoffs)" if mode == "backoff" else " (continuous priorities)"
     if not levels:
         return ""
     return f" and {levels}" if bare else f" and {mode}_levels {levels}"
@@ -805,7 +811,7 @@ def train(
     else:
         from stable_baselines3 import PPO
 
-        if settings.action_mode == "priority":
+        if settings.action_mode in ("priority", "backoff"):  # both decide from the error's log
             hyper["policy_kwargs"] = priority_policy_kwargs(hyper["policy_kwargs"], spec)
         model = PPO("MlpPolicy", vec, seed=settings.seed, device=device, verbose=0, tensorboard_log=tb_log, **hyper)
     _remove_run(out, old_run)
@@ -885,6 +891,9 @@ def load_trigger(
         )
     elif mode == "priority":
         trigger = LearnedPriority(model.policy, spec, levels, deterministic=deterministic, name=name)
+    elif mode == "backoff":
+        slots = network.channel.backoff_slots
+        trigger = LearnedBackoff(model.policy, spec, slots, deterministic=deterministic, name=name)
     else:
         trigger = LearnedTrigger(model.policy, spec, deterministic=deterministic, name=name)
     trigger.path, trigger.metadata, trigger.config = path, meta, network

@@ -54,7 +54,7 @@ def test_spaces_and_infos_of_every_face():
     # defaults unchanged: event mode, Discrete(2), no persistence key
     assert ebenv.SingleLoopEnv().action_space == gym.spaces.Discrete(2)
     assert PERSISTENCE_KEY not in ebenv.parallel_env().reset(seed=0)[1]["loop_0"]
-    assert ACTION_MODES == ("event", "persistence", "priority")
+    assert ACTION_MODES == ("event", "persistence", "priority", "backoff")
 
 
 def test_gymnasium_check_env_single_loop():

@@ -33,9 +33,11 @@ from ebenv.config import NetworkConfig, preset
 from ebenv.core.engine import ACCESS_MODES, DIVERGENCE_BOUND, NetworkEngine, StepResult
 from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.envs.checks import (
+    BACKOFF_KEY,
     INFO_KEYS,
     PERSISTENCE_KEY,
     PRIORITY_KEY,
+    backoff_text,
     binary_action,
     binary_actions,
     level_action,
@@ -52,12 +54,14 @@ from ebenv.validation import check_float, check_int, check_probability, check_se
 
 __all__ = [
     "ACTION_MODES",
+    "BACKOFF_BOUNDS",
     "DEFAULT_PERSISTENCE_LEVELS",
     "DEFAULT_PRIORITY_LEVELS",
     "PRIORITY_HEADROOM",
     "RENDER_MODES",
     "REWARD_MODES",
     "ActionMap",
+    "backoff_slots_of",
     "EngineAdapter",
     "Episode",
     "OneLearner",
@@ -69,6 +73,7 @@ __all__ = [
     "check_priority_levels",
     "check_render_mode",
     "divergence_flags",
+    "event_backoffs",
     "event_priorities",
     "info_column",
     "info_columns",
@@ -96,8 +101,41 @@ RENDER_MODES = ("human", "ansi", "rgb_array")
 #: itself, ``Box(-R, R + 3, (1,))`` (:func:`priority_bounds`), silent below ``-(R - 1)``
 #: (:func:`priority_cut`); with ``priority_levels`` the classes ``Discrete(1 + K)``, 0 = silent,
 #: ``a >= 1`` = priority ``priority_levels[a - 1] + u``, ``u ~ U[0, 1)``; both contend by window
-#: splitting, :mod:`ebenv.core.splitting`). They are the engine's access modes, one for one.
-ACTION_MODES = tuple(mode for mode in ACCESS_MODES if mode != "backoff")  # backoff: not yet a face
+#: splitting, :mod:`ebenv.core.splitting`) or ``"backoff"`` (learned backoff, synchronous
+#: networks only: a continuous action ``Box(-1, 1, (1,))`` (:data:`BACKOFF_BOUNDS`), the
+#: backoff as a fraction of the channel's ``B = backoff_slots`` mini-slots, ``floor(a B)``
+#: (at most ``B - 1``), silent below 0; carrier-sense backoff, :mod:`ebenv.core.backoff`).
+#: They are the engine's access modes, one for one.
+ACTION_MODES = ACCESS_MODES
+
+#: The bounds ``(low, high)`` of the continuous backoff action of ``action_mode="backoff"``:
+#: ``a < 0`` is silent, ``a`` in ``[0, 1]`` the backoff ``min(floor(a B), B - 1)`` mini-slots.
+#: A fraction of the window rather than mini-slots, so that the action means the same for any
+#: ``B`` and a Gaussian policy's start (mean 0, standard deviation 1) tries silence and the
+#: whole window alike.
+BACKOFF_BOUNDS = (-1.0, 1.0)
+
+
+def backoff_slots_of(actions: Any, B: int) -> np.ndarray:
+    """The backoffs (mini-slots, float64) of checked continuous backoff ``actions``:
+    ``min(floor(a B), B - 1)`` for ``a >= 0``, ``-1.0`` (silent) below 0."""
+    a = np.asarray(actions, dtype=np.float64)
+    return np.where(a < 0.0, -1.0, np.minimum(np.floor(a * B), B - 1.0))
+
+
+def event_backoffs(events: np.ndarray, u: np.ndarray, B: int) -> np.ndarray:
+    """The backoffs with which an *event* trigger's events contend in ``action_mode="backoff"``:
+    ``floor(u B)`` mini-slots, uniform over the window (``-1.0``, silent, without an event), so
+    the events spread over the data slots at random, as p-persistence spreads them.
+
+    Args:
+        events: ``(N, M)`` booleans.
+        u: ``(N, M)`` uniforms in ``[0, 1)``.
+        B: the channel's ``backoff_slots``.
+    """
+    b = np.minimum(np.floor(np.asarray(u, dtype=np.float64) * B), B - 1.0)
+    return np.where(np.asarray(events, dtype=bool), b, -1.0)
+
 
 #: The default persistence levels of ``action_mode="persistence"``. Doublings from 0.1 to 0.8:
 #: ``1 / p`` (the number of contenders a persistence ``p`` suits best) spans 1.25 to 10, the
@@ -401,6 +439,7 @@ class ActionMap:
 
     __slots__ = (
         "_chosen",
+        "backoff_slots",
         "bounds",
         "continuous",
         "cut",
@@ -419,6 +458,7 @@ class ActionMap:
         levels: Any = DEFAULT_PERSISTENCE_LEVELS,
         R: int | None = None,
         priority_levels: Any = None,
+        backoff_slots: int | None = None,
     ) -> None:
         """``levels``: the persistence levels; ``R``: the network's attempts per period, which
         profiles are checked against (``None``: not checked) and which the continuous priority
@@ -431,10 +471,19 @@ class ActionMap:
         self.mode = check_action_mode(mode)
         persistence = check_persistence_levels(levels, R)
         priority = None if priority_levels is None else check_priority_levels(priority_levels)
-        self.continuous = self.mode == "priority" and priority is None
+        self.continuous = (self.mode == "priority" and priority is None) or self.mode == "backoff"
         self.bounds: tuple[float, float] | None = None
         self.cut: float | None = None
-        if self.continuous:
+        #: backoff mode: the channel's ``backoff_slots`` ``B`` (``None`` otherwise)
+        self.backoff_slots: int | None = None
+        if self.mode == "backoff":
+            if backoff_slots is None:
+                raise InvalidInputError(
+                    "ActionMap: the backoff action (action_mode='backoff') needs backoff_slots, the channel's B"
+                )
+            self.backoff_slots = check_int("backoff_slots", backoff_slots, minimum=1)
+            self.bounds, self.cut = BACKOFF_BOUNDS, 0.0
+        elif self.continuous:
             if R is None:
                 raise InvalidInputError(
                     "ActionMap: the continuous priority action (action_mode='priority', priority_levels=None) "
@@ -462,17 +511,19 @@ class ActionMap:
 
     @property
     def access(self) -> str:
-        """The engine's ``access``: ``"event"``, ``"persistence"`` or ``"priority"``."""
+        """The engine's ``access``: ``"event"``, ``"persistence"``, ``"priority"`` or ``"backoff"``."""
         return self.mode
 
     @property
     def info_key(self) -> str | None:
-        """The info field of the mode: ``None`` (event), ``"persistence"`` or ``"priority"``."""
-        return {"persistence": PERSISTENCE_KEY, "priority": PRIORITY_KEY}.get(self.mode)
+        """The info field of the mode: ``None`` (event), ``"persistence"``, ``"priority"`` or ``"backoff"``."""
+        return {"persistence": PERSISTENCE_KEY, "priority": PRIORITY_KEY, "backoff": BACKOFF_KEY}.get(self.mode)
 
     def neutral_info(self) -> dict[str, Any]:
         """The info of an agent at reset in this mode (:func:`~ebenv.envs.checks.neutral_info`)."""
-        return neutral_info(self.mode == "persistence", priority=self.mode == "priority")
+        return neutral_info(
+            self.mode == "persistence", priority=self.mode == "priority", backoff=self.mode == "backoff"
+        )
 
     def space(self) -> spaces.Discrete | spaces.Box:
         """One agent's action space: ``Discrete(2)``, ``Discrete(1 + K)`` or (continuous
@@ -484,6 +535,8 @@ class ActionMap:
 
     def describe(self) -> str:
         """What one action must be, for error messages: ``0 or 1``, ``an integer in [0, K]``, ..."""
+        if self.backoff_slots is not None:
+            return backoff_text(self.bounds, self.backoff_slots)
         if self.bounds is not None:
             return priority_text(self.bounds, self.cut)
         return f"an integer in [0, {len(self.levels)}]" if self.levels else "0 or 1"
@@ -492,6 +545,10 @@ class ActionMap:
         """One action, else ``InvalidInputError`` naming ``name``: an int (0/1 or a level index) or
         (continuous priorities) a float: a finite number, a scalar or a shape-``(1,)`` array,
         inside :attr:`bounds`."""
+        if self.backoff_slots is not None:
+            return priority_action(
+                value, self.bounds, self.cut, name, text=backoff_text(self.bounds, self.backoff_slots)
+            )
         if self.bounds is not None:
             return priority_action(value, self.bounds, self.cut, name)
         if self.levels:
@@ -503,14 +560,19 @@ class ActionMap:
         priorities) float64 priorities, given as ``shape`` or ``shape + (1,)``, finite and inside
         :attr:`bounds` (the first offending index is named)."""
         if self.bounds is not None:
-            return priority_actions(actions, shape, self.bounds, name)
+            return priority_actions(
+                actions, shape, self.bounds, name, "backoffs" if self.backoff_slots else "priorities"
+            )
         if self.levels:
             return level_actions(actions, shape, len(self.levels), name)
         return binary_actions(actions, shape, name)
 
     def priorities(self, actions: Any, u: Any = None) -> np.ndarray:
         """The priorities of checked ``actions`` (priority mode, float64): continuous, the actions
-        themselves with ``-inf`` below :attr:`cut` (``u`` unused); classes, ``table[actions] + u``."""
+        themselves with ``-inf`` below :attr:`cut` (``u`` unused); classes, ``table[actions] + u``.
+        Backoff mode: the backoffs in mini-slots (:func:`backoff_slots_of`)."""
+        if self.backoff_slots is not None:
+            return backoff_slots_of(actions, self.backoff_slots)
         if self.continuous:
             a = np.asarray(actions, dtype=np.float64)
             return np.where(a < self.cut, -np.inf, a)
@@ -519,7 +581,8 @@ class ActionMap:
     def decisions(self, actions: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         """The engine decisions of checked ``actions``: themselves (event), ``table[actions]``
         (persistence: shape ``actions.shape``, or ``actions.shape + (R,)`` with profiles),
-        the priorities of :meth:`priorities` (continuous priorities: no draws, ``rng`` unused) or
+        the priorities of :meth:`priorities` (continuous priorities, and the backoffs of the
+        backoff mode: no draws, ``rng`` unused) or
         ``table[actions] + u`` (priority classes, float64; ``u ~ U[0, 1)`` of shape
         ``actions.shape`` drawn from ``rng``, which the class variant needs)."""
         if self.continuous:
@@ -536,7 +599,7 @@ class ActionMap:
 
         With profiles: the profile's mean over the ``R`` attempts (0 for silence), so that the
         infos keep one number per agent. In priority mode: the class's level (``-inf`` silent),
-        or the continuous priority (``-inf`` below the cut).
+        or the continuous priority (``-inf`` below the cut); in backoff mode the backoff (mini-slots).
         """
         if self.continuous:
             return self.priorities(actions)
@@ -570,7 +633,7 @@ def check_others(others: Any, action_mode: str = "event") -> Any:
     if not callable(others):
         raise InvalidInputError(f"others must be a trigger (callable on observations), got {type(others).__name__}")
     access = access_of(others)
-    what = {"persistence": "transmit probabilities", "priority": "priorities"}
+    what = {"persistence": "transmit probabilities", "priority": "priorities", "backoff": "backoffs"}
     if access != "event" and access != action_mode:
         raise InvalidInputError(
             f"others {others!r} returns {what[access]} (access={access!r}); it needs action_mode={access!r}"
@@ -772,7 +835,14 @@ class EngineAdapter:
             InvalidInputError: a bad option; ``action_mode="priority"`` on an asynchronous network.
         """
         self.config = resolve_options(config, reward, tx_cost, max_cycles)
-        self.actions = ActionMap(action_mode, persistence_levels, self.config.channel.R, priority_levels)
+        ch = self.config.channel
+        self.actions = ActionMap(action_mode, persistence_levels, ch.R, priority_levels, ch.backoff_slots)
+        if self.actions.mode == "backoff" and not ch.synchronous:
+            raise InvalidInputError(
+                "action_mode='backoff' needs a synchronous network (ChannelConfig.T unset): the loops count their "
+                "backoff down over the same mini-slots before the same data slots, which an asynchronous frame "
+                "does not align; use action_mode='event' or 'persistence'"
+            )
         if self.actions.mode == "priority" and not self.config.channel.synchronous:
             raise InvalidInputError(
                 "action_mode='priority' needs a synchronous network (ChannelConfig.T unset): the splitting "
@@ -787,7 +857,7 @@ class EngineAdapter:
 
     @property
     def action_mode(self) -> str:
-        """``"event"``, ``"persistence"`` or ``"priority"`` (see :data:`ACTION_MODES`)."""
+        """``"event"``, ``"persistence"``, ``"priority"`` or ``"backoff"`` (see :data:`ACTION_MODES`)."""
         return self.actions.mode
 
     @property
@@ -905,6 +975,8 @@ class OneLearner:
             return dec
         if self.actions.mode == "priority":
             return self._decide_priority(obs)
+        if self.actions.mode == "backoff":
+            return self._decide_backoff(obs)
         value = self.others(obs)
         if getattr(self.others, "access", "event") == "persistence":
             p = np.array(value, dtype=np.float32, copy=True)
@@ -928,3 +1000,21 @@ class OneLearner:
         pr[:, self.loop] = mine
         self._priority = mine
         return pr
+
+    def _decide_backoff(self, obs: Observation) -> np.ndarray:
+        """The ``(N, M)`` backoffs of a backoff-mode step: a backoff trigger's taken as they are,
+        an event trigger's events at a uniform mini-slot (:func:`event_backoffs`, one
+        ``u ~ U[0, 1)`` per loop from ``obs.rng``, drawn after the trigger decided, also where a
+        backoff trigger needs none), and the learner's column its action's backoff (kept in
+        ``_priority`` for the infos)."""
+        value = self.others(obs)
+        u = obs.rng.random(obs.array.shape[:-1])
+        B = self.actions.backoff_slots
+        if access_of(self.others) == "backoff":
+            b = np.array(value, dtype=np.float64, copy=True)
+        else:
+            b = event_backoffs(value, u, B)
+        mine = self.actions.priorities(self._action)
+        b[:, self.loop] = mine
+        self._priority = mine
+        return b

@@ -22,11 +22,13 @@ from ebenv.core.engine import validate_offsets
 from ebenv.errors import InvalidInputError
 
 __all__ = [
+    "BACKOFF_KEY",
     "DIVERGENCE_KEYS",
     "INFO_KEYS",
     "PERSISTENCE_KEY",
     "PRIORITY_KEY",
     "RESET_OPTIONS",
+    "backoff_text",
     "binary_action",
     "binary_actions",
     "level_action",
@@ -55,15 +57,20 @@ PERSISTENCE_KEY = "persistence"
 #: ``-inf`` at reset).
 PRIORITY_KEY = "priority"
 
+#: Added to every agent's info in ``action_mode="backoff"`` (steps and reset): the backoff the
+#: agent's action sent to the channel, in mini-slots (``-1.0`` silent; ``-1.0`` at reset).
+BACKOFF_KEY = "backoff"
+
 #: The reset options the environments understand.
 RESET_OPTIONS = ("offsets",)
 
 
-def neutral_info(persistence: bool = False, *, priority: bool = False) -> dict[str, Any]:
+def neutral_info(persistence: bool = False, *, priority: bool = False, backoff: bool = False) -> dict[str, Any]:
     """The info of an agent at reset: every step key, with "nothing happened yet" values.
 
     ``persistence``: add :data:`PERSISTENCE_KEY` (0.0), as ``action_mode="persistence"`` does;
-    ``priority``: add :data:`PRIORITY_KEY` (``-inf``), as ``action_mode="priority"`` does.
+    ``priority``: add :data:`PRIORITY_KEY` (``-inf``), as ``action_mode="priority"`` does;
+    ``backoff``: add :data:`BACKOFF_KEY` (``-1.0``), as ``action_mode="backoff"`` does.
     """
     info: dict[str, Any] = {
         "closed": False,
@@ -78,6 +85,8 @@ def neutral_info(persistence: bool = False, *, priority: bool = False) -> dict[s
         info[PERSISTENCE_KEY] = 0.0
     if priority:
         info[PRIORITY_KEY] = float("-inf")
+    if backoff:
+        info[BACKOFF_KEY] = -1.0
     return info
 
 
@@ -185,33 +194,42 @@ def _describe_value(value: Any) -> str:
     return f"{text} ({type(value).__name__})"
 
 
-def priority_action(value: Any, bounds: tuple[float, float], cut: float, name: str) -> float:
+def backoff_text(bounds: tuple[float, float], B: int) -> str:
+    """What one continuous backoff action must be, for error messages."""
+    return f"a finite backoff in [{bounds[0]:g}, {bounds[1]:g}] (a fraction of the B = {B} mini-slots; silent below 0)"
+
+
+def priority_action(value: Any, bounds: tuple[float, float], cut: float, name: str, text: str | None = None) -> float:
     """One continuous priority action (``action_mode="priority"``, no classes) as a float: a
-    finite number, a scalar or a shape-``(1,)`` array, inside ``bounds``.
+    finite number, a scalar or a shape-``(1,)`` array, inside ``bounds``. ``text``: what the
+    action must be in the error message (default :func:`priority_text`; the backoff action
+    passes :func:`backoff_text`).
 
     Raises:
         ValueError: anything else, naming ``name``, the allowed range and the value.
     """
     low, high = bounds
+    if text is None:
+        text = priority_text(bounds, cut)
     arr = value if isinstance(value, np.ndarray) else None
     if arr is None and isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool):
         arr = np.asarray(value)
     if arr is None or arr.dtype.kind not in "iuf" or arr.shape not in ((), (1,)):
         raise InvalidInputError(
-            f"{name} must be {priority_text(bounds, cut)}: a number or an array of shape (1,), "
-            f"got {_describe_value(value)}"
+            f"{name} must be {text}: a number or an array of shape (1,), got {_describe_value(value)}"
         )
     v = float(arr.reshape(()))
     if not low <= v <= high:  # NaN fails too
-        raise InvalidInputError(f"{name} must be {priority_text(bounds, cut)}, got {v!r}")
+        raise InvalidInputError(f"{name} must be {text}, got {v!r}")
     return v
 
 
 def priority_actions(
-    actions: Any, shape: tuple[int, ...], bounds: tuple[float, float], name: str = "actions"
+    actions: Any, shape: tuple[int, ...], bounds: tuple[float, float], name: str = "actions", what: str = "priorities"
 ) -> np.ndarray:
     """A batch of continuous priority actions of ``shape`` (or ``shape + (1,)``) as a float64
-    array of ``shape`` (a new array), finite and inside ``bounds``.
+    array of ``shape`` (a new array), finite and inside ``bounds`` (``what``: the actions'
+    name in the error messages, ``"backoffs"`` for the backoff action).
 
     Raises:
         ValueError: a non-numeric dtype, a wrong shape, or a value outside ``bounds`` (NaN
@@ -221,8 +239,7 @@ def priority_actions(
     arr = np.asarray(actions)
     if arr.dtype.kind not in "iuf":
         raise InvalidInputError(
-            f"{name} must be finite priorities in [{low:g}, {high:g}], got dtype {arr.dtype} "
-            f"in {_describe_value(actions)}"
+            f"{name} must be finite {what} in [{low:g}, {high:g}], got dtype {arr.dtype} in {_describe_value(actions)}"
         )
     if arr.shape not in (shape, (*shape, 1)):
         raise InvalidInputError(f"{name} must have shape {shape} or {(*shape, 1)}, got shape {arr.shape}")
@@ -232,7 +249,7 @@ def priority_actions(
         i = tuple(int(v) for v in np.argwhere(bad)[0])
         where = i[0] if len(i) == 1 else i
         raise InvalidInputError(
-            f"{name} must be finite priorities in [{low:g}, {high:g}], got {float(out[i])!r} at index {where}"
+            f"{name} must be finite {what} in [{low:g}, {high:g}], got {float(out[i])!r} at index {where}"
         )
     return out
 

@@ -250,7 +250,8 @@ class EventNetworkParallelEnv(EngineAdapter, ParallelEnv):
         infos = dict(zip(agents, loop_infos(res)))
         key = self.actions.info_key
         if key is not None:
-            values = decisions[0] if self.action_mode == "priority" else self.actions.persistence(chosen[0])
+            sent = self.action_mode in ("priority", "backoff")  # the priorities / backoffs sent
+            values = decisions[0] if sent else self.actions.persistence(chosen[0])
             for a, v in zip(agents, values.tolist()):
                 infos[a][key] = v
         diverged = divergence_flags(res)

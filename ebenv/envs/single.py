@@ -22,7 +22,7 @@ from ebenv.envs.base import (
     loop_info,
     observation_space,
 )
-from ebenv.envs.checks import PRIORITY_KEY, reset_offsets
+from ebenv.envs.checks import BACKOFF_KEY, PRIORITY_KEY, reset_offsets
 
 __all__ = ["ENV_ID", "SingleLoopEnv"]
 
@@ -146,7 +146,7 @@ class SingleLoopEnv(EngineAdapter, OneLearner, gym.Env):
         reward = float(self.rewards(res)[0, j])
         info = loop_info(res, 0, j)
         key = self.actions.info_key
-        if key == PRIORITY_KEY:
+        if key in (PRIORITY_KEY, BACKOFF_KEY):
             info[key] = float(np.asarray(self._priority).reshape(-1)[0])
         elif key is not None:
             info[key] = float(self.actions.persistence(self._action))

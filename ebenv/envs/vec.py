@@ -58,7 +58,7 @@ from ebenv.envs.base import (
     info_column,
     observation_space,
 )
-from ebenv.envs.checks import INFO_KEYS, PERSISTENCE_KEY, PRIORITY_KEY, reset_offsets
+from ebenv.envs.checks import BACKOFF_KEY, INFO_KEYS, PERSISTENCE_KEY, PRIORITY_KEY, reset_offsets
 from ebenv.errors import InvalidInputError
 
 __all__ = ["NetworkVecEnv"]
@@ -131,7 +131,7 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         self.n_networks = self.engine.N
         self.M = self.config.M
         self._persistence = self.action_mode == "persistence"
-        self._priority_mode = self.action_mode == "priority"
+        self._priority_mode = self.action_mode in ("priority", "backoff")  # keeps the values sent
         mode_key = self.actions.info_key
         allowed = tuple(k for k in INFO_KEYS if k != "closed") + ((mode_key,) if mode_key else ())
         for key in info_keys:
@@ -143,7 +143,8 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
         self._actions = np.full(self.num_envs, self.actions.silent, dtype=self.actions.dtype)
         #: persistence mode: the ``(N, M)`` per-slot transmit probabilities chosen in the last step
         self.last_persistence: np.ndarray | None = None
-        #: priority mode: the ``(N, M)`` priorities sent in the last step (``-inf``: silent)
+        #: priority mode: the ``(N, M)`` priorities sent in the last step (``-inf``: silent); backoff
+        #: mode: the backoffs sent (mini-slots, ``-1``: silent)
         self.last_priority: np.ndarray | None = None
         self._k = 0  # steps since the last full reset
         self._start = np.zeros(self.n_networks, dtype=np.int64)  # step at which each network's episode began
@@ -174,7 +175,7 @@ class NetworkVecEnv(EngineAdapter, VecEnv):
     def _column(self, res: StepResult, key: str) -> list[Any]:
         if key == PERSISTENCE_KEY:
             return self.actions.persistence(self._actions).tolist()
-        if key == PRIORITY_KEY:
+        if key in (PRIORITY_KEY, BACKOFF_KEY):
             return self.last_priority.reshape(-1).tolist()
         return info_column(res, key).reshape(-1).tolist()
 

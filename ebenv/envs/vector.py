@@ -67,13 +67,13 @@ from ebenv.envs.base import (
     info_columns,
     observation_space,
 )
-from ebenv.envs.checks import PRIORITY_KEY, neutral_info, reset_offsets
+from ebenv.envs.checks import BACKOFF_KEY, PRIORITY_KEY, neutral_info, reset_offsets
 from ebenv.errors import InvalidInputError
 
 __all__ = ["EventLoopVectorEnv"]
 
 #: The dtype of each info array: what ``SyncVectorEnv`` makes of the single env's Python values.
-_INFO_DTYPES = {key: np.dtype(type(value)) for key, value in neutral_info(True, priority=True).items()}
+_INFO_DTYPES = {key: np.dtype(type(value)) for key, value in neutral_info(True, priority=True, backoff=True).items()}
 
 
 def _episode_length(horizon: int, max_episode_steps: int | None) -> int:
@@ -218,7 +218,7 @@ class EventLoopVectorEnv(EngineAdapter, OneLearner, VectorEnv):
             infos[f"_{key}"] = np.ones(N, dtype=bool)
         key = self.actions.info_key
         if key is not None:
-            if key == PRIORITY_KEY:
+            if key in (PRIORITY_KEY, BACKOFF_KEY):
                 infos[key] = np.array(self._priority, dtype=np.float64)
             else:
                 infos[key] = self.actions.persistence(self._action)
