@@ -39,11 +39,18 @@ from agents.commands import register
 from ebenv.cli import main
 
 
+def _network(name: str, a: argparse.Namespace) -> Any:
+    """The preset ``name``, with ``--backoff-slots`` (the error backoff row's ``B``) when given."""
+    import ebenv
+
+    cfg = ebenv.preset(name)
+    return cfg if a.backoff_slots is None else cfg.replace(backoff_slots=a.backoff_slots)
+
+
 def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> list[Any]:
     """The rows of one network: every baseline tuned on the search seed, evaluated on the held-out seed."""
     import warnings
 
-    import ebenv
     from agents.compare import (
         BACKOFF,
         CENTRALIZED,
@@ -67,7 +74,7 @@ def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> li
     from ebenv.simulate import simulate
     from ebenv.triggers import Always, CentralizedScheduler, MaxAgeFirst, Never, Periodic, Threshold, information_of
 
-    cfg = ebenv.preset(name)
+    cfg = _network(name, a)
     rows: list[Row] = []
 
     def add(label: str, params: str, trigger: Any, note: str = "", analytic: Any = None) -> None:
@@ -135,7 +142,6 @@ def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> li
 
 
 def _baselines(argv: list[str]) -> int:
-    import ebenv
     from agents.compare import Budget, Comparison, markdown_table, records
     from ebenv.analysis import lower_bound
     from ebenv.config import preset_description
@@ -151,13 +157,14 @@ def _baselines(argv: list[str]) -> int:
     p.add_argument("--search-networks", type=int, default=64)
     p.add_argument("--search-periods", type=int, default=1000)
     p.add_argument("--out", default="results/baselines")
+    p.add_argument("--backoff-slots", type=int, help="the networks' backoff_slots B (default: the presets', 16)")
     a = p.parse_args(argv)
     search = {"n_networks": a.search_networks, "n_periods": a.search_periods, "burn_in": a.burn_in}
     budget = Budget(n_networks=a.networks, n_periods=a.periods, burn_in=a.burn_in)
     sections, payload = [], {}
     for name in a.presets:
         t0 = time.time()
-        cfg = ebenv.preset(name)
+        cfg = _network(name, a)
         rows = _one_network(name, a, search)
         comp = Comparison(cfg, rows, budget=budget, seed=a.seed, bound=lower_bound(cfg))
         table = markdown_table(comp)
