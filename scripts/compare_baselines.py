@@ -10,7 +10,8 @@ table each, without the threshold sweep: never, always, periodic (best period by
 the paper's threshold (analytic optimum, confirmed by simulation), the ACK-error threshold
 (constant: analytic optimum with unlimited memory, confirmed by simulation; per delay: by
 simulation), the tuned error persistence rule (coordinate search by simulation), the tuned
-error splitting rule (priority access, coordinate search by simulation; synchronous networks),
+error splitting rule (priority access, coordinate search by simulation; synchronous networks), the
+tuned error backoff rule (carrier-sense backoff access, likewise),
 the round robin (shares tuned on its exact analysis) and max age first (dedicated slots;
 synchronous networks), the centralized reference (synchronous networks) and, not a policy, the
 average-rate lower bound (``ebenv.analysis.lower_bound``: no policy with ``R`` attempts a period
@@ -38,19 +39,42 @@ from agents.commands import register
 from ebenv.cli import main
 
 
+def _network(name: str, a: argparse.Namespace) -> Any:
+    """The preset ``name``, with ``--backoff-slots`` (the error backoff row's ``B``) when given."""
+    import ebenv
+
+    cfg = ebenv.preset(name)
+    return cfg if a.backoff_slots is None else cfg.replace(backoff_slots=a.backoff_slots)
+
+
 def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> list[Any]:
     """The rows of one network: every baseline tuned on the search seed, evaluated on the held-out seed."""
     import warnings
 
-    import ebenv
-    from agents.compare import CENTRALIZED, MAX_AGE, ROUND_ROBIN, SPLITTING, Row, round_robin_params, splitting_params
+    from agents.compare import (
+        BACKOFF,
+        CENTRALIZED,
+        MAX_AGE,
+        ROUND_ROBIN,
+        SPLITTING,
+        Row,
+        backoff_params,
+        round_robin_params,
+        splitting_params,
+    )
     from ebenv.analysis import analyze, optimize_threshold
-    from ebenv.baselines import tune_error_persistence, tune_error_splitting, tune_error_threshold, tune_round_robin
+    from ebenv.baselines import (
+        tune_error_backoff,
+        tune_error_persistence,
+        tune_error_splitting,
+        tune_error_threshold,
+        tune_round_robin,
+    )
     from ebenv.core.engine import DivergenceWarning
     from ebenv.simulate import simulate
     from ebenv.triggers import Always, CentralizedScheduler, MaxAgeFirst, Never, Periodic, Threshold, information_of
 
-    cfg = ebenv.preset(name)
+    cfg = _network(name, a)
     rows: list[Row] = []
 
     def add(label: str, params: str, trigger: Any, note: str = "", analytic: Any = None) -> None:
@@ -103,6 +127,8 @@ def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> li
     if cfg.channel.synchronous:  # priority access and dedicated slots need a common slot grid
         split = tune_error_splitting(cfg, seed=a.search_seed, **search)
         add(SPLITTING, splitting_params(split.trigger), split.trigger, split.describe())
+        back = tune_error_backoff(cfg, seed=a.search_seed, **search)
+        add(BACKOFF, backoff_params(back.trigger), back.trigger, back.describe())
         rr = tune_round_robin(cfg)
         add(ROUND_ROBIN, round_robin_params(rr.trigger), rr.trigger, rr.describe(), analyze(cfg, trigger=rr.trigger))
         add(MAX_AGE, f"{min(cfg.channel.R, cfg.M)} dedicated slot(s) a period", MaxAgeFirst(cfg), "broadcast ACKs")
@@ -116,7 +142,6 @@ def _one_network(name: str, a: argparse.Namespace, search: dict[str, int]) -> li
 
 
 def _baselines(argv: list[str]) -> int:
-    import ebenv
     from agents.compare import Budget, Comparison, markdown_table, records
     from ebenv.analysis import lower_bound
     from ebenv.config import preset_description
@@ -132,13 +157,14 @@ def _baselines(argv: list[str]) -> int:
     p.add_argument("--search-networks", type=int, default=64)
     p.add_argument("--search-periods", type=int, default=1000)
     p.add_argument("--out", default="results/baselines")
+    p.add_argument("--backoff-slots", type=int, help="the networks' backoff_slots B (default: the presets', 16)")
     a = p.parse_args(argv)
     search = {"n_networks": a.search_networks, "n_periods": a.search_periods, "burn_in": a.burn_in}
     budget = Budget(n_networks=a.networks, n_periods=a.periods, burn_in=a.burn_in)
     sections, payload = [], {}
     for name in a.presets:
         t0 = time.time()
-        cfg = ebenv.preset(name)
+        cfg = _network(name, a)
         rows = _one_network(name, a, search)
         comp = Comparison(cfg, rows, budget=budget, seed=a.seed, bound=lower_bound(cfg))
         table = markdown_table(comp)
