@@ -177,10 +177,10 @@ def _train_many_seeds(args: argparse.Namespace, config: NetworkConfig, settings:
     return 0
 
 
-def _check_mode_levels(args: argparse.Namespace, settings: Any, R: int) -> None:
+def _check_mode_levels(args: argparse.Namespace, settings: Any, channel: Any) -> None:
     """``--persistence-levels`` and ``--priority-levels`` belong to their action mode: with
     another one they would be ignored, so they are an error. The mode's levels are then
-    checked against the network's ``R`` (before the run folder is made)."""
+    checked against the network's ``channel`` (``R``, ``backoff_slots``) before the run folder is made."""
     from ebenv.envs.base import ActionMap
 
     mode = settings.action_mode
@@ -193,7 +193,7 @@ def _check_mode_levels(args: argparse.Namespace, settings: Any, R: int) -> None:
                 f"{option} goes with --action-mode {wanted}; this run trains in --action-mode {mode}, which would "
                 "ignore it"
             )
-    ActionMap(mode, settings.persistence_levels, R, settings.priority_levels)
+    ActionMap(mode, settings.persistence_levels, channel.R, settings.priority_levels, channel.backoff_slots)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -220,7 +220,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         flags["persistence_levels"] = args.persistence_levels.profiles(config.channel.R)
     data |= {k: v for k, v in flags.items() if v is not None}
     settings = TrainSettings.from_mapping(data)
-    _check_mode_levels(args, settings, config.channel.R)
+    _check_mode_levels(args, settings, config.channel)
     if args.seeds is not None:
         return _train_many_seeds(args, config, settings)
     if args.workers is not None or args.address is not None or args.backend != "serial":

@@ -17,7 +17,7 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 import ebenv
 from ebenv.core.engine import NetworkEngine
 from ebenv.envs.base import BACKOFF_BOUNDS, ActionMap, backoff_slots_of, event_backoffs
-from ebenv.envs.checks import BACKOFF_KEY, INFO_KEYS
+from ebenv.envs.checks import BACKOFF_KEY, STEP_KEYS
 from ebenv.envs.vector import EventLoopVectorEnv
 from ebenv.errors import InvalidInputError
 from ebenv.triggers import ErrorBackoff
@@ -48,7 +48,7 @@ def test_spaces_infos_and_the_action_map():
     par = ebenv.parallel_env(**C)
     assert par.action_space("loop_3") == BOX and par.action_mode == "backoff"
     _, infos = par.reset(seed=0)
-    assert set(infos["loop_0"]) == {*INFO_KEYS, BACKOFF_KEY} and infos["loop_0"][BACKOFF_KEY] == -1.0
+    assert set(infos["loop_0"]) == {*STEP_KEYS, BACKOFF_KEY} and infos["loop_0"][BACKOFF_KEY] == -1.0
     assert ebenv.SingleLoopEnv(**C).action_space == BOX
     vector = EventLoopVectorEnv(3, **C)
     assert vector.action_space == gym.spaces.Box(-1.0, 1.0, (3, 1), np.float32)
@@ -139,7 +139,7 @@ def test_single_env_others_and_the_vector_env_agree():
         else:
             obs_s, rew_s, term_s, trunc_s, info_s = single.step(np.array([a]))
         assert obs_v[0].tobytes() == obs_s.tobytes() and rew_v[0] == rew_s
-        assert {k: info_v[k][0].item() for k in (*INFO_KEYS, BACKOFF_KEY)} == info_s
+        assert {k: info_v[k][0].item() for k in (*STEP_KEYS, BACKOFF_KEY)} == info_s
         ended = term_s or trunc_s
     # event others (Threshold(1.0), the default) contend at a uniform mini-slot: the env runs
     env = ebenv.SingleLoopEnv("paper_network", max_cycles=50, **C)
