@@ -15,6 +15,7 @@ from typing import Any
 
 from ebenv.cli_common import (
     UsageError,
+    check_backend_options,
     check_memory,
     load_config,
     mc_options,
@@ -143,6 +144,7 @@ def _train_many_seeds(args: argparse.Namespace, config: NetworkConfig, settings:
         raise UsageError("--resume does not apply to --seeds: finished seeds are skipped, the others continue")
     if args.address is not None and args.backend != "ray":
         raise UsageError("--address needs --backend ray")
+    check_backend_options(args)
     out = out_dir(args.out)
     check_memory(config, settings.n_networks)
     with user_file(out, "write the training runs to"):

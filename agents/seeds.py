@@ -24,7 +24,8 @@ from __future__ import annotations
 
 import signal
 import time
-from collections.abc import Iterable, Sequence
+from collections import Counter
+from collections.abc import Iterable, Sequence, Sized
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,7 @@ from ebenv.outputs import loads_json, writable_dir, write_json
 from ebenv.validation import check_int
 
 __all__ = [
+    "MAX_SEEDS",
     "SEEDS_FILE",
     "SeedsInterrupted",
     "expand_models",
@@ -52,6 +54,9 @@ SEEDS_FILE = "seeds.json"
 SEEDS_FORMAT = 1
 #: Settings that may change between reruns of the same seeds: a rerun with more steps continues.
 _MAY_DIFFER = ("total_steps", "checkpoint_every", "seed")
+#: Most seeds in one run: ``seeds.json`` is rewritten after every finished seed, and a million
+#: seeds would make each rewrite hundreds of megabytes (and the checks before the work minutes).
+MAX_SEEDS = 10_000
 
 
 class SeedsInterrupted(KeyboardInterrupt):
@@ -90,11 +95,13 @@ def parse_seeds(text: str, name: str = "--seeds") -> list[int]:
     try:
         if ":" in text:
             low, high = (int(part) for part in text.split(":"))  # ValueError unless exactly two
-            seeds = list(range(low, high))
-            if not seeds:
+            if high <= low:
                 raise InvalidInputError(f"{wanted}, got the empty range {text!r} (b must be > a)")
-        else:
-            seeds = [int(part) for part in text.split(",")]
+            if low < 0:
+                raise InvalidInputError(f"{wanted}, got {text!r} (seeds must be >= 0)")
+            _check_count(high - low, name)  # before the range is built
+            return list(range(low, high))
+        seeds = [int(part) for part in text.split(",")]
     except InvalidInputError:
         raise
     except ValueError:
@@ -106,13 +113,29 @@ def check_seeds(seeds: Iterable[Any], name: str = "seeds") -> list[int]:
     """``seeds`` as a non-empty list of distinct integers >= 0 (InvalidInputError otherwise)."""
     if isinstance(seeds, str | bytes) or not isinstance(seeds, Iterable):
         raise InvalidInputError(f"{name} must be a list of integers >= 0, got {seeds!r}")
-    out = [check_int(f"{name}[{i}]", s, minimum=0) for i, s in enumerate(seeds)]
+    if isinstance(seeds, Sized):
+        _check_count(len(seeds), name)
+    out = []
+    for i, s in enumerate(seeds):
+        out.append(check_int(f"{name}[{i}]", s, minimum=0))
+        if i == MAX_SEEDS:  # an unsized iterable: stop reading at the first seed too many
+            _check_count(i + 1, name)
     if not out:
         raise InvalidInputError(f"{name} must name at least one seed, got {seeds!r}")
-    repeated = sorted({s for s in out if out.count(s) > 1})
+    counts = Counter(out)  # linear: 1,000,000 seeds take well under a second
+    repeated = sorted(s for s, n in counts.items() if n > 1)
     if repeated:
-        raise InvalidInputError(f"{name} must be distinct, got {repeated} more than once")
+        shown = f"{repeated[:10]} and {len(repeated) - 10} more" if len(repeated) > 10 else f"{repeated}"
+        raise InvalidInputError(f"{name} must be distinct, got {shown} more than once")
     return out
+
+
+def _check_count(count: int, name: str) -> None:
+    """At most :data:`MAX_SEEDS` seeds (checked before they are listed)."""
+    if count > MAX_SEEDS:
+        raise InvalidInputError(
+            f"{name} names {count} seeds; at most {MAX_SEEDS} in one run (split them over several output folders)"
+        )
 
 
 def seed_folder(out: str | Path, seed: int) -> Path:

@@ -50,7 +50,7 @@ import itertools
 import os
 import signal
 import socket
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sized
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
@@ -59,7 +59,18 @@ from typing import Any
 from ebenv.errors import InvalidInputError, MissingExtraError
 from ebenv.validation import check_choice, check_int, describe
 
-__all__ = ["AHEAD", "BACKENDS", "RAY_INSTALL", "check_backend", "map_unordered", "thread_env"]
+__all__ = [
+    "AHEAD",
+    "BACKENDS",
+    "RAY_INSTALL",
+    "WORKERS_PER_CPU",
+    "check_address",
+    "check_backend",
+    "check_workers",
+    "map_unordered",
+    "max_workers",
+    "thread_env",
+]
 
 #: The backends :func:`map_unordered` knows.
 BACKENDS: tuple[str, ...] = ("serial", "process", "ray")
@@ -67,6 +78,11 @@ BACKENDS: tuple[str, ...] = ("serial", "process", "ray")
 AHEAD = 4
 #: The one-line message when Ray is asked for and not installed.
 RAY_INSTALL = "--backend ray needs Ray: pip install 'ebenv[ray]'"
+#: Most local workers per CPU core (a process pool, or a local Ray): more only contend for the
+#: cores and each costs a process (its memory, its start).
+WORKERS_PER_CPU = 4
+#: The forms of a Ray cluster's address, for the error messages.
+ADDRESS_FORMS = "HOST:PORT (port 1..65535) such as 127.0.0.1:6379, ray://HOST:PORT or auto"
 #: The thread-count variables of the BLAS libraries numpy and scipy may load.
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
 
@@ -82,24 +98,67 @@ def check_backend(
     the others.
 
     Raises:
-        InvalidInputError: an unknown backend, ``workers`` not an integer >= 1, or ``address``
-            with a backend other than ``"ray"`` (or not a non-empty string).
+        InvalidInputError: an unknown backend, ``workers`` not an integer in ``1 ..``
+            :func:`max_workers`, or ``address`` not a Ray address (:func:`check_address`) or
+            with a backend other than ``"ray"``.
     """
     backend = "serial" if backend is None else check_choice("backend", backend, BACKENDS)
-    if workers is not None:
-        workers = check_int("workers", workers, minimum=1)
     if address is not None:
-        if not isinstance(address, str) or not address.strip():
-            raise InvalidInputError(
-                f"address must be a Ray cluster's HOST:PORT such as 127.0.0.1:6379, got {describe(address)}"
-            )
+        address = check_address(address)
         if backend != "ray":
             raise InvalidInputError(
                 f"address {address!r} is a Ray cluster's: it goes with backend 'ray', not {backend!r}"
             )
+    if workers is not None:
+        workers = check_workers(workers, backend, address)
     if backend == "serial":
         return ("serial", 1) if workers in (None, 1) else ("process", workers)
     return backend, workers
+
+
+def max_workers(backend: str | None = None, address: str | None = None) -> int | None:
+    """The most workers :func:`check_backend` accepts: :data:`WORKERS_PER_CPU` per core of this
+    machine for the local backends (``None`` with ``address``: a cluster's size is its own)."""
+    if backend == "ray" and address is not None:
+        return None
+    return WORKERS_PER_CPU * (os.cpu_count() or 1)
+
+
+def check_workers(workers: Any, backend: str | None = None, address: str | None = None, name: str = "workers") -> int:
+    """``workers`` as an integer in ``1 .. max_workers(backend, address)`` (InvalidInputError naming ``name``)."""
+    most = max_workers(backend, address)
+    workers = check_int(name, workers, minimum=1)
+    if most is not None and workers > most:
+        raise InvalidInputError(
+            f"{name} must be an integer in 1..{most} ({WORKERS_PER_CPU} per CPU core of this machine: "
+            f"more only contend for its {os.cpu_count() or 1} cores), got {workers}"
+        )
+    return workers
+
+
+def check_address(address: Any, name: str = "address") -> str:
+    """A Ray cluster's address as Ray takes it: ``HOST:PORT``, ``ray://HOST:PORT`` or ``auto``.
+
+    ``HOST`` is a name or an IP address (an IPv6 one in brackets, ``[::1]:6379``) and ``PORT``
+    an integer in 1..65535. Ray's ``local`` is refused: a local Ray is what no address gives.
+
+    Raises:
+        InvalidInputError: one line naming ``name`` and the accepted forms.
+    """
+    if not isinstance(address, str) or not address.strip():
+        raise InvalidInputError(f"{name} must be a Ray cluster's {ADDRESS_FORMS}, got {describe(address)}")
+    text = address.strip()
+    if text == "auto":
+        return text
+    if text == "local":
+        raise InvalidInputError(f"{name} 'local': leave out the address for a local Ray; else give {ADDRESS_FORMS}")
+    rest = text.removeprefix("ray://")
+    host, sep, port = rest.rpartition(":")
+    bracketed = host.startswith("[") and host.endswith("]") and len(host) > 2
+    good_host = bool(host) and (bracketed or not any(c in host for c in " \t/[]:@?#"))
+    if not sep or not good_host or not (port.isascii() and port.isdigit()) or not 1 <= int(port) <= 65535:
+        raise InvalidInputError(f"{name} must be a Ray cluster's {ADDRESS_FORMS}, got {address!r}")
+    return text
 
 
 def map_unordered(
@@ -143,7 +202,10 @@ def map_unordered(
     if backend == "serial":
         return _map_serial(fn, items, init_worker)
     if backend == "process":
-        return _map_process(fn, items, workers or os.cpu_count() or 1, max_retries, init_worker)
+        workers = workers or os.cpu_count() or 1
+        if isinstance(items, Sized):  # no more processes than items
+            workers = max(1, min(workers, len(items)))
+        return _map_process(fn, items, workers, max_retries, init_worker)
     return _map_ray(ray, fn, items, workers, address, max_retries, init_worker)
 
 

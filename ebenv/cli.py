@@ -38,6 +38,7 @@ from ebenv.cli_common import (
     EXIT_INTERRUPTED,
     EXIT_USAGE,
     Parser,
+    check_backend_options,
     check_memory,
     load_config,
     loop_list,
@@ -327,6 +328,7 @@ def _cmd_grid(args: argparse.Namespace) -> int:
         raise UsageError("--grid and --deltas exclude each other: give the thresholds as --grid delta=...")
     if args.address is not None and args.backend != "ray":
         raise UsageError("--address is a Ray cluster's address: it goes with --backend ray")
+    check_backend_options(args)
     axes = _grid_axes(args.grid)
     config = load_config(args)
     plots = _grid_plots(args, axes, config)

@@ -34,6 +34,7 @@ __all__ = [
     "Parser",
     "UsageError",
     "UserFileError",
+    "check_backend_options",
     "check_memory",
     "diverged_text",
     "fmt",
@@ -197,6 +198,23 @@ def fmt(value: float, half: float | None = None) -> str:
     if half is None or (isinstance(half, float) and math.isnan(half)):
         return f"{value:.4f}"
     return f"{value:.4f} ± {half:.4f}"
+
+
+# --------------------------------------------------------------------------- backends
+
+
+def check_backend_options(args: argparse.Namespace) -> None:
+    """``--workers`` and ``--address`` checked before any work, each error naming its option:
+    ``--address`` a Ray address (:func:`ebenv.backends.check_address`), ``--workers`` at most
+    :func:`ebenv.backends.max_workers` (a few per core of this machine)."""
+    from ebenv.backends import check_address, check_workers
+
+    address = getattr(args, "address", None)
+    if address is not None:
+        check_address(address, "--address")
+    workers = getattr(args, "workers", None)
+    if workers is not None:
+        check_workers(workers, getattr(args, "backend", None) or "serial", address, "--workers")
 
 
 # --------------------------------------------------------------------------- memory

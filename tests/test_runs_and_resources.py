@@ -1,0 +1,105 @@
+"""Audit 3 (issue 17): runs and records lost, hangs and runaway resources, tracebacks.
+
+Each test is one case of the audit (its number in the test's docstring); docs/reliability.md,
+"Audit 3: runs, hangs and resources", says what each case now does.
+"""
+
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from ebenv.backends import WORKERS_PER_CPU, check_address, check_backend
+from ebenv.errors import InvalidInputError
+
+CLI = [sys.executable, "-m", "ebenv.cli"]
+
+
+def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def _one_line_exit_2(proc: subprocess.CompletedProcess, *words: str) -> None:
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert all(w in proc.stderr for w in words), proc.stderr
+
+
+# --------------------------------------------------------------------------- 11: many seeds
+
+
+def test_a_million_seeds_are_refused_at_once(tmp_path):
+    """Case 11: ``--seeds 0:1000000`` is one line naming --seeds, not minutes of a quadratic check."""
+    pytest.importorskip("stable_baselines3")
+    t0 = time.perf_counter()
+    proc = _cli("train", "--seeds", "0:1000000", "--out", str(tmp_path / "run"), timeout=60)
+    _one_line_exit_2(proc, "--seeds", "1000000", "10000")
+    assert time.perf_counter() - t0 < 60
+    assert not (tmp_path / "run" / "seeds.json").exists()
+
+
+def test_the_duplicate_check_is_linear():
+    """Case 11: the allowed maximum of seeds, with repeats, is checked in well under a second."""
+    from agents.seeds import MAX_SEEDS, check_seeds, parse_seeds
+
+    seeds = list(range(MAX_SEEDS - 2)) + [5, 7]
+    t0 = time.perf_counter()
+    with pytest.raises(InvalidInputError, match=r"distinct, got \[5, 7\] more than once"):
+        check_seeds(seeds)
+    assert check_seeds(range(MAX_SEEDS)) == list(range(MAX_SEEDS))
+    assert parse_seeds(f"0:{MAX_SEEDS}") == list(range(MAX_SEEDS))
+    assert time.perf_counter() - t0 < 1.0  # quadratic: about 10 s
+    with pytest.raises(InvalidInputError, match="at most 10000"):
+        check_seeds(iter(range(MAX_SEEDS + 5)))  # an unsized iterable stops at the first seed too many
+
+
+# --------------------------------------------------------------------------- 15: workers
+
+
+def test_too_many_workers_are_refused_naming_workers():
+    """Case 15: ``--workers 100000`` is one line naming --workers and the range (not 20 processes)."""
+    most = WORKERS_PER_CPU * (os.cpu_count() or 1)
+    assert check_backend("process", most) == ("process", most)
+    with pytest.raises(InvalidInputError, match=rf"workers must be an integer in 1\.\.{most}"):
+        check_backend("process", 100_000)
+    with pytest.raises(InvalidInputError, match="workers"):
+        check_backend("ray", 100_000)  # a local Ray with 100000 CPUs
+    assert check_backend("ray", 100_000, "127.0.0.1:6379") == ("ray", 100_000)  # a cluster's size is its own
+    proc = _cli("sweep", "--grid", "M=2,3", "--method", "analysis", "--workers", "100000")
+    _one_line_exit_2(proc, "--workers", f"1..{most}", "100000")
+
+
+def test_train_seeds_refuses_too_many_workers(tmp_path):
+    """Case 15, ``train --seeds``."""
+    pytest.importorskip("stable_baselines3")
+    proc = _cli("train", "--seeds", "0:3", "--workers", "100000", "--out", str(tmp_path / "run"))
+    _one_line_exit_2(proc, "--workers", "100000")
+    assert not (tmp_path / "run").exists()
+
+
+# --------------------------------------------------------------------------- 16: --address
+
+
+@pytest.mark.parametrize("address", ["not an address", "localhost:", ":6379", "host:0", "host:65536", "local"])
+def test_a_malformed_address_is_one_line_naming_address(address):
+    """Case 16: a malformed ``--address`` is a one-line error naming it, before Ray starts."""
+    with pytest.raises(InvalidInputError, match="address"):
+        check_backend("ray", None, address)
+    proc = _cli("sweep", "--grid", "M=2", "--method", "analysis", "--backend", "ray", "--address", address)
+    _one_line_exit_2(proc, "--address", repr(address) if address != "local" else "'local'")
+
+
+def test_a_malformed_address_of_train_seeds_is_one_line(tmp_path):
+    """Case 16, ``train --seeds``."""
+    pytest.importorskip("stable_baselines3")
+    proc = _cli("train", "--seeds", "0:3", "--backend", "ray", "--address", "localhost:", "--out", str(tmp_path))
+    _one_line_exit_2(proc, "--address", "'localhost:'")
+
+
+def test_the_address_forms_ray_takes_are_accepted():
+    """Case 16: what Ray accepts (HOST:PORT, ray://HOST:PORT, auto, bracketed IPv6) still passes."""
+    for address in ("127.0.0.1:6379", "head-node:6379", "ray://10.0.0.1:10001", "auto", "[::1]:6379"):
+        assert check_address(address) == address
