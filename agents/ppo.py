@@ -664,9 +664,44 @@ def _levels_text(mode: str, levels: list[Any] | None, *, bare: bool = False) -> 
     return f" and {levels}" if bare else f" and {mode}_levels {levels}"
 
 
-def _resume_metadata(resume: Path, spec: ObservationSpec, settings: TrainSettings) -> Any:
-    """Check that checkpoint ``resume`` exists and was trained on observations ``spec`` and the
-    action of ``settings``; return its action space (:func:`_action_space`)."""
+#: The settings that define what a run optimises (the reward of every step, the discount, and
+#: which loops learn), each with its command-line option. A resumed run must keep them: its
+#: steps so far were taken under them and its metadata records one objective.
+OBJECTIVE_SETTINGS: dict[str, str] = {
+    "reward": "--reward",
+    "tx_cost": "--tx-cost",
+    "env": "--env",
+    "gamma": "the PPO setting gamma",
+}
+
+
+def _objective(settings: Mapping[str, Any]) -> dict[str, Any]:
+    """The objective-defining values of recorded (or new) settings; names recorded nowhere are left out."""
+    out = {k: settings[k] for k in ("reward", "tx_cost", "env") if k in settings}
+    ppo = settings.get("ppo")
+    if isinstance(ppo, Mapping):
+        with contextlib.suppress(InvalidInputError):
+            out["gamma"] = check_ppo_settings(ppo)["gamma"]
+    return out
+
+
+def _check_objective(resume: Path, recorded: Mapping[str, Any], wanted: Mapping[str, Any]) -> None:
+    """:class:`InvalidInputError` naming the first objective setting in which ``wanted`` differs from
+    the checkpoint's ``recorded`` settings."""
+    old, new = _objective(recorded), _objective(wanted)
+    for name, option in OBJECTIVE_SETTINGS.items():
+        if name in old and name in new and old[name] != new[name]:
+            raise InvalidInputError(
+                f"{option} {new[name]!r}: checkpoint {str(resume)!r} was trained with {name} {old[name]!r}, "
+                f"and a resumed run keeps its objective; resume with {name} {old[name]!r}, "
+                "or train a new run in another folder"
+            )
+
+
+def _resume_metadata(resume: Path, spec: ObservationSpec, settings: TrainSettings, env: str = "vec") -> Any:
+    """Check that checkpoint ``resume`` exists and was trained on observations ``spec``, the
+    action of ``settings`` and the same objective (:data:`OBJECTIVE_SETTINGS`); return its action
+    space (:func:`_action_space`)."""
     if not resume.is_file():
         raise InvalidInputError(f"checkpoint {str(resume)!r} does not exist")
     old = recorded_spec(resume)
@@ -675,7 +710,11 @@ def _resume_metadata(resume: Path, spec: ObservationSpec, settings: TrainSetting
             f"checkpoint {str(resume)!r} was trained on observations {old.to_dict()}, "
             f"this network produces {spec.to_dict()}"
         )
-    mode, levels = recorded_action(read_metadata(resume), resume)
+    meta = read_metadata(resume)
+    recorded_settings = meta.get("settings")
+    if isinstance(recorded_settings, Mapping):
+        _check_objective(resume, recorded_settings, asdict(settings) | {"env": env})
+    mode, levels = recorded_action(meta, resume)
     wanted = settings.action()
     recorded = None if levels is None else levels_to_json(levels)
     if (mode, recorded) != (wanted["mode"], wanted["levels"]):
@@ -784,6 +823,8 @@ def train(
     resume = None if resume is None else Path(resume)
     out = writable_dir(out_dir)
     old_run = _check_run_folder(out, resume, overwrite)
+    if resume is not None:  # the checkpoint's layout, action and objective, before any work
+        action_space = _resume_metadata(resume, _network_spec(config), settings, env)
     if torch_threads is not None:
         torch.set_num_threads(torch_threads)
     vec, spec = _make_env(config, settings, env)
@@ -800,7 +841,6 @@ def train(
     }
     tb_log = str(out / "tb") if tensorboard else None
     if resume is not None:
-        action_space = _resume_metadata(resume, spec, settings)
         model = _load_ppo(resume, spec, action_space, env=vec, device=device, tensorboard_log=tb_log)
     else:
         from stable_baselines3 import PPO

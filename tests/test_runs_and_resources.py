@@ -4,6 +4,7 @@ Each test is one case of the audit (its number in the test's docstring); docs/re
 "Audit 3: runs, hangs and resources", says what each case now does.
 """
 
+import json
 import os
 import subprocess
 import sys
@@ -103,3 +104,52 @@ def test_the_address_forms_ray_takes_are_accepted():
     """Case 16: what Ray accepts (HOST:PORT, ray://HOST:PORT, auto, bracketed IPv6) still passes."""
     for address in ("127.0.0.1:6379", "head-node:6379", "ray://10.0.0.1:10001", "auto", "[::1]:6379"):
         assert check_address(address) == address
+
+
+# --------------------------------------------------------------------------- 3: resume keeps the objective
+
+
+@pytest.fixture(scope="module")
+def team_model(tmp_path_factory):
+    pytest.importorskip("stable_baselines3")
+    from agents.ppo import train
+
+    out = tmp_path_factory.mktemp("team")
+    tiny = {"n_steps": 16, "batch_size": 64, "n_epochs": 1}
+    options = {"n_networks": 4, "max_cycles": 32, "checkpoint_every": 640, "ppo": tiny}
+    return train("paper_network", 640, out_dir=out, progress=False, tensorboard=False, **options), options
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        ({"reward": "individual"}, ["--reward 'individual'", "reward 'team'"]),
+        ({"tx_cost": 0.5}, ["--tx-cost 0.5", "tx_cost 0.0"]),
+        ({"env": "single"}, ["--env 'single'", "env 'vec'"]),
+        ({"ppo": {"n_steps": 16, "batch_size": 64, "n_epochs": 1, "gamma": 0.99}}, ["gamma 0.99", "gamma 0.95"]),
+    ],
+)
+def test_a_resume_refuses_another_objective(team_model, tmp_path, change, words):
+    """Case 3: ``--resume`` of a team model with ``--reward individual`` (or ``--tx-cost``, ``--env``,
+    another discount) is refused before any work, naming the setting; nothing is written."""
+    from agents.ppo import train
+
+    model, options = team_model
+    kwargs = options | {"total_steps": 1280} | change
+    with pytest.raises(InvalidInputError) as info:
+        train("paper_network", out_dir=tmp_path, resume=model, progress=False, tensorboard=False, **kwargs)
+    assert all(w in str(info.value) for w in words), str(info.value)
+    assert "objective" in str(info.value) and list(tmp_path.iterdir()) == []
+    # the same objective continues (n_networks, steps and checkpoints may change)
+    more = options | {"n_networks": 2, "total_steps": 960}
+    resumed = train("paper_network", out_dir=tmp_path, resume=model, progress=False, tensorboard=False, **more)
+    assert json.loads(resumed.with_name("model.ebenv.json").read_text())["num_timesteps"] >= 960
+
+
+def test_cli_resume_with_another_reward_is_one_line(team_model, tmp_path):
+    """Case 3 from the command line: exit 2, one line naming --reward, no metadata written."""
+    model, _ = team_model
+    for flag, value in (("--reward", "individual"), ("--tx-cost", "0.1")):
+        proc = _cli("train", "--resume", str(model), flag, value, "--networks", "4", "--out", str(tmp_path))
+        _one_line_exit_2(proc, flag, "objective")
+    assert not list(tmp_path.glob("*.json"))
