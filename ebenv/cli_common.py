@@ -232,21 +232,24 @@ def check_memory(config: NetworkConfig, n_networks: int, option: str = "--networ
         )
 
 
-def _bytes_per_network(config: NetworkConfig, probe: int = 64) -> float:
-    """Memory one network of ``config`` takes in the engine, measured on a small batch."""
-    import tracemalloc
+def _bytes_per_network(config: NetworkConfig) -> float:
+    """Memory one network of ``config`` takes in the engine and a simulation's statistics, in bytes.
 
-    from ebenv.core.engine import NetworkEngine
-
-    tracemalloc.start()
-    try:
-        engine = NetworkEngine(config, n_networks=probe, seed=0)
-        engine.reset(seed=0)
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
-    del engine
-    return 2.0 * peak / probe  # margin for the evaluator's statistics and temporaries
+    A formula in the sizes (loops ``M``, state size ``n``, slots ``R``, frame ``T``, memory ``F``),
+    not a measurement: building even a small batch of a 100,000-loop network takes minutes. Its
+    coefficients cover what ``tracemalloc`` measures for an engine and add the statistics (every
+    preset, synchronous and asynchronous, 3 to 50 loops, memory 1 to 200, frames up to 200: 1.0 to
+    1.7 times the engine's measurement, ``tests/test_runs_and_resources.py``); doubled, as a
+    margin for the evaluator's temporaries.
+    """
+    ch = config.channel
+    M, n, R, T, F = config.M, config.n_max, ch.R, ch.frame, config.memory
+    ring = F + 1 if F is not None and F > 1 else 0  # the noise of the last F + 1 periods
+    slots = 48 * T if ch.T is not None else 0  # the asynchronous frame's slot-by-slot buffers
+    per_loop = 392 + 32 * n + 8 * R + 16 * n * ring + slots
+    bins = (F if F is not None else 8) + 1 + 51  # the statistics' memory and delay bins
+    per_network = 512 + 16 * T + 16 * R + 8 * bins
+    return 2.0 * float(M * per_loop + per_network)
 
 
 def _available_memory() -> float | None:

@@ -153,3 +153,49 @@ def test_cli_resume_with_another_reward_is_one_line(team_model, tmp_path):
         proc = _cli("train", "--resume", str(model), flag, value, "--networks", "4", "--out", str(tmp_path))
         _one_line_exit_2(proc, flag, "objective")
     assert not list(tmp_path.glob("*.json"))
+
+
+# --------------------------------------------------------------------------- 12: the memory check
+
+
+def test_a_huge_batch_is_refused_without_building_an_engine():
+    """Case 12: ``sweep --grid M=100000 --networks 1000000`` refuses at once (it took 4.5 minutes)."""
+    t0 = time.perf_counter()
+    proc = _cli("sweep", "--grid", "M=100000", "--networks", "1000000", timeout=60)
+    _one_line_exit_2(proc, "--networks 1000000", "GiB")
+    assert time.perf_counter() - t0 < 60
+
+
+def _measured_bytes_per_network(config, n_networks=64):
+    import tracemalloc
+
+    from ebenv.core.engine import NetworkEngine
+
+    tracemalloc.start()
+    try:
+        NetworkEngine(config, n_networks=n_networks, seed=0).reset(seed=0)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    return peak / n_networks
+
+
+@pytest.mark.parametrize(
+    ("name", "change"),
+    [
+        ("paper_network", {}),
+        ("paper_network", {"M": 40, "memory": 60}),
+        ("paper_network", {"memory": None, "R": 1}),
+        ("mixed_plants", {}),
+        ("async_five_loops", {}),
+        ("async_five_loops", {"M": 30, "T": 40, "memory": 20}),
+    ],
+)
+def test_the_memory_formula_covers_the_engine(name, change):
+    """Case 12: the formula that replaced the probe is at least what an engine takes, and not far above."""
+    from ebenv.cli_common import _bytes_per_network
+    from ebenv.config import preset
+
+    config = preset(name).replace(**change) if change else preset(name)
+    ratio = _bytes_per_network(config) / 2 / _measured_bytes_per_network(config)
+    assert 1.0 <= ratio <= 2.0, ratio
