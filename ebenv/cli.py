@@ -581,6 +581,17 @@ def _report(command: str, exc: BaseException) -> int:
     return EXIT_USAGE
 
 
+def _memory_hint(args: argparse.Namespace) -> str:
+    """What to reduce when a command ran out of memory: the options that size its work."""
+    if getattr(args, "grid", None):
+        if getattr(args, "method", None) == "analysis":
+            return "use fewer grid points (--grid)"
+        return "use fewer grid points (--grid) or fewer --networks"
+    if getattr(args, "deltas", None) is not None or args.command == "sweep":
+        return "use fewer --deltas or fewer --networks"
+    return "use fewer --networks" if hasattr(args, "networks") else "use a smaller problem"
+
+
 def main(argv: Sequence[str] | None = None, *, plugins: Iterable[Callable[[Any], None]] | None = None) -> int:
     """Run the command line; returns the exit code.
 
@@ -603,7 +614,7 @@ def main(argv: Sequence[str] | None = None, *, plugins: Iterable[Callable[[Any],
             raise
         return _report(args.command, missing)
     except MemoryError:
-        print(f"ebenv {args.command}: error: out of memory; use fewer --networks", file=sys.stderr)
+        print(f"ebenv {args.command}: error: out of memory; {_memory_hint(args)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt as exc:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut this message

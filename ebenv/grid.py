@@ -595,30 +595,97 @@ def _settings(base: NetworkConfig, method: str, budget: dict[str, int], delta: f
     }
 
 
-def _tasks(base: NetworkConfig, axes: dict[str, list[Any]], settings: dict[str, Any]) -> list[PointTask]:
-    """Every point of the grid as a task, in grid order; all validated before any work."""
-    n = math.prod(len(v) for v in axes.values())
-    if n > MAX_POINTS:
-        raise InvalidInputError(f"the grid has {n} points; at most {MAX_POINTS}")
-    tasks = []
-    for combo in itertools.product(*axes.values()):
-        params = dict(zip(axes, combo, strict=True))
-        config = _point_config(base, params)
-        tasks.append(
-            PointTask(
-                key=point_key(params),
-                params=params,
-                config=config.to_dict(),
-                delta=params.get("delta", settings["delta"]),
-                method=settings["method"],
-                n_networks=settings["n_networks"],
-                n_periods=settings["n_periods"],
-                burn_in=settings["burn_in"],
-                sim_seed=point_seed(settings["seed"], params, settings["shared_random_numbers"]),
-                contention=settings["contention"],
-            )
+class _Points:
+    """The points of a grid, never all built at once: a point is its index in grid order (the
+    first axis varies slowest), its parameters and its task are made when they are needed.
+
+    Only the configuration axes (all but ``delta`` and ``seed``) change a point's network, so
+    :meth:`validate` builds each distinct network once, keeping none, and :meth:`task` builds a
+    point's network again (from a small cache) when its job is submitted. Before any work a
+    grid costs a few bytes per point, whatever its size.
+    """
+
+    _CACHE = 256  # networks kept for the tasks (consecutive points usually share one)
+
+    def __init__(self, base: NetworkConfig, axes: dict[str, list[Any]], settings: dict[str, Any]) -> None:
+        self.base, self.axes, self.settings = base, axes, settings
+        self.names = list(axes)
+        self.shape = [len(v) for v in axes.values()]
+        self.n = math.prod(self.shape)
+        if self.n > MAX_POINTS:
+            raise InvalidInputError(f"the grid has {self.n} points; at most {MAX_POINTS}")
+        self.config_names = [k for k in self.names if k not in ("delta", "seed")]
+        self._configs: dict[tuple[Any, ...], dict[str, Any]] = {}
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        """Every point's parameters, in grid order."""
+        for combo in itertools.product(*self.axes.values()):
+            yield dict(zip(self.names, combo, strict=True))
+
+    def params(self, index: int) -> dict[str, Any]:
+        """The parameters of the point at ``index`` (in grid order)."""
+        picked: dict[str, Any] = {}
+        for name, size in zip(reversed(self.names), reversed(self.shape), strict=True):
+            index, at = divmod(int(index), size)
+            picked[name] = self.axes[name][at]
+        return {name: picked[name] for name in self.names}
+
+    def validate(self) -> None:
+        """Build every distinct network of the grid once (errors name the axes), keeping none."""
+        for combo in itertools.product(*(self.axes[k] for k in self.config_names)):
+            _point_config(self.base, dict(zip(self.config_names, combo, strict=True)))
+
+    def task(self, params: dict[str, Any]) -> PointTask:
+        """The task of the point with ``params``."""
+        settings = self.settings
+        which = tuple(params[k] for k in self.config_names)
+        config = self._configs.get(which)
+        if config is None:
+            if len(self._configs) >= self._CACHE:
+                self._configs.clear()
+            config = self._configs[which] = _point_config(self.base, params).to_dict()
+        return PointTask(
+            key=point_key(params),
+            params=params,
+            config=config,
+            delta=params.get("delta", settings["delta"]),
+            method=settings["method"],
+            n_networks=settings["n_networks"],
+            n_periods=settings["n_periods"],
+            burn_in=settings["burn_in"],
+            sim_seed=point_seed(settings["seed"], params, settings["shared_random_numbers"]),
+            contention=settings["contention"],
         )
-    return tasks
+
+
+def _tasks(base: NetworkConfig, axes: dict[str, list[Any]], settings: dict[str, Any]) -> list[PointTask]:
+    """Every point of the grid as a task, in grid order; all validated before any work (a list:
+    for small grids, benchmarks and tests; :func:`grid` makes its tasks as it submits them)."""
+    points = _Points(base, axes, settings)
+    points.validate()
+    return [points.task(params) for params in points]
+
+
+def _run_points(
+    points: _Points, todo: np.ndarray, method: str, backend: str, workers: int | None, address: str | None
+) -> Iterator[tuple[int, dict[str, Any]]]:
+    """Evaluate the points at the indices ``todo`` on the backend, yielding ``(index, row)`` as each
+    job finishes; each job's tasks are made only when the backend takes it (a bounded number ahead)."""
+    slots = workers or os.cpu_count() or 1
+    size = chunk_size(len(todo), method, backend, slots)
+    n_jobs = math.ceil(len(todo) / size)
+    if not n_jobs:
+        return
+    if backend == "process":
+        workers = min(slots, n_jobs)  # no more processes than jobs
+    jobs = ([points.task(points.params(i)) for i in todo[j * size : (j + 1) * size]] for j in range(n_jobs))
+    results = map_unordered(evaluate_chunk, jobs, backend=backend, workers=workers, address=address)
+    try:
+        for j, pairs in results:
+            for k, (_, row) in enumerate(pairs):
+                yield int(todo[j * size + k]), row
+    finally:
+        results.close()
 
 
 def grid(
@@ -675,26 +742,26 @@ def grid(
     )
     backend, workers = check_backend(backend, workers, address)
     canon = _check_axes(axes)
-    tasks = _tasks(base, canon, settings)
+    points = _Points(base, canon, settings)
+    points.validate()
     store = _Store(Path(out), settings) if out is not None else None
-    rows: dict[str, dict[str, Any]] = {}
+    rows: list[dict[str, Any] | None] = [None] * points.n
     if store is not None:
-        for t in tasks:
-            stored = store.load(t.key, t.params)
-            if stored is not None:
-                rows[t.key] = stored
-    todo = [t for t in tasks if t.key not in rows]
-    reused = len(rows)
-    params = {t.key: t.params for t in tasks}
-    bar = _bar(len(tasks), reused) if progress else None
+        for i, params in enumerate(points):
+            rows[i] = store.load(point_key(params), params)
+    todo = np.flatnonzero(np.fromiter((row is None for row in rows), dtype=bool, count=points.n))
+    reused = points.n - len(todo)
+    bar = _bar(points.n, reused) if progress else None
     if backend == "process" and len(todo) <= 1:
         backend, workers = "serial", 1  # one point: no pool to start
-    results = _run(todo, method, backend, workers, address)
+    results = _run_points(points, todo, method, backend, workers, address)
     try:
-        for key, row in results:
+        for index, row in results:
+            params = points.params(index)
+            key = point_key(params)
             if store is not None:
-                store.save(key, params[key], row)
-            rows[key] = row
+                store.save(key, params, row)
+            rows[index] = row
             if bar is not None:
                 bar.update(1)
             if on_point is not None:
@@ -703,7 +770,7 @@ def grid(
         results.close()  # a pool or Ray stops at once (its queued jobs dropped), not when collected
         if bar is not None:
             bar.close()
-    return GridResult([rows[t.key] for t in tasks], canon, settings, evaluated=len(todo), reused=reused)
+    return GridResult(rows, canon, settings, evaluated=len(todo), reused=reused)  # type: ignore[arg-type]
 
 
 def _checked_settings(

@@ -199,3 +199,60 @@ def test_the_memory_formula_covers_the_engine(name, change):
     config = preset(name).replace(**change) if change else preset(name)
     ratio = _bytes_per_network(config) / 2 / _measured_bytes_per_network(config)
     assert 1.0 <= ratio <= 2.0, ratio
+
+
+# --------------------------------------------------------------------------- 13: a large grid
+
+
+class _Stop(Exception):
+    pass
+
+
+def _peak_until_the_first_point(base, points: int) -> int:
+    """The peak memory (bytes) of an analysis grid of ``points`` thresholds until its first point is done."""
+    import tracemalloc
+
+    from ebenv.grid import grid
+
+    seen = []
+
+    def stop(key, row):
+        seen.append(key)
+        raise _Stop
+
+    tracemalloc.start()
+    try:
+        with pytest.raises(_Stop):
+            grid(base, {"delta": [i / points for i in range(points)]}, method="analysis", on_point=stop)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert len(seen) == 1
+    return peak
+
+
+def test_a_large_analysis_grid_costs_a_few_bytes_per_point_before_any_work():
+    """Case 13: the points of a grid are made as their jobs are submitted, not all before the work
+    (15.5 KB a point before: a grid of the allowed 1e6 points needed about 14 GiB)."""
+    import ebenv
+    from ebenv.grid import grid
+
+    base = ebenv.preset("two_loops_no_retx")
+    grid(base, {"delta": [0.5]}, method="analysis")  # the analysis' modules and caches, once
+    small, large = _peak_until_the_first_point(base, 5_000), _peak_until_the_first_point(base, 25_000)
+    per_point = (large - small) / 20_000
+    assert per_point < 300, f"{per_point:.0f} bytes per point"  # the axis' own values are about 60
+
+
+def test_out_of_memory_in_an_analysis_grid_names_the_grid(monkeypatch, capsys):
+    """Case 13: out of memory in an analysis sweep does not blame --networks, which plays no part."""
+    import ebenv.grid
+    from ebenv.cli import main
+
+    def no_memory(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(ebenv.grid, "grid", no_memory)
+    assert main(["sweep", "--grid", "delta=0:1:5", "--method", "analysis"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "ebenv sweep: error: out of memory; use fewer grid points (--grid)"
