@@ -22,7 +22,7 @@ Seeds are parsed from the command line by :func:`parse_seeds` (``0:8`` or ``0,3,
 
 from __future__ import annotations
 
-import signal
+import contextlib
 import time
 from collections import Counter
 from collections.abc import Iterable, Sequence, Sized
@@ -57,6 +57,9 @@ _MAY_DIFFER = ("total_steps", "checkpoint_every", "seed")
 #: Most seeds in one run: ``seeds.json`` is rewritten after every finished seed, and a million
 #: seeds would make each rewrite hundreds of megabytes (and the checks before the work minutes).
 MAX_SEEDS = 10_000
+#: Seconds a running seed gets after Ctrl-C to save ``interrupted.zip`` on a pool or Ray worker
+#: (it takes well under one; a worker still running after them is killed).
+STOP_GRACE = 60.0
 
 
 class SeedsInterrupted(KeyboardInterrupt):
@@ -229,22 +232,14 @@ class _SeedTask:
 
 
 def _init_worker() -> None:
-    """One torch thread per worker: the simulator shares the core, extra threads only contend."""
+    """One torch thread per worker: the simulator shares the core, extra threads only contend; the
+    libraries' advice warnings left out, as the command line leaves them out in its own process."""
+    import warnings
+
     import torch
 
     torch.set_num_threads(1)
-
-
-def _init_pool_worker() -> None:
-    """A process-pool worker: one torch thread, and the pool's stop (SIGTERM, on Ctrl-C in the main
-    process) delivered as ``KeyboardInterrupt``, so that the running ``train`` saves ``interrupted.zip``."""
-    _init_worker()
-    signal.signal(signal.SIGTERM, _terminate_as_interrupt)
-
-
-def _terminate_as_interrupt(signum: int, frame: Any) -> None:
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends the worker at once
-    raise KeyboardInterrupt
+    warnings.filterwarnings("ignore", category=UserWarning, module=r"(stable_baselines3|torch|gymnasium)\b")
 
 
 def _train_seed(task: _SeedTask) -> dict[str, Any]:
@@ -280,12 +275,16 @@ def _train_seed(task: _SeedTask) -> dict[str, Any]:
     return _record(task.seed, task.folder, "done", steps, time.perf_counter() - t0)
 
 
-def _record(seed: int, folder: Path, status: str, steps: int, seconds: float, skipped: bool = False) -> dict[str, Any]:
-    model = folder / ("model.zip" if status == "done" else "interrupted.zip")
+def _record(
+    seed: int, folder: Path, status: str, steps: int, seconds: float, skipped: bool = False, model: str | None = None
+) -> dict[str, Any]:
+    """A seed's line in ``seeds.json``; ``model`` the file to use (``None``: none yet, for a pending seed)."""
+    if model is None and status != "pending":
+        model = "model.zip" if status == "done" else "interrupted.zip"
     return {
         "seed": seed,
         "folder": folder.name,
-        "model": f"{folder.name}/{model.name}",
+        "model": None if model is None else f"{folder.name}/{model}",
         "status": status,
         "num_timesteps": steps,
         "seconds": round(seconds, 3),
@@ -416,20 +415,49 @@ def train_seeds(
             records[rec["seed"]] = rec
             _write_summary(out, header, records)
     except KeyboardInterrupt:
-        _interrupted(out, header, records, seeds)
+        _interrupted(out, header, records, seeds, config, meta_settings)
     if any(records[s]["status"] != "done" for s in seeds):
-        _interrupted(out, header, records, seeds)
+        _interrupted(out, header, records, seeds, config, meta_settings)
     return [out / records[s]["model"] for s in seeds]
 
 
-def _interrupted(out: Path, header: dict[str, Any], records: dict[int, dict[str, Any]], seeds: list[int]) -> None:
-    """Record what finished and raise :class:`SeedsInterrupted`."""
-    for seed in seeds:  # a seed whose worker saved interrupted.zip but did not report back
-        if records[seed]["status"] == "pending" and (seed_folder(out, seed) / "interrupted.zip").is_file():
-            records[seed] = records[seed] | {"status": "interrupted", "model": f"seed-{seed}/interrupted.zip"}
-    _write_summary(out, header, records)
+def _interrupted(
+    out: Path,
+    header: dict[str, Any],
+    records: dict[int, dict[str, Any]],
+    seeds: list[int],
+    config: NetworkConfig,
+    meta_settings: dict[str, Any],
+) -> None:
+    """Record what each seed's folder holds and raise :class:`SeedsInterrupted`.
+
+    A seed whose worker was stopped before it reported back is recorded from its folder: done
+    (a model trained to the end), interrupted (its furthest save: ``interrupted.zip`` or a
+    checkpoint) or pending (nothing saved, no model named).
+    """
+    with contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C must not cut the record short
+        for seed in seeds:
+            if records[seed]["status"] in ("done", "interrupted"):
+                continue  # skipped as done, or reported by its worker
+            records[seed] = _record_from_folder(seed, seed_folder(out, seed), config, meta_settings, records[seed])
+        _write_summary(out, header, records)
     finished = [s for s in seeds if records[s]["status"] == "done"]
     raise SeedsInterrupted(out, finished, [s for s in seeds if s not in finished]) from None
+
+
+def _record_from_folder(
+    seed: int, folder: Path, config: NetworkConfig, meta_settings: dict[str, Any], old: dict[str, Any]
+) -> dict[str, Any]:
+    """What ``folder`` holds for ``seed`` now, as its ``seeds.json`` line (``old`` if unreadable)."""
+    try:
+        plan = _plan(seed, folder, config, meta_settings | {"seed": seed})
+    except InvalidInputError:
+        return old
+    if plan.status == "done":
+        return old if old["status"] == "done" else _record(seed, folder, "done", plan.num_timesteps, 0.0)
+    if plan.status == "continue" and plan.resume is not None:
+        return _record(seed, folder, "interrupted", plan.num_timesteps, 0.0, model=plan.resume.name)
+    return _record(seed, folder, "pending", 0, 0.0)
 
 
 def _run(tasks: list[_SeedTask], backend: str, workers: int | None, address: str | None, progress: bool):
@@ -451,8 +479,15 @@ def _run(tasks: list[_SeedTask], backend: str, workers: int | None, address: str
 
         bar = tqdm(total=len(tasks), desc="seeds", unit="seed")
     try:
-        init = _init_pool_worker if backend == "process" else _init_worker
-        results = map_unordered(_train_seed, tasks, backend=backend, workers=workers, address=address, init_worker=init)
+        results = map_unordered(
+            _train_seed,
+            tasks,
+            backend=backend,
+            workers=workers,
+            address=address,
+            init_worker=_init_worker,
+            stop_grace=STOP_GRACE,
+        )
         for _, rec in results:
             if bar is not None:
                 bar.update(1)
@@ -484,7 +519,9 @@ def read_seeds(out: str | Path, *, finished: bool = True) -> list[tuple[int, Pat
     for rec in data["seeds"]:
         if finished and rec.get("status") != "done":
             continue
-        model = out / str(rec.get("model", ""))
+        if not rec.get("model"):
+            continue  # a pending seed: nothing saved yet
+        model = out / str(rec["model"])
         if model.is_file():
             found.append((int(rec["seed"]), model))
     if not found:

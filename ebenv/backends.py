@@ -46,10 +46,14 @@ What every backend guarantees:
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import itertools
 import os
 import signal
 import socket
+import sys
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Sized
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -57,7 +61,7 @@ from multiprocessing import get_context
 from typing import Any
 
 from ebenv.errors import InvalidInputError, MissingExtraError
-from ebenv.validation import check_choice, check_int, describe
+from ebenv.validation import check_choice, check_float, check_int, describe
 
 __all__ = [
     "AHEAD",
@@ -170,6 +174,7 @@ def map_unordered(
     address: str | None = None,
     max_retries: int = 3,
     init_worker: Callable[[], None] | None = None,
+    stop_grace: float = 0.0,
 ) -> Iterator[tuple[int, Any]]:
     """``(index, fn(item))`` for every item, in completion order, on the chosen backend.
 
@@ -184,6 +189,10 @@ def map_unordered(
         max_retries: how often an item whose worker died is run again (>= 0).
         init_worker: called once in every process that runs items, before its first one
             (``"serial"``: this process); top-level and picklable.
+        stop_grace: on a stop (Ctrl-C, closing the iterator), seconds that a running item gets
+            to finish after a ``KeyboardInterrupt`` is raised in it (so that it can save its
+            work, as a training run saves ``interrupted.zip``); ``0`` (default): running items
+            are stopped at once. Queued items never start after a stop.
 
     Yields:
         ``(index, result)``: ``index`` the item's position in ``items``.
@@ -198,6 +207,7 @@ def map_unordered(
     """
     backend, workers = check_backend(backend, workers, address)
     max_retries = check_int("max_retries", max_retries, minimum=0)
+    stop_grace = check_float("stop_grace", stop_grace, low=0.0)
     ray = _import_ray() if backend == "ray" else None
     if backend == "serial":
         return _map_serial(fn, items, init_worker)
@@ -205,8 +215,8 @@ def map_unordered(
         workers = workers or os.cpu_count() or 1
         if isinstance(items, Sized):  # no more processes than items
             workers = max(1, min(workers, len(items)))
-        return _map_process(fn, items, workers, max_retries, init_worker)
-    return _map_ray(ray, fn, items, workers, address, max_retries, init_worker)
+        return _map_process(fn, items, workers, max_retries, init_worker, stop_grace)
+    return _map_ray(ray, fn, items, workers, address, max_retries, init_worker, stop_grace)
 
 
 # --------------------------------------------------------------------------- serial
@@ -244,31 +254,140 @@ def _one_thread_per_worker() -> Iterator[None]:
             os.environ.pop(name, None)
 
 
-def _pool_worker_start(init_worker: Callable[[], None] | None) -> None:
-    """A pool worker leaves Ctrl-C to the main process (which keeps what is finished), then
-    runs the caller's initialiser."""
+# The state of a pool worker process (set by _pool_worker_start in each worker).
+_STOP: Any = None  # the pool's stop flag (shared memory, no lock): set by the parent, no item starts after it
+_GRACEFUL = False  # a SIGTERM raises KeyboardInterrupt in a running item (map_unordered's stop_grace)
+_BUSY = False  # an item is running
+_INTERRUPTED = False  # the running item has had its KeyboardInterrupt
+#: What a pool worker returns for an item it did not start because the pool was stopping.
+_SKIPPED = "ebenv.backends: skipped, the pool is stopping"
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _pool_worker_start(
+    init_worker: Callable[[], None] | None, stop: Any = None, graceful: bool = False, parent: int | None = None
+) -> None:
+    """A pool worker: leaves Ctrl-C to the main process (which keeps what is finished), stops
+    with its pool and dies with its parent, then runs the caller's initialiser.
+
+    SIGTERM (the pool's stop, or the parent's death) ends an idle worker at once and quietly; a
+    running item gets it as ``KeyboardInterrupt`` with ``graceful`` (once; the parent kills the
+    worker if the item has not finished after the grace), else the worker ends at once too.
+    """
+    global _STOP, _GRACEFUL
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _STOP, _GRACEFUL = stop, graceful
+    signal.signal(signal.SIGTERM, _on_terminate)
+    if parent is not None:
+        _die_with_parent(parent)
     if init_worker is not None:
         init_worker()
 
 
-def _new_pool(workers: int, init_worker: Callable[[], None] | None) -> ProcessPoolExecutor:
-    """A pool of spawned workers (no fork: safe with threads)."""
-    return ProcessPoolExecutor(
+def _on_terminate(signum: int, frame: Any) -> None:
+    """SIGTERM in a pool worker: ``KeyboardInterrupt`` in a running item (graceful stop), else exit."""
+    global _INTERRUPTED
+    if _BUSY and _GRACEFUL:
+        if not _INTERRUPTED:
+            _INTERRUPTED = True
+            raise KeyboardInterrupt
+        return  # already stopping: the item finishes its save (or the parent kills it)
+    os._exit(128 + signal.SIGTERM)  # idle, or nothing to save: at once, no traceback
+
+
+def _die_with_parent(parent: int) -> None:
+    """SIGTERM to this worker when its parent dies (``prctl(PR_SET_PDEATHSIG)`` on Linux; elsewhere
+    a watch thread polls the parent's pid), and a watch thread that ends the worker once it has
+    no item running while its pool stops or its parent is gone (else it would wait for items forever)."""
+    prctl = False
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            prctl = libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) == 0
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os.kill(os.getpid(), signal.SIGTERM)
+    threading.Thread(target=_watch_parent, args=(parent, not prctl), daemon=True, name="ebenv-watch").start()
+
+
+def _watch_parent(parent: int, signal_self: bool, period: float = 0.5) -> None:
+    """Poll the pool's stop event and the parent; once either says stop, end the worker when idle."""
+    while not _stopping() and os.getppid() == parent:
+        time.sleep(period)  # polled: a worker killed while waiting on a lock or condition would block the parent
+    if signal_self and os.getppid() != parent:
+        os.kill(os.getpid(), signal.SIGTERM)  # what prctl would have sent
+    while _BUSY:
+        time.sleep(0.05)
+    os._exit(0)
+
+
+def _stopping() -> bool:
+    """Whether this worker's pool is stopping."""
+    return _STOP is not None and bool(_STOP.value)
+
+
+def _pool_call(fn: Callable[[Any], Any], item: Any) -> Any:
+    """One item in a pool worker, unless the pool is stopping (then :data:`_SKIPPED`)."""
+    global _BUSY
+    if _stopping():
+        return _SKIPPED
+    _BUSY = True
+    try:
+        return fn(item)
+    finally:
+        _BUSY = False
+
+
+def _new_pool(workers: int, init_worker: Callable[[], None] | None, graceful: bool = False) -> Any:
+    """A pool of spawned workers (no fork: safe with threads), with its stop flag as ``pool.stop_flag``
+    (a byte of shared memory without a lock: a worker killed at any moment cannot block it)."""
+    context = get_context("spawn")
+    stop = context.RawValue("b", 0)
+    pool = ProcessPoolExecutor(
         max_workers=workers,
-        mp_context=get_context("spawn"),
+        mp_context=context,
         initializer=_pool_worker_start,
-        initargs=(init_worker,),
+        initargs=(init_worker, stop, graceful, os.getpid()),
     )
+    pool.stop_flag = stop  # type: ignore[attr-defined]
+    return pool
 
 
-def _stop_pool(pool: ProcessPoolExecutor) -> None:
-    """Drop the queued jobs and terminate the running ones."""
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in processes:
-        proc.terminate()
-    pool.shutdown(wait=True)
+@contextlib.contextmanager
+def _ctrl_c_held() -> Iterator[None]:
+    """Ignore Ctrl-C while a backend stops (main thread only): a second one must not leave
+    workers behind; the stop itself is bounded."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _stop_pool(pool: Any, grace: float = 0.0) -> None:
+    """No queued item starts; running ones get SIGTERM (a ``KeyboardInterrupt`` with a grace), and
+    whatever still runs after ``grace`` seconds (a few seconds without one) is killed."""
+    with _ctrl_c_held():
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        stop = getattr(pool, "stop_flag", None)
+        if stop is not None:
+            stop.value = 1
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in processes:
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                proc.terminate()
+        deadline = time.monotonic() + max(grace, 5.0)
+        for proc in processes:
+            with contextlib.suppress(OSError, ValueError, AttributeError, AssertionError):
+                proc.join(max(0.0, deadline - time.monotonic()))
+        for proc in processes:
+            with contextlib.suppress(OSError, ValueError, AttributeError, AssertionError):
+                if proc.is_alive():
+                    proc.kill()
+                    proc.join(5.0)
+        pool.shutdown(wait=True)
 
 
 def _map_process(
@@ -277,6 +396,7 @@ def _map_process(
     workers: int,
     max_retries: int,
     init_worker: Callable[[], None] | None,
+    stop_grace: float = 0.0,
 ) -> Iterator[tuple[int, Any]]:
     """The items on a local pool of spawned processes, yielding each result as it finishes.
 
@@ -287,12 +407,13 @@ def _map_process(
     pending: dict[Future, tuple[int, Any]] = {}
     retry: list[tuple[int, Any]] = []  # items of a broken pool, to resubmit first
     restarts = 0
-    pool = _new_pool(workers, init_worker)
+    graceful = stop_grace > 0
+    pool = _new_pool(workers, init_worker, graceful)
     finished_ok = False
 
     def submit(count: int) -> None:
         for index, item in itertools.islice(itertools.chain(_drain(retry), source), count):
-            pending[pool.submit(fn, item)] = (index, item)
+            pending[pool.submit(_pool_call, fn, item)] = (index, item)
 
     try:
         with _one_thread_per_worker():  # the first submissions spawn the workers
@@ -316,7 +437,7 @@ def _map_process(
                 retry.extend(pending.values())  # every job of a broken pool fails: run them again
                 pending.clear()
                 pool.shutdown(wait=True, cancel_futures=True)
-                pool = _new_pool(workers, init_worker)
+                pool = _new_pool(workers, init_worker, graceful)
                 retry.sort(key=lambda pair: pair[0])
                 with _one_thread_per_worker():
                     submit(AHEAD * workers)
@@ -327,7 +448,7 @@ def _map_process(
         if finished_ok:
             pool.shutdown(wait=True)
         else:  # an interruption or an error: drop the queued jobs, stop the running ones
-            _stop_pool(pool)
+            _stop_pool(pool, stop_grace)
 
 
 def _drain(queue: list[tuple[int, Any]]) -> Iterator[tuple[int, Any]]:

@@ -256,3 +256,123 @@ def test_out_of_memory_in_an_analysis_grid_names_the_grid(monkeypatch, capsys):
     assert main(["sweep", "--grid", "delta=0:1:5", "--method", "analysis"]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "ebenv sweep: error: out of memory; use fewer grid points (--grid)"
+
+
+# --------------------------------------------------------------------------- 2, 4: stopping a process pool
+
+
+def _children(pid: int) -> set[int]:
+    """The pids of the processes whose parent is ``pid`` (Linux /proc)."""
+    found = set()
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    stat = fh.read()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                found.add(int(entry))
+    return found
+
+
+def _alive(pids: set[int]) -> set[int]:
+    out = set()
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                if fh.read().rsplit(")", 1)[1].split()[0] != "Z":
+                    out.add(pid)
+        except OSError:
+            pass
+    return out
+
+
+def _wait_for(condition, timeout: float, proc=None) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        if proc is not None and proc.poll() is not None:
+            return False
+        time.sleep(0.2)
+    return condition()
+
+
+def _pool_workers(pid: int) -> set[int]:
+    """The spawned pool workers among the children of ``pid``."""
+    out = set()
+    for child in _children(pid):
+        try:
+            with open(f"/proc/{child}/cmdline", "rb") as fh:
+                if b"spawn_main" in fh.read():
+                    out.add(child)
+        except OSError:
+            pass
+    return out
+
+
+needs_linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+
+
+@needs_linux
+def test_ctrl_c_on_a_process_pool_keeps_the_running_seeds_and_starts_no_queued_one(tmp_path):
+    """Case 2: Ctrl-C on ``train --seeds 0:3 --backend process --workers 2`` while seed 2 is queued:
+    seeds 0 and 1 save interrupted.zip, seed 2 never starts, seeds.json says so (no file that does
+    not exist), exit 130 in seconds with one line, and no worker left."""
+    pytest.importorskip("stable_baselines3")
+    import json
+    import signal
+
+    out = tmp_path / "run"
+    args = ["train", "--seeds", "0:3", "--backend", "process", "--workers", "2", "--steps", "100000000"]
+    args += ["--networks", "4", "--out", str(out)]
+    proc = subprocess.Popen(
+        [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        started = _wait_for(lambda: all(list((out / f"seed-{s}").glob("tb/*")) for s in (0, 1)), 240, proc)
+        assert started, proc.stderr.read() if proc.poll() is not None else "training did not start"
+        workers = _pool_workers(proc.pid)
+        assert len(workers) == 2
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in a terminal: the whole process group
+        _, err = proc.communicate(timeout=90)
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert "seeds [0, 1, 2] not yet" in err and "run the same command again" in err
+    assert took < 30, took  # was 8.5 to 10.4 s with the queued seed trained meanwhile; here it never ends
+    assert _wait_for(lambda: not _alive(workers), 10), "a worker outlived the command"
+    for seed in (0, 1):
+        assert (out / f"seed-{seed}" / "interrupted.zip").is_file()
+    assert not list((out / "seed-2").glob("*.zip"))  # the queued seed never started
+    summary = {r["seed"]: r for r in json.loads((out / "seeds.json").read_text())["seeds"]}
+    assert [summary[s]["status"] for s in (0, 1, 2)] == ["interrupted", "interrupted", "pending"]
+    assert summary[2]["model"] is None
+    assert all((out / summary[s]["model"]).is_file() for s in (0, 1))
+
+
+@needs_linux
+def test_pool_workers_die_with_a_killed_sweep(tmp_path):
+    """Case 4: after ``kill -9`` of a sweep on the process backend its workers stop at once (they
+    went on with queued points for 45 to 120 s, whose results were discarded)."""
+    import signal
+
+    args = ["sweep", "--grid", "M=2,3,4,5", "--grid", "delta=0.5,1", "--method", "simulation"]
+    args += ["--networks", "64", "--periods", "400000", "--backend", "process", "--workers", "2"]
+    proc = subprocess.Popen([*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert _wait_for(lambda: len(_pool_workers(proc.pid)) == 2, 120, proc), "no pool started"
+        workers = _pool_workers(proc.pid)
+        time.sleep(2.0)  # the workers are importing or running their first points
+        proc.kill()
+        proc.wait(timeout=30)
+        assert _wait_for(lambda: not _alive(workers), 10), f"workers {_alive(workers)} outlived their parent"
+    finally:
+        for pid in _alive(_pool_workers(proc.pid)):
+            os.kill(pid, signal.SIGKILL)
