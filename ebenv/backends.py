@@ -87,6 +87,8 @@ RAY_INSTALL = "--backend ray needs Ray: pip install 'ebenv[ray]'"
 WORKERS_PER_CPU = 4
 #: The forms of a Ray cluster's address, for the error messages.
 ADDRESS_FORMS = "HOST:PORT (port 1..65535) such as 127.0.0.1:6379, ray://HOST:PORT or auto"
+#: Seconds a stop waits at most for Ray to settle its cancelled tasks before shutting down.
+RAY_SETTLE_S = 5.0
 #: The thread-count variables of the BLAS libraries numpy and scipy may load.
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
 
@@ -493,6 +495,7 @@ def _map_ray(
     address: str | None,
     max_retries: int,
     init_worker: Callable[[], None] | None,
+    stop_grace: float = 0.0,
 ) -> Iterator[tuple[int, Any]]:
     """The items as Ray tasks, at most :data:`AHEAD` per worker in flight, in completion order."""
     started = False
@@ -524,12 +527,31 @@ def _map_ray(
             submit(len(ready))
         finished_ok = True
     finally:
-        if not finished_ok:  # an interruption or an error: cancel the queued tasks, stop the running ones
-            for ref in pending:
-                with contextlib.suppress(Exception):
-                    ray.cancel(ref, force=True)
-        if started:
-            ray.shutdown()
+        with _ctrl_c_held():  # an orderly stop: a second Ctrl-C must not cut Ray's shutdown short
+            if not finished_ok:  # an interruption or an error: cancel the queued tasks, stop the running ones
+                _cancel_ray_tasks(ray, list(pending), stop_grace)
+            if started:
+                ray.shutdown()
+
+
+def _cancel_ray_tasks(ray: Any, refs: list[Any], grace: float) -> None:
+    """Cancel ``refs`` in an orderly way: queued tasks are dropped and running ones get
+    ``KeyboardInterrupt`` (Ray's cancel without force); those still running after ``grace``
+    seconds (at least a moment, so that the cancels are settled before Ray shuts down) are
+    force-cancelled (their workers killed)."""
+    for ref in refs:
+        with contextlib.suppress(Exception):
+            ray.cancel(ref, force=False)
+    if not refs:
+        return
+    left = refs
+    with contextlib.suppress(Exception):
+        _, left = ray.wait(refs, num_returns=len(refs), timeout=max(grace, RAY_SETTLE_S))
+    for ref in left:
+        with contextlib.suppress(Exception):
+            ray.cancel(ref, force=True)
+    with contextlib.suppress(Exception):
+        ray.wait(left, num_returns=len(left), timeout=RAY_SETTLE_S)
 
 
 def _ray_init(ray: Any, workers: int | None, address: str | None) -> None:

@@ -376,3 +376,67 @@ def test_pool_workers_die_with_a_killed_sweep(tmp_path):
     finally:
         for pid in _alive(_pool_workers(proc.pid)):
             os.kill(pid, signal.SIGKILL)
+
+
+# --------------------------------------------------------------------------- 1, 17: Ctrl-C on Ray
+
+
+def _press_ctrl_c_when(proc, ready, timeout: float = 300) -> tuple[str, float]:
+    """Ctrl-C to the process group of ``proc`` (as a terminal sends it) once ``ready()``; return
+    its stderr and the seconds it took to exit after."""
+    import signal
+
+    try:
+        started = _wait_for(ready, timeout, proc)
+        assert started, proc.stderr.read() if proc.poll() is not None else "no work started"
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        return err, time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
+@needs_linux
+def test_ctrl_c_on_ray_keeps_every_running_seed(tmp_path):
+    """Case 1: Ctrl-C on ``train --seeds 0:3 --backend ray``: the running seeds save interrupted.zip
+    (none did: their tasks were force-cancelled), the queued one never starts, exit 130."""
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("ray")
+    import json
+
+    out = tmp_path / "run"
+    args = ["train", "--seeds", "0:3", "--backend", "ray", "--workers", "2", "--steps", "100000000"]
+    args += ["--networks", "4", "--out", str(out)]
+    proc = subprocess.Popen(
+        [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    err, took = _press_ctrl_c_when(proc, lambda: all(list((out / f"seed-{s}").glob("tb/*")) for s in (0, 1)))
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("ebenv train: interrupted"), err
+    assert took < 60, took
+    summary = {r["seed"]: r for r in json.loads((out / "seeds.json").read_text())["seeds"]}
+    assert [summary[s]["status"] for s in (0, 1, 2)] == ["interrupted", "interrupted", "pending"]
+    assert all((out / f"seed-{s}" / "interrupted.zip").is_file() for s in (0, 1))
+    assert not list((out / "seed-2").glob("*.zip"))
+
+
+@needs_linux
+def test_ctrl_c_on_a_ray_sweep_exits_130_and_keeps_the_finished_points(tmp_path):
+    """Case 17: Ctrl-C on ``sweep --backend ray`` exits 130 with one line (not Ray's C++ abort, not
+    exit 1), and the finished points are kept."""
+    pytest.importorskip("ray")
+    out = tmp_path / "grid"
+    args = ["sweep", "--grid", "M=2,3,4,5", "--grid", "delta=0:2:9", "--method", "simulation"]
+    args += ["--networks", "64", "--periods", "20000", "--backend", "ray", "--workers", "2", "--out", str(out)]
+    proc = subprocess.Popen(
+        [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    err, took = _press_ctrl_c_when(proc, lambda: len(list((out / "points").glob("*.json"))) >= 1)
+    assert proc.returncode == 130, err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("ebenv sweep: interrupted"), err
+    assert took < 60, took
+    kept = list((out / "points").glob("*.json"))
+    assert 1 <= len(kept) < 36
