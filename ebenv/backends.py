@@ -35,7 +35,11 @@ What every backend guarantees:
 * A bounded number of items is in flight (:data:`AHEAD` per worker): memory stays bounded and
   a stop is prompt. Closing the iterator early (``.close()``, ``break`` out of a ``for`` over
   it, Ctrl-C, an exception in the loop body) drops the queued items and stops the running
-  ones; whatever was yielded before is the caller's to keep.
+  ones; whatever was yielded before is the caller's to keep. With ``stop_grace`` the running
+  items first get a ``KeyboardInterrupt`` and that many seconds to save their work. A second
+  Ctrl-C during the stop is ignored; the stop never takes longer than its grace (5 s without).
+* Pool workers die with their parent (``kill -9`` of it included) and start no item once
+  their pool stops.
 * A worker that dies mid-item (killed, out of memory, ``os._exit``) is replaced and its items
   run again, up to ``max_retries`` times (Ray: per task, by Ray itself; the process pool:
   restarts of the pool in one call). An exception raised *by* ``fn`` is not retried: it
