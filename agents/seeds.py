@@ -22,9 +22,10 @@ Seeds are parsed from the command line by :func:`parse_seeds` (``0:8`` or ``0,3,
 
 from __future__ import annotations
 
-import signal
+import contextlib
 import time
-from collections.abc import Iterable, Sequence
+from collections import Counter
+from collections.abc import Iterable, Sequence, Sized
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,7 @@ from ebenv.outputs import loads_json, writable_dir, write_json
 from ebenv.validation import check_int
 
 __all__ = [
+    "MAX_SEEDS",
     "SEEDS_FILE",
     "SeedsInterrupted",
     "expand_models",
@@ -54,6 +56,12 @@ SEEDS_FILE = "seeds.json"
 SEEDS_FORMAT = 1
 #: Settings that may change between reruns of the same seeds: a rerun with more steps continues.
 _MAY_DIFFER = ("total_steps", "checkpoint_every", "seed")
+#: Most seeds in one run: ``seeds.json`` is rewritten after every finished seed, and a million
+#: seeds would make each rewrite hundreds of megabytes (and the checks before the work minutes).
+MAX_SEEDS = 10_000
+#: Seconds a running seed gets after Ctrl-C to save ``interrupted.zip`` on a pool or Ray worker
+#: (it takes well under one; a worker still running after them is killed).
+STOP_GRACE = 60.0
 
 
 class SeedsInterrupted(KeyboardInterrupt):
@@ -92,11 +100,13 @@ def parse_seeds(text: str, name: str = "--seeds") -> list[int]:
     try:
         if ":" in text:
             low, high = (int(part) for part in text.split(":"))  # ValueError unless exactly two
-            seeds = list(range(low, high))
-            if not seeds:
+            if high <= low:
                 raise InvalidInputError(f"{wanted}, got the empty range {text!r} (b must be > a)")
-        else:
-            seeds = [int(part) for part in text.split(",")]
+            if low < 0:
+                raise InvalidInputError(f"{wanted}, got {text!r} (seeds must be >= 0)")
+            _check_count(high - low, name)  # before the range is built
+            return list(range(low, high))
+        seeds = [int(part) for part in text.split(",")]
     except InvalidInputError:
         raise
     except ValueError:
@@ -108,13 +118,29 @@ def check_seeds(seeds: Iterable[Any], name: str = "seeds") -> list[int]:
     """``seeds`` as a non-empty list of distinct integers >= 0 (InvalidInputError otherwise)."""
     if isinstance(seeds, str | bytes) or not isinstance(seeds, Iterable):
         raise InvalidInputError(f"{name} must be a list of integers >= 0, got {seeds!r}")
-    out = [check_int(f"{name}[{i}]", s, minimum=0) for i, s in enumerate(seeds)]
+    if isinstance(seeds, Sized):
+        _check_count(len(seeds), name)
+    out = []
+    for i, s in enumerate(seeds):
+        out.append(check_int(f"{name}[{i}]", s, minimum=0))
+        if i == MAX_SEEDS:  # an unsized iterable: stop reading at the first seed too many
+            _check_count(i + 1, name)
     if not out:
         raise InvalidInputError(f"{name} must name at least one seed, got {seeds!r}")
-    repeated = sorted({s for s in out if out.count(s) > 1})
+    counts = Counter(out)  # linear: 1,000,000 seeds take well under a second
+    repeated = sorted(s for s, n in counts.items() if n > 1)
     if repeated:
-        raise InvalidInputError(f"{name} must be distinct, got {repeated} more than once")
+        shown = f"{repeated[:10]} and {len(repeated) - 10} more" if len(repeated) > 10 else f"{repeated}"
+        raise InvalidInputError(f"{name} must be distinct, got {shown} more than once")
     return out
+
+
+def _check_count(count: int, name: str) -> None:
+    """At most :data:`MAX_SEEDS` seeds (checked before they are listed)."""
+    if count > MAX_SEEDS:
+        raise InvalidInputError(
+            f"{name} names {count} seeds; at most {MAX_SEEDS} in one run (split them over several output folders)"
+        )
 
 
 def seed_folder(out: str | Path, seed: int) -> Path:
@@ -208,22 +234,14 @@ class _SeedTask:
 
 
 def _init_worker() -> None:
-    """One torch thread per worker: the simulator shares the core, extra threads only contend."""
+    """One torch thread per worker: the simulator shares the core, extra threads only contend; the
+    libraries' advice warnings left out, as the command line leaves them out in its own process."""
+    import warnings
+
     import torch
 
     torch.set_num_threads(1)
-
-
-def _init_pool_worker() -> None:
-    """A process-pool worker: one torch thread, and the pool's stop (SIGTERM, on Ctrl-C in the main
-    process) delivered as ``KeyboardInterrupt``, so that the running ``train`` saves ``interrupted.zip``."""
-    _init_worker()
-    signal.signal(signal.SIGTERM, _terminate_as_interrupt)
-
-
-def _terminate_as_interrupt(signum: int, frame: Any) -> None:
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends the worker at once
-    raise KeyboardInterrupt
+    warnings.filterwarnings("ignore", category=UserWarning, module=r"(stable_baselines3|torch|gymnasium)\b")
 
 
 def _train_seed(task: _SeedTask) -> dict[str, Any]:
@@ -259,12 +277,16 @@ def _train_seed(task: _SeedTask) -> dict[str, Any]:
     return _record(task.seed, task.folder, "done", steps, time.perf_counter() - t0)
 
 
-def _record(seed: int, folder: Path, status: str, steps: int, seconds: float, skipped: bool = False) -> dict[str, Any]:
-    model = folder / ("model.zip" if status == "done" else "interrupted.zip")
+def _record(
+    seed: int, folder: Path, status: str, steps: int, seconds: float, skipped: bool = False, model: str | None = None
+) -> dict[str, Any]:
+    """A seed's line in ``seeds.json``; ``model`` the file to use (``None``: none yet, for a pending seed)."""
+    if model is None and status != "pending":
+        model = "model.zip" if status == "done" else "interrupted.zip"
     return {
         "seed": seed,
         "folder": folder.name,
-        "model": f"{folder.name}/{model.name}",
+        "model": None if model is None else f"{folder.name}/{model}",
         "status": status,
         "num_timesteps": steps,
         "seconds": round(seconds, 3),
@@ -395,20 +417,49 @@ def train_seeds(
             records[rec["seed"]] = rec
             _write_summary(out, header, records)
     except KeyboardInterrupt:
-        _interrupted(out, header, records, seeds)
+        _interrupted(out, header, records, seeds, config, meta_settings)
     if any(records[s]["status"] != "done" for s in seeds):
-        _interrupted(out, header, records, seeds)
+        _interrupted(out, header, records, seeds, config, meta_settings)
     return [out / records[s]["model"] for s in seeds]
 
 
-def _interrupted(out: Path, header: dict[str, Any], records: dict[int, dict[str, Any]], seeds: list[int]) -> None:
-    """Record what finished and raise :class:`SeedsInterrupted`."""
-    for seed in seeds:  # a seed whose worker saved interrupted.zip but did not report back
-        if records[seed]["status"] == "pending" and (seed_folder(out, seed) / "interrupted.zip").is_file():
-            records[seed] = records[seed] | {"status": "interrupted", "model": f"seed-{seed}/interrupted.zip"}
-    _write_summary(out, header, records)
+def _interrupted(
+    out: Path,
+    header: dict[str, Any],
+    records: dict[int, dict[str, Any]],
+    seeds: list[int],
+    config: NetworkConfig,
+    meta_settings: dict[str, Any],
+) -> None:
+    """Record what each seed's folder holds and raise :class:`SeedsInterrupted`.
+
+    A seed whose worker was stopped before it reported back is recorded from its folder: done
+    (a model trained to the end), interrupted (its furthest save: ``interrupted.zip`` or a
+    checkpoint) or pending (nothing saved, no model named).
+    """
+    with contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C must not cut the record short
+        for seed in seeds:
+            if records[seed]["status"] in ("done", "interrupted"):
+                continue  # skipped as done, or reported by its worker
+            records[seed] = _record_from_folder(seed, seed_folder(out, seed), config, meta_settings, records[seed])
+        _write_summary(out, header, records)
     finished = [s for s in seeds if records[s]["status"] == "done"]
     raise SeedsInterrupted(out, finished, [s for s in seeds if s not in finished]) from None
+
+
+def _record_from_folder(
+    seed: int, folder: Path, config: NetworkConfig, meta_settings: dict[str, Any], old: dict[str, Any]
+) -> dict[str, Any]:
+    """What ``folder`` holds for ``seed`` now, as its ``seeds.json`` line (``old`` if unreadable)."""
+    try:
+        plan = _plan(seed, folder, config, meta_settings | {"seed": seed})
+    except InvalidInputError:
+        return old
+    if plan.status == "done":
+        return old if old["status"] == "done" else _record(seed, folder, "done", plan.num_timesteps, 0.0)
+    if plan.status == "continue" and plan.resume is not None:
+        return _record(seed, folder, "interrupted", plan.num_timesteps, 0.0, model=plan.resume.name)
+    return _record(seed, folder, "pending", 0, 0.0)
 
 
 def _run(tasks: list[_SeedTask], backend: str, workers: int | None, address: str | None, progress: bool):
@@ -430,8 +481,15 @@ def _run(tasks: list[_SeedTask], backend: str, workers: int | None, address: str
 
         bar = tqdm(total=len(tasks), desc="seeds", unit="seed")
     try:
-        init = _init_pool_worker if backend == "process" else _init_worker
-        results = map_unordered(_train_seed, tasks, backend=backend, workers=workers, address=address, init_worker=init)
+        results = map_unordered(
+            _train_seed,
+            tasks,
+            backend=backend,
+            workers=workers,
+            address=address,
+            init_worker=_init_worker,
+            stop_grace=STOP_GRACE,
+        )
         for _, rec in results:
             if bar is not None:
                 bar.update(1)
@@ -463,7 +521,9 @@ def read_seeds(out: str | Path, *, finished: bool = True) -> list[tuple[int, Pat
     for rec in data["seeds"]:
         if finished and rec.get("status") != "done":
             continue
-        model = out / str(rec.get("model", ""))
+        if not rec.get("model"):
+            continue  # a pending seed: nothing saved yet
+        model = out / str(rec["model"])
         if model.is_file():
             found.append((int(rec["seed"]), model))
     if not found:

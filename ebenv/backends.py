@@ -38,7 +38,11 @@ What every backend guarantees:
 * A bounded number of items is in flight (:data:`AHEAD` per worker): memory stays bounded and
   a stop is prompt. Closing the iterator early (``.close()``, ``break`` out of a ``for`` over
   it, Ctrl-C, an exception in the loop body) drops the queued items and stops the running
-  ones; whatever was yielded before is the caller's to keep.
+  ones; whatever was yielded before is the caller's to keep. With ``stop_grace`` the running
+  items first get a ``KeyboardInterrupt`` and that many seconds to save their work. A second
+  Ctrl-C during the stop is ignored; the stop never takes longer than its grace (5 s without).
+* Pool workers die with their parent (``kill -9`` of it included) and start no item once
+  their pool stops.
 * A worker that dies mid-item (killed, out of memory, ``os._exit``) is replaced and its items
   run again, up to ``max_retries`` times (Ray: per task, by Ray itself; the process pool:
   restarts of the pool in one call). An exception raised *by* ``fn`` is not retried: it
@@ -49,19 +53,23 @@ What every backend guarantees:
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import itertools
 import multiprocessing.process
 import os
 import signal
 import socket
-from collections.abc import Callable, Iterable, Iterator
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator, Sized
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from typing import Any
 
 from ebenv.errors import InvalidInputError, MissingExtraError, UsageError
-from ebenv.validation import check_choice, check_int, describe
+from ebenv.validation import check_choice, check_float, check_int, describe
 
 __all__ = [
     "AHEAD",
@@ -69,9 +77,13 @@ __all__ = [
     "MAIN_GUARD",
     "NO_MAIN_GUARD_EXIT",
     "RAY_INSTALL",
+    "WORKERS_PER_CPU",
     "MissingMainGuardError",
+    "check_address",
     "check_backend",
+    "check_workers",
     "map_unordered",
+    "max_workers",
     "thread_env",
 ]
 
@@ -81,6 +93,13 @@ BACKENDS: tuple[str, ...] = ("serial", "process", "ray")
 AHEAD = 4
 #: The one-line message when Ray is asked for and not installed.
 RAY_INSTALL = "--backend ray needs Ray: pip install 'ebenv[ray]'"
+#: Most local workers per CPU core (a process pool, or a local Ray): more only contend for the
+#: cores and each costs a process (its memory, its start).
+WORKERS_PER_CPU = 4
+#: The forms of a Ray cluster's address, for the error messages.
+ADDRESS_FORMS = "HOST:PORT (port 1..65535) such as 127.0.0.1:6379, ray://HOST:PORT or auto"
+#: Seconds a stop waits at most for Ray to settle its cancelled tasks before shutting down.
+RAY_SETTLE_S = 5.0
 #: The thread-count variables of the BLAS libraries numpy and scipy may load.
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
 #: The exit status of a spawned worker that was asked for a process pool while it imported its
@@ -124,26 +143,69 @@ def check_backend(
     the others.
 
     Raises:
-        InvalidInputError: an unknown backend, ``workers`` not an integer >= 1, or ``address``
-            with a backend other than ``"ray"`` (or not a non-empty string).
+        InvalidInputError: an unknown backend, ``workers`` not an integer in ``1 ..``
+            :func:`max_workers`, or ``address`` not a Ray address (:func:`check_address`) or
+            with a backend other than ``"ray"``.
     """
     backend = "serial" if backend is None else check_choice("backend", backend, BACKENDS)
-    if workers is not None:
-        workers = check_int("workers", workers, minimum=1)
     if address is not None:
-        if not isinstance(address, str) or not address.strip():
-            raise InvalidInputError(
-                f"address must be a Ray cluster's HOST:PORT such as 127.0.0.1:6379, got {describe(address)}"
-            )
+        address = check_address(address)
         if backend != "ray":
             raise InvalidInputError(
                 f"address {address!r} is a Ray cluster's: it goes with backend 'ray', not {backend!r}"
             )
+    if workers is not None:
+        workers = check_workers(workers, backend, address)
     if backend == "serial" and workers in (None, 1):
         return "serial", 1
     if backend in ("serial", "process"):  # a process pool: refused in a worker importing the script
         _exit_if_importing_main()
     return ("process", workers) if backend == "serial" else (backend, workers)
+
+
+def max_workers(backend: str | None = None, address: str | None = None) -> int | None:
+    """The most workers :func:`check_backend` accepts: :data:`WORKERS_PER_CPU` per core of this
+    machine for the local backends (``None`` with ``address``: a cluster's size is its own)."""
+    if backend == "ray" and address is not None:
+        return None
+    return WORKERS_PER_CPU * (os.cpu_count() or 1)
+
+
+def check_workers(workers: Any, backend: str | None = None, address: str | None = None, name: str = "workers") -> int:
+    """``workers`` as an integer in ``1 .. max_workers(backend, address)`` (InvalidInputError naming ``name``)."""
+    most = max_workers(backend, address)
+    workers = check_int(name, workers, minimum=1)
+    if most is not None and workers > most:
+        raise InvalidInputError(
+            f"{name} must be an integer in 1..{most} ({WORKERS_PER_CPU} per CPU core of this machine: "
+            f"more only contend for its {os.cpu_count() or 1} cores), got {workers}"
+        )
+    return workers
+
+
+def check_address(address: Any, name: str = "address") -> str:
+    """A Ray cluster's address as Ray takes it: ``HOST:PORT``, ``ray://HOST:PORT`` or ``auto``.
+
+    ``HOST`` is a name or an IP address (an IPv6 one in brackets, ``[::1]:6379``) and ``PORT``
+    an integer in 1..65535. Ray's ``local`` is refused: a local Ray is what no address gives.
+
+    Raises:
+        InvalidInputError: one line naming ``name`` and the accepted forms.
+    """
+    if not isinstance(address, str) or not address.strip():
+        raise InvalidInputError(f"{name} must be a Ray cluster's {ADDRESS_FORMS}, got {describe(address)}")
+    text = address.strip()
+    if text == "auto":
+        return text
+    if text == "local":
+        raise InvalidInputError(f"{name} 'local': leave out the address for a local Ray; else give {ADDRESS_FORMS}")
+    rest = text.removeprefix("ray://")
+    host, sep, port = rest.rpartition(":")
+    bracketed = host.startswith("[") and host.endswith("]") and len(host) > 2
+    good_host = bool(host) and (bracketed or not any(c in host for c in " \t/[]:@?#"))
+    if not sep or not good_host or not (port.isascii() and port.isdigit()) or not 1 <= int(port) <= 65535:
+        raise InvalidInputError(f"{name} must be a Ray cluster's {ADDRESS_FORMS}, got {address!r}")
+    return text
 
 
 def map_unordered(
@@ -155,6 +217,7 @@ def map_unordered(
     address: str | None = None,
     max_retries: int = 3,
     init_worker: Callable[[], None] | None = None,
+    stop_grace: float = 0.0,
 ) -> Iterator[tuple[int, Any]]:
     """``(index, fn(item))`` for every item, in completion order, on the chosen backend.
 
@@ -169,6 +232,10 @@ def map_unordered(
         max_retries: how often an item whose worker died is run again (>= 0).
         init_worker: called once in every process that runs items, before its first one
             (``"serial"``: this process); top-level and picklable.
+        stop_grace: on a stop (Ctrl-C, closing the iterator), seconds that a running item gets
+            to finish after a ``KeyboardInterrupt`` is raised in it (so that it can save its
+            work, as a training run saves ``interrupted.zip``); ``0`` (default): running items
+            are stopped at once. Queued items never start after a stop.
 
     Yields:
         ``(index, result)``: ``index`` the item's position in ``items``.
@@ -185,12 +252,16 @@ def map_unordered(
     """
     backend, workers = check_backend(backend, workers, address)
     max_retries = check_int("max_retries", max_retries, minimum=0)
+    stop_grace = check_float("stop_grace", stop_grace, low=0.0)
     ray = _import_ray() if backend == "ray" else None
     if backend == "serial":
         return _map_serial(fn, items, init_worker)
     if backend == "process":
-        return _map_process(fn, items, workers or os.cpu_count() or 1, max_retries, init_worker)
-    return _map_ray(ray, fn, items, workers, address, max_retries, init_worker)
+        workers = workers or os.cpu_count() or 1
+        if isinstance(items, Sized):  # no more processes than items
+            workers = max(1, min(workers, len(items)))
+        return _map_process(fn, items, workers, max_retries, init_worker, stop_grace)
+    return _map_ray(ray, fn, items, workers, address, max_retries, init_worker, stop_grace)
 
 
 # --------------------------------------------------------------------------- serial
@@ -228,31 +299,140 @@ def _one_thread_per_worker() -> Iterator[None]:
             os.environ.pop(name, None)
 
 
-def _pool_worker_start(init_worker: Callable[[], None] | None) -> None:
-    """A pool worker leaves Ctrl-C to the main process (which keeps what is finished), then
-    runs the caller's initialiser."""
+# The state of a pool worker process (set by _pool_worker_start in each worker).
+_STOP: Any = None  # the pool's stop flag (shared memory, no lock): set by the parent, no item starts after it
+_GRACEFUL = False  # a SIGTERM raises KeyboardInterrupt in a running item (map_unordered's stop_grace)
+_BUSY = False  # an item is running
+_INTERRUPTED = False  # the running item has had its KeyboardInterrupt
+#: What a pool worker returns for an item it did not start because the pool was stopping.
+_SKIPPED = "ebenv.backends: skipped, the pool is stopping"
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _pool_worker_start(
+    init_worker: Callable[[], None] | None, stop: Any = None, graceful: bool = False, parent: int | None = None
+) -> None:
+    """A pool worker: leaves Ctrl-C to the main process (which keeps what is finished), stops
+    with its pool and dies with its parent, then runs the caller's initialiser.
+
+    SIGTERM (the pool's stop, or the parent's death) ends an idle worker at once and quietly; a
+    running item gets it as ``KeyboardInterrupt`` with ``graceful`` (once; the parent kills the
+    worker if the item has not finished after the grace), else the worker ends at once too.
+    """
+    global _STOP, _GRACEFUL
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _STOP, _GRACEFUL = stop, graceful
+    signal.signal(signal.SIGTERM, _on_terminate)
+    if parent is not None:
+        _die_with_parent(parent)
     if init_worker is not None:
         init_worker()
 
 
-def _new_pool(workers: int, init_worker: Callable[[], None] | None) -> ProcessPoolExecutor:
-    """A pool of spawned workers (no fork: safe with threads)."""
-    return ProcessPoolExecutor(
+def _on_terminate(signum: int, frame: Any) -> None:
+    """SIGTERM in a pool worker: ``KeyboardInterrupt`` in a running item (graceful stop), else exit."""
+    global _INTERRUPTED
+    if _BUSY and _GRACEFUL:
+        if not _INTERRUPTED:
+            _INTERRUPTED = True
+            raise KeyboardInterrupt
+        return  # already stopping: the item finishes its save (or the parent kills it)
+    os._exit(128 + signal.SIGTERM)  # idle, or nothing to save: at once, no traceback
+
+
+def _die_with_parent(parent: int) -> None:
+    """SIGTERM to this worker when its parent dies (``prctl(PR_SET_PDEATHSIG)`` on Linux; elsewhere
+    a watch thread polls the parent's pid), and a watch thread that ends the worker once it has
+    no item running while its pool stops or its parent is gone (else it would wait for items forever)."""
+    prctl = False
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            prctl = libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) == 0
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os.kill(os.getpid(), signal.SIGTERM)
+    threading.Thread(target=_watch_parent, args=(parent, not prctl), daemon=True, name="ebenv-watch").start()
+
+
+def _watch_parent(parent: int, signal_self: bool, period: float = 0.5) -> None:
+    """Poll the pool's stop event and the parent; once either says stop, end the worker when idle."""
+    while not _stopping() and os.getppid() == parent:
+        time.sleep(period)  # polled: a worker killed while waiting on a lock or condition would block the parent
+    if signal_self and os.getppid() != parent:
+        os.kill(os.getpid(), signal.SIGTERM)  # what prctl would have sent
+    while _BUSY:
+        time.sleep(0.05)
+    os._exit(0)
+
+
+def _stopping() -> bool:
+    """Whether this worker's pool is stopping."""
+    return _STOP is not None and bool(_STOP.value)
+
+
+def _pool_call(fn: Callable[[Any], Any], item: Any) -> Any:
+    """One item in a pool worker, unless the pool is stopping (then :data:`_SKIPPED`)."""
+    global _BUSY
+    if _stopping():
+        return _SKIPPED
+    _BUSY = True
+    try:
+        return fn(item)
+    finally:
+        _BUSY = False
+
+
+def _new_pool(workers: int, init_worker: Callable[[], None] | None, graceful: bool = False) -> Any:
+    """A pool of spawned workers (no fork: safe with threads), with its stop flag as ``pool.stop_flag``
+    (a byte of shared memory without a lock: a worker killed at any moment cannot block it)."""
+    context = get_context("spawn")
+    stop = context.RawValue("b", 0)
+    pool = ProcessPoolExecutor(
         max_workers=workers,
-        mp_context=get_context("spawn"),
+        mp_context=context,
         initializer=_pool_worker_start,
-        initargs=(init_worker,),
+        initargs=(init_worker, stop, graceful, os.getpid()),
     )
+    pool.stop_flag = stop  # type: ignore[attr-defined]
+    return pool
 
 
-def _stop_pool(pool: ProcessPoolExecutor) -> None:
-    """Drop the queued jobs and terminate the running ones."""
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in processes:
-        proc.terminate()
-    pool.shutdown(wait=True)
+@contextlib.contextmanager
+def _ctrl_c_held() -> Iterator[None]:
+    """Ignore Ctrl-C while a backend stops (main thread only): a second one must not leave
+    workers behind; the stop itself is bounded."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _stop_pool(pool: Any, grace: float = 0.0) -> None:
+    """No queued item starts; running ones get SIGTERM (a ``KeyboardInterrupt`` with a grace), and
+    whatever still runs after ``grace`` seconds (a few seconds without one) is killed."""
+    with _ctrl_c_held():
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        stop = getattr(pool, "stop_flag", None)
+        if stop is not None:
+            stop.value = 1
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in processes:
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                proc.terminate()
+        deadline = time.monotonic() + max(grace, 5.0)
+        for proc in processes:
+            with contextlib.suppress(OSError, ValueError, AttributeError, AssertionError):
+                proc.join(max(0.0, deadline - time.monotonic()))
+        for proc in processes:
+            with contextlib.suppress(OSError, ValueError, AttributeError, AssertionError):
+                if proc.is_alive():
+                    proc.kill()
+                    proc.join(5.0)
+        pool.shutdown(wait=True)
 
 
 def _map_process(
@@ -261,6 +441,7 @@ def _map_process(
     workers: int,
     max_retries: int,
     init_worker: Callable[[], None] | None,
+    stop_grace: float = 0.0,
 ) -> Iterator[tuple[int, Any]]:
     """The items on a local pool of spawned processes, yielding each result as it finishes.
 
@@ -271,14 +452,15 @@ def _map_process(
     pending: dict[Future, tuple[int, Any]] = {}
     retry: list[tuple[int, Any]] = []  # items of a broken pool, to resubmit first
     restarts = 0
-    pool = _new_pool(workers, init_worker)
+    graceful = stop_grace > 0
+    pool = _new_pool(workers, init_worker, graceful)
     finished_ok = False
 
     processes: list[Any] = []  # every worker started, for their exit status
 
     def submit(count: int) -> None:
         for index, item in itertools.islice(itertools.chain(_drain(retry), source), count):
-            pending[pool.submit(fn, item)] = (index, item)
+            pending[pool.submit(_pool_call, fn, item)] = (index, item)
         processes.extend(p for p in (getattr(pool, "_processes", None) or {}).values() if p not in processes)
 
     try:
@@ -305,7 +487,7 @@ def _map_process(
                 retry.extend(pending.values())  # every job of a broken pool fails: run them again
                 pending.clear()
                 pool.shutdown(wait=True, cancel_futures=True)
-                pool = _new_pool(workers, init_worker)
+                pool = _new_pool(workers, init_worker, graceful)
                 retry.sort(key=lambda pair: pair[0])
                 with _one_thread_per_worker():
                     submit(AHEAD * workers)
@@ -316,7 +498,7 @@ def _map_process(
         if finished_ok:
             pool.shutdown(wait=True)
         else:  # an interruption or an error: drop the queued jobs, stop the running ones
-            _stop_pool(pool)
+            _stop_pool(pool, stop_grace)
 
 
 def _drain(queue: list[tuple[int, Any]]) -> Iterator[tuple[int, Any]]:
@@ -361,6 +543,7 @@ def _map_ray(
     address: str | None,
     max_retries: int,
     init_worker: Callable[[], None] | None,
+    stop_grace: float = 0.0,
 ) -> Iterator[tuple[int, Any]]:
     """The items as Ray tasks, at most :data:`AHEAD` per worker in flight, in completion order."""
     started = False
@@ -392,12 +575,31 @@ def _map_ray(
             submit(len(ready))
         finished_ok = True
     finally:
-        if not finished_ok:  # an interruption or an error: cancel the queued tasks, stop the running ones
-            for ref in pending:
-                with contextlib.suppress(Exception):
-                    ray.cancel(ref, force=True)
-        if started:
-            ray.shutdown()
+        with _ctrl_c_held():  # an orderly stop: a second Ctrl-C must not cut Ray's shutdown short
+            if not finished_ok:  # an interruption or an error: cancel the queued tasks, stop the running ones
+                _cancel_ray_tasks(ray, list(pending), stop_grace)
+            if started:
+                ray.shutdown()
+
+
+def _cancel_ray_tasks(ray: Any, refs: list[Any], grace: float) -> None:
+    """Cancel ``refs`` in an orderly way: queued tasks are dropped and running ones get
+    ``KeyboardInterrupt`` (Ray's cancel without force); those still running after ``grace``
+    seconds (at least a moment, so that the cancels are settled before Ray shuts down) are
+    force-cancelled (their workers killed)."""
+    for ref in refs:
+        with contextlib.suppress(Exception):
+            ray.cancel(ref, force=False)
+    if not refs:
+        return
+    left = refs
+    with contextlib.suppress(Exception):
+        _, left = ray.wait(refs, num_returns=len(refs), timeout=max(grace, RAY_SETTLE_S))
+    for ref in left:
+        with contextlib.suppress(Exception):
+            ray.cancel(ref, force=True)
+    with contextlib.suppress(Exception):
+        ray.wait(left, num_returns=len(left), timeout=RAY_SETTLE_S)
 
 
 def _ray_init(ray: Any, workers: int | None, address: str | None) -> None:
