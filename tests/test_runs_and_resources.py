@@ -253,7 +253,7 @@ def test_out_of_memory_in_an_analysis_grid_names_the_grid(monkeypatch, capsys):
         raise MemoryError
 
     monkeypatch.setattr(ebenv.grid, "grid", no_memory)
-    assert main(["sweep", "--grid", "delta=0:1:5", "--method", "analysis"]) == 2
+    assert main(["sweep", "--grid", "delta=0:1:0.25", "--method", "analysis"]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "ebenv sweep: error: out of memory; use fewer grid points (--grid)"
 
@@ -429,7 +429,7 @@ def test_ctrl_c_on_a_ray_sweep_exits_130_and_keeps_the_finished_points(tmp_path)
     exit 1), and the finished points are kept."""
     pytest.importorskip("ray")
     out = tmp_path / "grid"
-    args = ["sweep", "--grid", "M=2,3,4,5", "--grid", "delta=0:2:9", "--method", "simulation"]
+    args = ["sweep", "--grid", "M=2,3,4,5", "--grid", "delta=0:2:0.25", "--method", "simulation"]
     args += ["--networks", "64", "--periods", "20000", "--backend", "ray", "--workers", "2", "--out", str(out)]
     proc = subprocess.Popen(
         [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
