@@ -1,9 +1,13 @@
-"""The ``ebenv`` subcommands that ``agents`` contributes: ``train``, ``evaluate``, ``compare``, ``demo``.
+"""The ``ebenv`` subcommands that ``agents`` contributes: ``train``, ``evaluate``, ``compare``, ``export``, ``demo``.
 
 Registered through the ``ebenv.commands`` entry point (``pyproject.toml``), so that ``ebenv``
 never imports this package: :func:`register` adds the subparsers and their handlers. Each
 handler first checks for the ``rl`` extra (PyTorch, stable-baselines3) and, without it, says
 in one line how to install it (exit code 2).
+
+``evaluate`` and ``compare`` read a model's code-free policy file (:mod:`agents.weights`),
+which every ``train`` writes; a stable-baselines3 zip without one is loaded only with
+``--trust-model`` (its pickles can run code), and ``export`` writes the file for a zip one trusts.
 """
 
 from __future__ import annotations
@@ -111,11 +115,11 @@ def _require_rl(*more: str, plots: bool = False) -> None:
 
 def _model_network(args: argparse.Namespace, model: Path) -> tuple[NetworkConfig, str]:
     """The network to run ``model`` on: ``--preset/--config`` if given, else the recorded one."""
-    from agents.ppo import recorded_config
+    from agents.ppo import recorded_config, resolve_model
 
     if network_given(args):
         return load_config(args), network_name(args)
-    return recorded_config(model), f"the network recorded with {model}"
+    return recorded_config(resolve_model(model)), f"the network recorded with {model}"
 
 
 def _read_settings(path: Path | None) -> dict[str, Any]:
@@ -220,7 +224,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     config, network = _model_network(args, args.model)
     with user_file(args.model, "read model"):
-        trigger = load_trigger(args.model, config, deterministic=not args.stochastic)
+        trigger = load_trigger(args.model, config, deterministic=not args.stochastic, trusted=args.trust_model)
     return run_simulation(args, config, trigger, f"{trigger!r} from {args.model}", network)
 
 
@@ -248,7 +252,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     learned: dict[str, Any] = {}
     for name, path in models:
         with user_file(path, "read model"):
-            learned.setdefault(name, []).append(load_trigger(path, config))
+            learned.setdefault(name, []).append(load_trigger(path, config, trusted=args.trust_model))
     budget = Budget.quick() if args.quick else Budget()
     budget = budget.resized(args.networks, args.periods)
     out = out_dir(args.out)
@@ -261,6 +265,22 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         return 0
     print(markdown_table(comp))
     print(f"\nresults in {out}/: {', '.join(sorted(p.name for p in files.values()))}")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    """``ebenv export --model M.zip``: the code-free policy file of a zip one trusts."""
+    _require_rl()
+    from agents.ppo import export_model
+
+    with user_file(args.model, "export model"):
+        path = export_model(args.model)
+    if args.json:
+        print_json(
+            {"policy": str(path), "metadata": str(path.with_name(path.name[: -len(".policy.pt")] + ".ebenv.json"))}
+        )
+    else:
+        print(f"wrote {path}; evaluate it without --trust-model: ebenv evaluate --model {args.model}")
     return 0
 
 
@@ -293,7 +313,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         )
         with user_file(out / folder, "write the training run to"):
             model = train("paper_network", settings=settings, out_dir=out / folder, progress=progress, overwrite=True)
-        models[name] = load_trigger(model)
+        models[name] = load_trigger(model)  # from the code-free model.policy.pt that train wrote
     budget = Budget.quick()
     print(
         f"4/4 comparing every policy on paper_network ({budget.n_networks} networks x {budget.n_periods} periods "
@@ -304,15 +324,27 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     with user_file(out / "compare", "write results to"):
         write_outputs(comp, out / "compare")
     print(markdown_table(comp))
-    print(f"\nresults in {out}/: reproduce/report.md, compare/table.md and plots, ppo/model.zip, ppo_access/model.zip")
+    print(
+        f"\nresults in {out}/: reproduce/report.md, compare/table.md and plots, "
+        "ppo/model.policy.pt and ppo_access/model.policy.pt (with their model.zip)"
+    )
     return 0
 
 
 # --------------------------------------------------------------------------- registration
 
 
+def _trust_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--trust-model",
+        action="store_true",
+        help="load a stable-baselines3 zip that has no code-free model.policy.pt (older runs): the zip's "
+        "pickles can run any code, so only for zips you trust; `ebenv export` writes the file once",
+    )
+
+
 def register(sub: Any) -> None:
-    """Add ``train``, ``evaluate``, ``compare`` and ``demo`` to ``ebenv``'s subparsers ``sub``.
+    """Add ``train``, ``evaluate``, ``compare``, ``export`` and ``demo`` to ``ebenv``'s subparsers ``sub``.
 
     The ``ebenv.commands`` entry point: ``sub`` is what ``ArgumentParser.add_subparsers`` returned.
     """
@@ -354,7 +386,12 @@ def register(sub: Any) -> None:
     )
     if hasattr(p, "_negative_number_matcher"):  # argparse's rule, widened to lists (see _NEGATIVE_NUMBERS)
         p._negative_number_matcher = _NEGATIVE_NUMBERS
-    p.add_argument("--resume", type=Path, help="checkpoint (.zip) to continue from")
+    p.add_argument(
+        "--resume",
+        type=Path,
+        help="checkpoint (.zip) of your own run to continue from; it is loaded with its pickles, which can run "
+        "code: naming it here is the trust, so resume only runs you made",
+    )
     p.add_argument(
         "--overwrite", action="store_true", help="replace the run already in --out (its model and checkpoints)"
     )
@@ -371,8 +408,14 @@ def register(sub: Any) -> None:
     )
     network_options(p)
     mc_options(p, networks=128)
-    p.add_argument("--model", type=Path, required=True, help="model saved by `ebenv train`")
+    p.add_argument(
+        "--model",
+        type=Path,
+        required=True,
+        help="model saved by `ebenv train` (model.zip, model.policy.pt or its folder)",
+    )
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of taking the most likely")
+    _trust_option(p)
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser(
@@ -391,7 +434,18 @@ def register(sub: Any) -> None:
     p.add_argument("--quick", action="store_true", help="tiny budget")
     p.add_argument("--networks", type=positive_int, help="networks per evaluation (default 128)")
     p.add_argument("--periods", type=positive_int, help="periods per evaluation (default 2000)")
+    _trust_option(p)
     p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser(
+        "export",
+        help="write the code-free policy file (model.policy.pt) of a stable-baselines3 zip you trust",
+        epilog="Example: ebenv export --model runs/old/model.zip (loads the zip, which runs its pickles: "
+        "only for zips you trust)",
+    )
+    p.add_argument("--model", type=Path, required=True, help="stable-baselines3 zip saved by `ebenv train`")
+    p.add_argument("--json", action="store_true", help="print the written files as JSON on stdout")
+    p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser(
         "demo",

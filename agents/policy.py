@@ -39,6 +39,7 @@ __all__ = [
     "LearnedPriority",
     "LearnedTrigger",
     "ModelMismatchError",
+    "UntrustedModelError",
     "metadata_path",
     "read_metadata",
     "recorded_action",
@@ -69,6 +70,15 @@ class DamagedModelError(InvalidInputError):
         super().__init__(f"{what} {str(path)!r} is damaged: {reason}")
 
 
+class UntrustedModelError(InvalidInputError):
+    """A stable-baselines3 zip was to be loaded without trust and has no code-free policy file.
+
+    Loading such a zip deserialises its pickled entries, which can run any code; ebenv loads
+    one only with ``trusted=True`` (``--trust-model``). :mod:`agents.weights` describes the
+    format that needs no trust.
+    """
+
+
 def same_layout(trained: ObservationSpec, other: ObservationSpec) -> bool:
     """Whether a policy trained on observations ``trained`` can run on ``other``.
 
@@ -80,9 +90,14 @@ def same_layout(trained: ObservationSpec, other: ObservationSpec) -> bool:
 
 
 def metadata_path(model_path: str | Path) -> Path:
-    """The JSON file saved next to a model: ``model.zip`` -> ``model.ebenv.json``."""
+    """The JSON file saved next to a model: ``model.zip`` (or its code-free ``model.policy.pt``,
+    :mod:`agents.weights`) -> ``model.ebenv.json``."""
     p = Path(model_path)
-    stem = p.name[: -len(".zip")] if p.name.endswith(".zip") else p.name
+    stem = p.name
+    for suffix in (".zip", ".policy.pt"):
+        if stem.endswith(suffix):
+            stem = stem[: -len(suffix)]
+            break
     return p.with_name(stem + ".ebenv.json")
 
 

@@ -18,6 +18,15 @@ or mixes finished work:
 ``load_trigger`` turns a saved model into a batched trigger, by default for the network
 recorded with it; a damaged file is reported as :class:`~agents.policy.DamagedModelError`.
 
+Every save also writes the policy in a format that holds no code (:mod:`agents.weights`:
+``model.policy.pt``, tensors only, and a ``"policy"`` table in ``model.ebenv.json``), and
+``load_trigger`` reads that format: nothing in the files is run. A stable-baselines3 zip
+without it (a run of an older ebenv, or a zip from elsewhere) is loaded only with
+``trusted=True``: ``PPO.load`` unpickles entries of the zip, and a pickle can run any code
+(:class:`~agents.policy.UntrustedModelError` otherwise). :func:`export_model` writes the
+code-free format of a zip one trusts. ``resume=`` loads the checkpoint zip itself (the
+optimiser state is in it): the caller names a checkpoint of its own run, which is the trust.
+
 ``action_mode="persistence"`` (:class:`TrainSettings`) trains learned access instead of a
 learned trigger: each loop chooses silence or one of the ``persistence_levels`` for the
 period's ``R`` slots (``Discrete(1 + K)``, :mod:`ebenv.envs.vec`); the mode and levels are
@@ -54,6 +63,7 @@ from agents.policy import (
     LearnedPriority,
     LearnedTrigger,
     ModelMismatchError,
+    UntrustedModelError,
     metadata_path,
     read_metadata,
     recorded_action,
@@ -61,6 +71,7 @@ from agents.policy import (
     recorded_spec,
     same_layout,
 )
+from agents.weights import policy_path, policy_table, read_policy, write_policy
 from ebenv.config import NetworkConfig, preset
 from ebenv.core.observation import ObservationSpec
 from ebenv.envs.base import (
@@ -80,11 +91,14 @@ __all__ = [
     "ModelMismatchError",
     "TrainSettings",
     "TrainingInterrupted",
+    "UntrustedModelError",
     "check_ppo_settings",
+    "export_model",
     "load_trigger",
     "metadata_path",
     "priority_policy_kwargs",
     "recorded_config",
+    "resolve_model",
     "run_files",
     "train",
 ]
@@ -107,9 +121,9 @@ DEFAULT_PPO: dict[str, Any] = {
 }
 
 #: Files of a training run in its output folder (``tb/ppo_*`` holds its TensorBoard logs).
-RUN_PATTERNS = ("model.zip", "interrupted.zip", "checkpoint_*.zip", "*.ebenv.json", "tb/ppo_*")
+RUN_PATTERNS = ("model.zip", "interrupted.zip", "checkpoint_*.zip", "*.policy.pt", "*.ebenv.json", "tb/ppo_*")
 #: Temporary files an atomic save killed by the system (not by Ctrl-C) may leave behind.
-_TEMP_PATTERNS = (".*.tmp.zip", ".*.ebenv.json.*.tmp.json")
+_TEMP_PATTERNS = (".*.tmp.zip", ".*.policy.pt.*.tmp.pt", ".*.ebenv.json.*.tmp.json")
 
 
 # --------------------------------------------------------------------------- settings
@@ -407,22 +421,30 @@ def _completed(exc: KeyboardInterrupt) -> bool:
 
 
 def _write_model(model: Any, path: Path, meta: dict[str, Any]) -> bool:
-    """Write ``model`` to ``path`` and its metadata next to it, each beside then renamed into
-    place; return whether Ctrl-C was delivered during a rename (both files are complete)."""
-    pressed = False
-    try:
+    """Write ``model`` to ``path``, its code-free policy file (:mod:`agents.weights`) and its
+    metadata next to it, each beside then renamed into place, the metadata last; return
+    whether Ctrl-C was delivered during a rename (every file is complete)."""
+
+    def save_zip() -> None:
         with atomic_path(path) as tmp:
             model.save(tmp)
-    except KeyboardInterrupt as exc:
-        if not _completed(exc):
-            raise
-        pressed = True
-    try:
-        write_json(metadata_path(path), meta | {"num_timesteps": int(model.num_timesteps)})
-    except KeyboardInterrupt as exc:
-        if not _completed(exc):
-            raise
-        pressed = True
+
+    weights = policy_path(path)
+    pressed = False
+    for write in (
+        save_zip,
+        lambda: write_policy(model.policy, weights),
+        lambda: write_json(
+            metadata_path(path),
+            meta | {"num_timesteps": int(model.num_timesteps), "policy": policy_table(model.policy, weights)},
+        ),
+    ):
+        try:
+            write()
+        except KeyboardInterrupt as exc:
+            if not _completed(exc):
+                raise
+            pressed = True
     return pressed
 
 
@@ -831,8 +853,33 @@ def _learn(model: Any, settings: TrainSettings, meta: dict[str, Any], out: Path,
     return path
 
 
+def resolve_model(path: str | Path) -> Path:
+    """The model a path names: a run folder stands for its ``model.policy.pt`` (or, without one,
+    its ``model.zip``); a file is itself."""
+    path = Path(path)
+    if path.is_dir():
+        for name in ("model.policy.pt", "model.zip"):
+            if (path / name).is_file():
+                return path / name
+        raise InvalidInputError(f"folder {str(path)!r} holds no model (model.policy.pt or model.zip)")
+    return path
+
+
+def _untrusted(path: Path) -> UntrustedModelError:
+    return UntrustedModelError(
+        f"model file {str(path)!r} is a stable-baselines3 zip without its code-free policy file "
+        f"({policy_path(path).name}), and loading the zip unpickles entries that can run any code; "
+        f"if you trust its source, pass --trust-model (trusted=True), or export it once: ebenv export --model {path}"
+    )
+
+
 def load_trigger(
-    path: str | Path, config: NetworkConfig | None = None, *, deterministic: bool = True, device: str = "cpu"
+    path: str | Path,
+    config: NetworkConfig | None = None,
+    *,
+    deterministic: bool = True,
+    device: str = "cpu",
+    trusted: bool = False,
 ) -> LearnedTrigger:
     """Load a model saved by :func:`train` as a batched trigger.
 
@@ -843,22 +890,30 @@ def load_trigger(
     :class:`~agents.policy.LearnedPriority` (``access = "priority"``: ``(N, M)`` priorities);
     :func:`ebenv.simulate` and :mod:`agents.compare` run any of them.
 
+    The policy is read from the code-free file next to the model (``model.policy.pt`` and the
+    ``"policy"`` table of ``model.ebenv.json``, :mod:`agents.weights`) whenever there is one:
+    nothing in the files is run. Only where there is none is the stable-baselines3 zip itself
+    loaded, and only with ``trusted=True``.
+
     Args:
-        path: the ``.zip`` model.
+        path: the model: ``model.zip``, ``model.policy.pt`` or a run folder holding them.
         config: the network it will run on; ``None`` (default): the network recorded with the
             model (:func:`recorded_config`). Checked against the observation layout the model
             was trained for.
         deterministic: take the most likely action (default) or sample it.
+        trusted: allow loading the stable-baselines3 zip (``PPO.load``, which unpickles
+            entries of the zip: any code in them runs) where no code-free file is next to it.
 
     The trigger's ``config`` attribute is the network it was loaded for, ``metadata`` the
     recorded metadata and ``path`` the model file.
 
     Raises:
         InvalidInputError: the file does not exist.
+        UntrustedModelError: a zip without the code-free file, and ``trusted`` is not set.
         DamagedModelError: the model, its policy or the metadata next to it is damaged or missing.
         ModelMismatchError: ``config`` produces observations the model was not trained on.
     """
-    path = Path(path)
+    path = resolve_model(path)
     if not path.is_file():
         raise InvalidInputError(f"model file {str(path)!r} does not exist")
     meta = read_metadata(path)
@@ -877,15 +932,49 @@ def load_trigger(
             f"but this network produces {produced.to_dict()}; leave the network out to use the one recorded with it"
         )
     mode, levels = recorded_action(meta, path)
-    model = _load_ppo(path, spec, _action_space(mode, levels, spec.R), device=device)
-    name = f"PPO ({path.stem})"
+    action_space = _action_space(mode, levels, spec.R)
+    if "policy" in meta and policy_path(path).is_file():
+        policy = read_policy(path, meta, spec, action_space, device=device)
+    elif path.name.endswith(".policy.pt"):
+        raise DamagedModelError(metadata_path(path), "it has no 'policy' table for the policy file", "model metadata")
+    elif not trusted:
+        raise _untrusted(path)
+    else:
+        policy = _load_ppo(path, spec, action_space, device=device).policy
+    name = f"PPO ({metadata_path(path).name[: -len('.ebenv.json')]})"
     if mode == "persistence":
         trigger: LearnedTrigger = LearnedAccess(
-            model.policy, spec, levels, deterministic=deterministic, name=name, R=network.channel.R
+            policy, spec, levels, deterministic=deterministic, name=name, R=network.channel.R
         )
     elif mode == "priority":
-        trigger = LearnedPriority(model.policy, spec, levels, deterministic=deterministic, name=name)
+        trigger = LearnedPriority(policy, spec, levels, deterministic=deterministic, name=name)
     else:
-        trigger = LearnedTrigger(model.policy, spec, deterministic=deterministic, name=name)
+        trigger = LearnedTrigger(policy, spec, deterministic=deterministic, name=name)
     trigger.path, trigger.metadata, trigger.config = path, meta, network
     return trigger
+
+
+def export_model(path: str | Path, *, device: str = "cpu") -> Path:
+    """Write the code-free policy file of a stable-baselines3 zip saved by :func:`train`: its
+    ``model.policy.pt`` next to it and the ``"policy"`` table in its ``model.ebenv.json``.
+
+    For a zip one trusts (a run of an older ebenv, one's own): this loads it with ``PPO.load``,
+    which unpickles entries of the zip. Afterwards :func:`load_trigger` needs no trust for it,
+    and gives the same policy bit for bit. Returns the policy file's path.
+
+    Raises:
+        InvalidInputError: the file does not exist or is not a zip.
+        DamagedModelError: the zip or its metadata is damaged.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InvalidInputError(f"model file {str(path)!r} does not exist")
+    if not path.name.endswith(".zip"):
+        raise InvalidInputError(f"export reads a stable-baselines3 zip (.zip), got {str(path)!r}")
+    meta = read_metadata(path)
+    spec = recorded_spec(path)
+    mode, levels = recorded_action(meta, path)
+    model = _load_ppo(path, spec, _action_space(mode, levels, spec.R), device=device)
+    weights = write_policy(model.policy, policy_path(path))
+    write_json(metadata_path(path), meta | {"policy": policy_table(model.policy, weights)})
+    return weights

@@ -16,7 +16,19 @@ def ebenv(*args, timeout=300):
     return proc.returncode, proc.stdout, proc.stderr
 
 
-SUBCOMMANDS = ["presets", "analyze", "simulate", "sweep", "reproduce", "train", "evaluate", "compare", "bench", "demo"]
+SUBCOMMANDS = [
+    "presets",
+    "analyze",
+    "simulate",
+    "sweep",
+    "reproduce",
+    "train",
+    "evaluate",
+    "compare",
+    "export",
+    "bench",
+    "demo",
+]
 
 
 @pytest.mark.parametrize("command", SUBCOMMANDS)
