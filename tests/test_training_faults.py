@@ -184,8 +184,10 @@ def test_overwrite_removes_the_old_run_and_nothing_else(tmp_path):
     names = sorted(p.name for p in tmp_path.iterdir())
     assert names == [
         "checkpoint_640.ebenv.json",
+        "checkpoint_640.policy.pt",
         "checkpoint_640.zip",
         "model.ebenv.json",
+        "model.policy.pt",
         "model.zip",
         "notes.txt",
         "tb",
@@ -310,11 +312,11 @@ DAMAGE = {
 
 @pytest.mark.parametrize("damage", list(DAMAGE))
 def test_a_damaged_model_is_one_value_error_naming_the_file(damage, model, tmp_path):
-    path = copy_model(model, tmp_path)
+    path = copy_model(model, tmp_path)  # the zip and its metadata, without the code-free policy file
     mutate, named = DAMAGE[damage]
     mutate(path)
     with pytest.raises(DamagedModelError, match="is damaged") as info:
-        load_trigger(path)
+        load_trigger(path, trusted=True)
     message = str(info.value)
     assert isinstance(info.value, ValueError) and "\n" not in message
     assert str(tmp_path / named) in message and "weights_only" not in message
