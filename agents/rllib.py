@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from agents.policy import ModelMismatchError, same_layout
+from ebenv.backends import start_local_ray
 from ebenv.config import NetworkConfig, preset
 from ebenv.core.observation import Observation, ObservationSpec
 from ebenv.errors import InvalidInputError, MissingExtraError
@@ -261,9 +262,14 @@ def _sequence(name: str, value: Any) -> list[Any]:
 
 
 def _init_ray(address: str | None, num_cpus: int | None) -> None:
-    """Start a local Ray (or join ``address``) unless Ray is already running in this process."""
+    """Start a local Ray on the loopback only (:func:`ebenv.backends.start_local_ray`), or join
+    the cluster at ``address``, unless Ray is already running in this process."""
     ray = _rllib()
-    if not ray.is_initialized():
+    if ray.is_initialized():
+        return
+    if address is None:
+        start_local_ray(ray, num_cpus=num_cpus, log_to_driver=False)
+    else:
         ray.init(address=address, num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
 
 

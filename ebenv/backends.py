@@ -22,7 +22,10 @@ The backends (:data:`BACKENDS`):
   others); without, on a local Ray that this call starts with ``num_cpus=workers`` and shuts
   down when done. A Ray that is already initialised in this process (``ray.init`` by the
   caller) is used as it is and left running (``address`` is then not used; ``workers``
-  still bounds the tasks in flight).
+  still bounds the tasks in flight). The local Ray listens on the loopback only
+  (:func:`start_local_ray`): its GCS, raylet, object manager and agents take 127.0.0.1 as
+  the node's address and bind there, and its dashboard is off. A cluster at ``address`` is
+  the user's: whoever reaches its ports can run code on it (``docs/scaling.md``).
 
 What every backend guarantees:
 
@@ -56,10 +59,19 @@ from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from typing import Any
 
-from ebenv.errors import InvalidInputError, MissingExtraError
+from ebenv.errors import EbenvError, InvalidInputError, MissingExtraError
 from ebenv.validation import check_choice, check_int, describe
 
-__all__ = ["AHEAD", "BACKENDS", "RAY_INSTALL", "check_backend", "map_unordered", "thread_env"]
+__all__ = [
+    "AHEAD",
+    "BACKENDS",
+    "LOOPBACK",
+    "RAY_INSTALL",
+    "check_backend",
+    "map_unordered",
+    "start_local_ray",
+    "thread_env",
+]
 
 #: The backends :func:`map_unordered` knows.
 BACKENDS: tuple[str, ...] = ("serial", "process", "ray")
@@ -67,6 +79,11 @@ BACKENDS: tuple[str, ...] = ("serial", "process", "ray")
 AHEAD = 4
 #: The one-line message when Ray is asked for and not installed.
 RAY_INSTALL = "--backend ray needs Ray: pip install 'ebenv[ray]'"
+#: The address a local Ray of ebenv's listens on.
+LOOPBACK = "127.0.0.1"
+#: Ray's switch for clusters of several machines (read by every Ray process as it starts): off,
+#: Ray takes the loopback as the node's address, and its servers bind to it alone.
+_RAY_CLUSTER_VAR = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 #: The thread-count variables of the BLAS libraries numpy and scipy may load.
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
 
@@ -361,11 +378,63 @@ def _ray_init(ray: Any, workers: int | None, address: str | None) -> None:
         except ConnectionError as exc:
             raise InvalidInputError(f"cannot connect to the Ray cluster at {address!r}: {exc}") from None
         return
-    # "local": a new Ray of its own, even where a `ray start` cluster runs on this machine. Its
-    # processes inherit the one-thread variables (so the workers Ray starts at once are the ones
-    # the tasks use: a task runtime environment would make Ray start others, seconds later).
+    # Its processes inherit the one-thread variables (so the workers Ray starts at once are the
+    # ones the tasks use: a task runtime environment would make Ray start others, seconds later).
     with _one_thread_per_worker():
-        ray.init(address="local", num_cpus=workers, include_dashboard=False, **quiet)
+        start_local_ray(ray, num_cpus=workers, **quiet)
+
+
+@contextlib.contextmanager
+def _loopback_node(ray: Any) -> Iterator[None]:
+    """Ray processes started inside take the loopback as the node's address.
+
+    Ray binds its servers to 127.0.0.1 alone when the node's address is the loopback, and it
+    takes the loopback where clusters of several machines are switched off: for this process
+    (Ray read the switch when it was imported) and, through the environment, for the processes
+    Ray starts. Both are restored after.
+    """
+    constants = getattr(getattr(ray, "_private", None), "ray_constants", None)
+    had_var, old_var = _RAY_CLUSTER_VAR in os.environ, os.environ.get(_RAY_CLUSTER_VAR)
+    had_flag = constants is not None and hasattr(constants, "ENABLE_RAY_CLUSTER")
+    old_flag = constants.ENABLE_RAY_CLUSTER if had_flag else None
+    os.environ[_RAY_CLUSTER_VAR] = "0"
+    if had_flag:
+        constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        if had_flag:
+            constants.ENABLE_RAY_CLUSTER = old_flag
+        if had_var:
+            os.environ[_RAY_CLUSTER_VAR] = old_var
+        else:
+            os.environ.pop(_RAY_CLUSTER_VAR, None)
+
+
+def start_local_ray(ray: Any, num_cpus: int | None = None, **options: Any) -> None:
+    """Start a new local Ray that listens on 127.0.0.1 only, with its dashboard off.
+
+    ``address="local"``: a Ray of its own, even where a ``ray start`` cluster runs on this
+    machine. Every port it opens (GCS, raylet, object manager, worker and agent ports) is
+    bound to the loopback, so nothing on the network can reach it; ``options`` go to
+    ``ray.init`` (not ``address``, ``include_dashboard`` or ``_node_ip_address``).
+
+    Raises:
+        EbenvError: Ray started with another node address (a Ray whose switch changed); it is
+            shut down first.
+    """
+    clash = {"address", "include_dashboard", "_node_ip_address"} & set(options)
+    if clash:
+        raise InvalidInputError(f"start_local_ray sets {sorted(clash)} itself")
+    with _loopback_node(ray):
+        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, **options)
+    node = ray.util.get_node_ip_address()
+    if node != LOOPBACK:
+        ray.shutdown()
+        raise EbenvError(
+            f"the local Ray took {node} as its address, not {LOOPBACK}: it would listen on the network, so it was "
+            "stopped; run a cluster on a trusted network and pass its --address instead (docs/scaling.md)"
+        )
 
 
 def _check_reachable(address: str, timeout: float = 10.0) -> None:

@@ -57,8 +57,10 @@ def overhead(backend):
 def _start_ray():
     import ray
 
+    from ebenv.backends import start_local_ray
+
     t0 = time.perf_counter()
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
+    start_local_ray(ray, num_cpus=2, log_to_driver=False, logging_level="WARNING")
     print(f"ray: local Ray of 2 CPUs started in {time.perf_counter() - t0:.2f} s")
     return ray
 

@@ -16,7 +16,7 @@ import pytest
 ray = pytest.importorskip("ray")
 
 import ebenv  # noqa: E402
-from ebenv.backends import map_unordered  # noqa: E402
+from ebenv.backends import map_unordered, start_local_ray  # noqa: E402
 from ebenv.grid import _check_axes, _checked_settings, _run, _tasks, evaluate_chunk, grid  # noqa: E402
 
 BUDGET = {"n_networks": 4, "n_periods": 40, "burn_in": 5, "seed": 3}
@@ -27,7 +27,7 @@ AXES = {"M": [2, 3], "delta": [0.0, 1.0, 2.0]}
 def local_ray():
     """A local Ray of 2 CPUs for the module; this module's functions travel by value to its workers."""
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
+    start_local_ray(ray, num_cpus=2, log_to_driver=False, logging_level="WARNING")
     yield ray.get_runtime_context().gcs_address
     ray.shutdown()
     ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])

@@ -11,6 +11,7 @@ pytest.importorskip("ray.rllib")
 import ebenv  # noqa: E402
 from agents.policy import ModelMismatchError  # noqa: E402
 from agents.rllib import RLlibTrigger, load_rllib_trigger, ppo_config, train_rllib  # noqa: E402
+from ebenv.backends import start_local_ray  # noqa: E402
 from ebenv.errors import InvalidInputError, MissingExtraError  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*Overriding environment rllib-multi-agent-env:UserWarning")
@@ -26,7 +27,7 @@ def local_ray():
 
     started = not ray.is_initialized()
     if started:
-        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+        start_local_ray(ray, num_cpus=1, log_to_driver=False)
     yield ray
     if started:
         ray.shutdown()
