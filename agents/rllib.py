@@ -11,12 +11,20 @@ For users who live in RLlib. Four steps, each usable on its own:
   EnvRunners), multi-agent with one policy ``"shared"`` by every loop (default) or one policy
   per loop (``shared_policy=False``: policy ``loop_j`` for agent ``loop_j``);
 * :func:`train_rllib` trains it for some iterations and saves an RLlib checkpoint with an
-  ``ebenv.json`` beside RLlib's files recording the network, observation layout and policies;
+  ``ebenv.json`` beside RLlib's files recording the network, observation layout, policies and
+  the modules' architecture, and ``ebenv_policy.pt``, the modules' weights as tensors only;
 * :class:`RLlibTrigger` (from :func:`load_rllib_trigger` or :meth:`RLlibTrigger.from_algorithm`)
   runs the trained RLModule(s) as a batched trigger: one forward pass over the ``(N, M, d)``
   observations of ``N`` networks, the greedy action the argmax of the action logits, so
   ``ebenv.simulate(config, trigger, ...)`` and ``ebenv compare`` evaluate it like every other
   trigger.
+
+An RLlib checkpoint is a tree of pickles (``class_and_ctor_args.pkl``, ``module_state.pkl``, ...),
+and loading it runs whatever they hold. :func:`load_rllib_trigger` does not: it rebuilds the
+modules from RLlib's own PPO module class and the architecture in ``ebenv.json`` and loads
+``ebenv_policy.pt`` with ``torch.load(..., weights_only=True)``. A checkpoint without that file
+(an older ebenv's) is loaded through RLlib only with ``trusted=True``. ``resume=`` restores the
+whole algorithm through RLlib, pickles and all: it is for one's own runs.
 
 Ray is imported only inside these functions; without it they raise
 :class:`~ebenv.errors.MissingExtraError` saying ``pip install "ebenv[ray]"``.
@@ -38,7 +46,8 @@ from typing import Any
 
 import numpy as np
 
-from agents.policy import ModelMismatchError, same_layout
+from agents.policy import DamagedModelError, ModelMismatchError, UntrustedModelError, same_layout
+from agents.weights import read_tensors, sha256_of
 from ebenv.backends import start_local_ray
 from ebenv.config import NetworkConfig, preset
 from ebenv.core.observation import Observation, ObservationSpec
@@ -63,7 +72,13 @@ ENV_NAME = "ebenv_parallel"
 SHARED = "shared"
 #: The file written into every checkpoint of :func:`train_rllib`.
 METADATA = "ebenv.json"
+#: The modules' weights in every checkpoint of :func:`train_rllib`: tensors only, ``"<policy id>/<name>"``.
+POLICY_FILE = "ebenv_policy.pt"
+#: What ``model_config`` of the modules may hold in ``ebenv.json``, and the activations it may name.
+_MODEL_KEYS = {"fcnet_hiddens", "fcnet_activation", "vf_share_layers"}
+_ACTIVATIONS = ("tanh", "relu", "linear")
 FORMAT = 1
+_META = "checkpoint metadata"
 #: Where an Algorithm checkpoint keeps its MultiRLModule.
 _MODULES = Path("learner_group", "learner", "rl_module")
 
@@ -273,13 +288,20 @@ def _init_ray(address: str | None, num_cpus: int | None) -> None:
         ray.init(address=address, num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
 
 
+def _model_config(cfg: Any, pid: str) -> dict[str, Any]:
+    """The ``model_config`` of policy ``pid`` in a :func:`ppo_config` (hidden layers, activation)."""
+    return dict(cfg.rl_module_spec.rl_module_specs[pid].model_config)
+
+
 def _metadata(net: NetworkConfig, cfg: Any, shared_policy: bool, iterations: int, env_steps: int) -> dict[str, Any]:
+    ids = policy_ids(net, shared_policy)
     return {
         "format": FORMAT,
         "config": net.to_dict(),
         "spec": ObservationSpec.from_config(net).to_dict(),
         "shared_policy": shared_policy,
-        "policies": policy_ids(net, shared_policy),
+        "policies": ids,
+        "model_config": {pid: _model_config(cfg, pid) for pid in ids},
         "env_config": cfg.env_config,
         "iterations": iterations,
         "num_env_steps": env_steps,
@@ -296,7 +318,10 @@ def _save(algo: Any, path: Path, meta: dict[str, Any]) -> Path:
     with hold_interrupts():
         try:
             algo.save_to_path(str(tmp.resolve()))
-            write_json(tmp / METADATA, meta)
+            _write_weights(algo, tmp / POLICY_FILE, meta["policies"])
+            write_json(
+                tmp / METADATA, meta | {"weights": {"file": POLICY_FILE, "sha256": sha256_of(tmp / POLICY_FILE)}}
+            )
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -305,6 +330,18 @@ def _save(algo: Any, path: Path, meta: dict[str, Any]) -> Path:
         tmp.rename(path)
         shutil.rmtree(old, ignore_errors=True)
     return path
+
+
+def _write_weights(algo: Any, path: Path, ids: Sequence[str]) -> None:
+    """The modules' weights, tensors only, as ``"<policy id>/<parameter>"`` in one ``torch.save`` file."""
+    import torch
+
+    state = {
+        f"{pid}/{key}": value.detach().cpu().clone()
+        for pid in ids
+        for key, value in algo.get_module(pid).state_dict().items()
+    }
+    torch.save(state, path)
 
 
 def train_rllib(
@@ -323,7 +360,8 @@ def train_rllib(
     """Train RLlib's PPO on ``config`` for ``iterations`` iterations; return the checkpoint folder.
 
     The checkpoint is ``out/checkpoint`` (an ordinary RLlib Algorithm checkpoint plus
-    ``ebenv.json``); Ctrl-C saves ``out/interrupted`` first and raises ``KeyboardInterrupt``.
+    ``ebenv.json`` and the code-free ``ebenv_policy.pt``); Ctrl-C saves ``out/interrupted``
+    first and raises ``KeyboardInterrupt``.
 
     Args:
         config: the network (default ``paper_network``).
@@ -333,7 +371,8 @@ def train_rllib(
             unless ``overwrite`` (or ``resume``, which replaces it when done).
         shared_policy: see :func:`ppo_config`.
         resume: a checkpoint of this function (``out/checkpoint`` or ``out/interrupted``) to
-            continue from, built with the same arguments.
+            continue from, built with the same arguments. RLlib restores it from its pickles,
+            which can run code: naming one's own run here is the trust.
         address: the Ray cluster to join; ``None``: start a local Ray unless one is running
             in this process.
         num_cpus: CPUs of the local Ray it starts (``None``: all).
@@ -508,10 +547,73 @@ def _read_metadata(path: Path) -> dict[str, Any]:
     return meta
 
 
+def _check_model_config(value: Any, meta_path: Path) -> dict[str, Any]:
+    """A recorded ``model_config`` if it is one :func:`ppo_config` writes, else :class:`DamagedModelError`."""
+    widths = value.get("fcnet_hiddens") if isinstance(value, Mapping) else None
+    ok = (
+        isinstance(value, Mapping)
+        and set(value) <= _MODEL_KEYS
+        and isinstance(widths, list)
+        and bool(widths)
+        and all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths)
+        and value.get("fcnet_activation", "tanh") in _ACTIVATIONS
+        and isinstance(value.get("vf_share_layers", False), bool)
+    )
+    if not ok:
+        raise DamagedModelError(meta_path, f"'model_config' is not one of ppo_config's, got {value!r}", _META)
+    return dict(value)
+
+
+def _safe_modules(path: Path, meta: dict[str, Any], spec: ObservationSpec, policies: list[str]) -> dict[str, Any]:
+    """The modules rebuilt from RLlib's PPO module class and ``ebenv.json``, their weights read from
+    ``ebenv_policy.pt`` with ``weights_only=True``: nothing in the checkpoint is run."""
+    from gymnasium import spaces
+    from ray.rllib.algorithms.ppo.torch.default_ppo_torch_rl_module import DefaultPPOTorchRLModule
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+    from ebenv.envs.base import observation_space
+
+    meta_path = path / METADATA
+    weights = path / POLICY_FILE
+    configs = meta.get("model_config")
+    if not isinstance(configs, Mapping) or set(configs) != set(policies):
+        raise DamagedModelError(meta_path, f"'model_config' must name the policies {policies}", _META)
+    recorded = meta.get("weights")
+    if not isinstance(recorded, Mapping) or recorded.get("file") != POLICY_FILE:
+        raise DamagedModelError(meta_path, f"'weights' must name {POLICY_FILE}", _META)
+    if sha256_of(weights) != recorded.get("sha256"):
+        raise DamagedModelError(weights, f"its SHA-256 is not the one recorded in {str(meta_path)!r}", "policy file")
+    state = read_tensors(weights)
+    modules = {}
+    for pid in policies:
+        module = RLModuleSpec(
+            module_class=DefaultPPOTorchRLModule,
+            observation_space=observation_space(spec),
+            action_space=spaces.Discrete(2),
+            model_config=_check_model_config(configs[pid], meta_path),
+        ).build()
+        own = {key[len(pid) + 1 :]: value for key, value in state.items() if key.startswith(f"{pid}/")}
+        try:
+            module.load_state_dict(own, strict=True)
+        except (RuntimeError, ValueError, KeyError) as exc:
+            first = (str(exc).strip().splitlines() or [""])[0][:200]
+            reason = f"its tensors for {pid!r} do not fit the recorded network ({first})"
+            raise DamagedModelError(weights, reason, "policy file") from None
+        module.eval()
+        modules[pid] = module
+    return modules
+
+
 def load_rllib_trigger(
-    checkpoint: str | Path, config: NetworkConfig | None = None, *, deterministic: bool = True
+    checkpoint: str | Path, config: NetworkConfig | None = None, *, deterministic: bool = True, trusted: bool = False
 ) -> RLlibTrigger:
     """The trigger of a checkpoint written by :func:`train_rllib` (no Ray cluster is started).
+
+    The modules are rebuilt from RLlib's PPO module class and the architecture recorded in
+    ``ebenv.json``, and their weights read from ``ebenv_policy.pt`` (tensors only,
+    ``weights_only=True``): none of the checkpoint's pickles is loaded. A checkpoint without that
+    file is loaded through RLlib (``MultiRLModule.from_checkpoint``, which unpickles its files)
+    only with ``trusted=True``.
 
     Args:
         checkpoint: the checkpoint folder (``out/checkpoint``).
@@ -519,9 +621,13 @@ def load_rllib_trigger(
             produce the observations the policy was trained on (and, with per-loop policies,
             have as many loops).
         deterministic: see :class:`RLlibTrigger`.
+        trusted: allow RLlib's own loading (its pickles can run any code) where the checkpoint
+            has no ``ebenv_policy.pt``.
 
     Raises:
         InvalidInputError: not a checkpoint of :func:`train_rllib`, or a damaged ``ebenv.json``.
+        UntrustedModelError: no ``ebenv_policy.pt``, and ``trusted`` is not set.
+        DamagedModelError: ``ebenv_policy.pt`` or the architecture recorded for it is damaged.
         ModelMismatchError: ``config`` produces other observations or another number of loops.
     """
     path = Path(checkpoint)
@@ -540,11 +646,20 @@ def load_rllib_trigger(
             f"checkpoint {str(path)!r} was trained on {recorded.M} loops with observations {spec.to_dict()}; "
             "this network differs; leave the network out to use the one recorded with it"
         )
+    safe = (path / POLICY_FILE).is_file() and "weights" in meta
+    if not safe and not trusted:
+        raise UntrustedModelError(
+            f"RLlib checkpoint {str(path)!r} has no code-free {POLICY_FILE}, and loading it through RLlib unpickles "
+            "files that can run any code; if you trust its source, pass trusted=True"
+        )
     _rllib()
-    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModule
+    if safe:
+        modules = _safe_modules(path, meta, spec, policies)
+    else:
+        from ray.rllib.core.rl_module.multi_rl_module import MultiRLModule
 
-    multi = MultiRLModule.from_checkpoint(str((path / _MODULES).resolve()))
-    modules = {pid: multi[pid] for pid in policies}
+        multi = MultiRLModule.from_checkpoint(str((path / _MODULES).resolve()))
+        modules = {pid: multi[pid] for pid in policies}
     trigger = RLlibTrigger(
         modules, spec, shared_policy=shared, deterministic=deterministic, config=net, name=f"RLlib PPO ({path.name})"
     )

@@ -40,6 +40,8 @@ __all__ = [
     "policy_path",
     "policy_table",
     "read_policy",
+    "read_tensors",
+    "sha256_of",
     "write_policy",
 ]
 
@@ -134,7 +136,8 @@ def _space(space: Any) -> dict[str, Any]:
     }
 
 
-def _sha256(path: Path) -> str:
+def sha256_of(path: Path) -> str:
+    """The SHA-256 of the file at ``path`` (hex)."""
     digest = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
@@ -163,7 +166,7 @@ def policy_table(policy: Any, path: str | Path) -> dict[str, Any]:
     """The ``"policy"`` table of the metadata for ``policy`` written to ``path``: its
     description (:func:`describe_policy`), the file's name and its SHA-256."""
     path = Path(path)
-    return {"file": path.name, "sha256": _sha256(path), **describe_policy(policy)}
+    return {"file": path.name, "sha256": sha256_of(path), **describe_policy(policy)}
 
 
 def _layers(value: Any) -> bool:
@@ -198,7 +201,7 @@ def _check_table(table: Any, where: Path) -> dict[str, Any]:
     return dict(kwargs)
 
 
-def _read_tensors(path: Path) -> dict[str, Any]:
+def read_tensors(path: Path) -> dict[str, Any]:
     """The state dict in ``path``, read with ``weights_only=True`` (nothing in it is run)."""
     import torch
 
@@ -253,9 +256,9 @@ def read_policy(
         raise DamagedModelError(where, f"'policy.file' is {table.get('file')!r}, not {path.name!r}", _META)
     if not path.is_file():
         raise DamagedModelError(path, "it is missing", "policy file")
-    if _sha256(path) != table.get("sha256"):
+    if sha256_of(path) != table.get("sha256"):
         raise DamagedModelError(path, f"its SHA-256 is not the one recorded in {str(where)!r}", "policy file")
-    state = _read_tensors(path)
+    state = read_tensors(path)
     obs_space = observation_space(spec)
     if table.get("observation_shape") != list(obs_space.shape) or table.get("action_space") != _space(action_space):
         described = f"observations {table.get('observation_shape')} and actions {table.get('action_space')}"

@@ -9,7 +9,7 @@ pytest.importorskip("torch")
 pytest.importorskip("ray.rllib")
 
 import ebenv  # noqa: E402
-from agents.policy import ModelMismatchError  # noqa: E402
+from agents.policy import DamagedModelError, ModelMismatchError, UntrustedModelError  # noqa: E402
 from agents.rllib import RLlibTrigger, load_rllib_trigger, ppo_config, train_rllib  # noqa: E402
 from ebenv.backends import start_local_ray  # noqa: E402
 from ebenv.errors import InvalidInputError, MissingExtraError  # noqa: E402
@@ -138,3 +138,49 @@ def test_bad_arguments_and_missing_ray(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "ray.rllib", None)
     with pytest.raises(MissingExtraError, match=r"ebenv\[ray\]"):
         ppo_config(NET)
+
+
+class _Payload:
+    """A pickle that writes ``marker`` when it is loaded."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return exec, (f"open({self.marker!r}, 'w').write('the checkpoint ran code')",)
+
+
+def test_a_checkpoint_loads_without_running_its_pickles(trained, tmp_path):
+    import pickle
+    import shutil
+
+    marker = tmp_path / "ran"
+    crafted = tmp_path / "checkpoint"
+    shutil.copytree(trained, crafted)
+    pickles = list(crafted.rglob("*.pkl"))
+    assert pickles  # RLlib's checkpoint is a tree of pickles; each now runs code when loaded
+    for path in pickles:
+        path.write_bytes(pickle.dumps(_Payload(marker)))
+    obs = np.random.default_rng(2).normal(size=(50, 2, 5)).astype(np.float32)
+    assert np.array_equal(load_rllib_trigger(crafted).logits(obs), load_rllib_trigger(trained).logits(obs))
+    assert not marker.exists()
+    (crafted / "ebenv_policy.pt").unlink()  # an older ebenv's checkpoint: RLlib's loading only on trust
+    with pytest.raises(UntrustedModelError, match="trusted=True") as info:
+        load_rllib_trigger(crafted)
+    assert "\n" not in str(info.value) and not marker.exists()
+
+
+def test_a_checkpoint_without_its_policy_file_loads_through_rllib_on_trust(trained, tmp_path):
+    import shutil
+
+    old = tmp_path / "checkpoint"
+    shutil.copytree(trained, old)
+    (old / "ebenv_policy.pt").unlink()
+    obs = np.random.default_rng(3).normal(size=(50, 2, 5)).astype(np.float32)
+    assert np.array_equal(load_rllib_trigger(old, trusted=True).logits(obs), load_rllib_trigger(trained).logits(obs))
+    meta = ebenv.outputs.loads_json((trained / "ebenv.json").read_text())
+    meta["weights"]["sha256"] = "0" * 64
+    (old / "ebenv_policy.pt").write_bytes((trained / "ebenv_policy.pt").read_bytes())
+    (old / "ebenv.json").write_text(ebenv.outputs.dumps_json(meta))
+    with pytest.raises(DamagedModelError, match="SHA-256"):
+        load_rllib_trigger(old)
