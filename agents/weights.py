@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.policy import DamagedModelError, metadata_path
-from ebenv.errors import InvalidInputError, UserFileError
+from ebenv.errors import InvalidInputError, MissingExtraError, UserFileError
 from ebenv.outputs import atomic_path
 
 __all__ = [
@@ -54,6 +54,9 @@ ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "SiLU", "GELU", "Sigmoid")
 #: Features extractors the file may name: stable-baselines3's default and ebenv's own.
 FEATURES = ("FlattenExtractor", "LogErrorFeatures")
 _META = "model metadata"
+#: The oldest PyTorch whose ``weights_only=True`` loading is relied on (earlier ones could be
+#: made to run code by a crafted file).
+MIN_TORCH = "2.6"
 
 
 def policy_path(model_path: str | Path) -> Path:
@@ -204,6 +207,9 @@ def _check_table(table: Any, where: Path) -> dict[str, Any]:
 def read_tensors(path: Path) -> dict[str, Any]:
     """The state dict in ``path``, read with ``weights_only=True`` (nothing in it is run)."""
     import torch
+
+    if torch.__version__ < MIN_TORCH:  # TorchVersion compares with version strings
+        raise MissingExtraError("rl", f"torch>={MIN_TORCH} (its weights_only loading is the safe one)")
 
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)

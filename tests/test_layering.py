@@ -132,6 +132,12 @@ def test_without_the_rl_extra_the_rl_commands_say_how_to_install_it(tmp_path, ar
     assert not (tmp_path / "out").exists()  # refused before any work
 
 
+def test_without_the_rl_extra_export_says_how_to_install_it(tmp_path):
+    proc = _ebenv_without(RL_MODULES, "export", "--model", str(tmp_path / "model.zip"))
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and 'pip install "ebenv[rl]"' in lines[0], proc.stderr
+
+
 def test_without_the_rl_extra_every_other_command_works():
     proc = _ebenv_without(RL_MODULES, "--help")
     assert proc.returncode == 0, proc.stderr
