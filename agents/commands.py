@@ -271,14 +271,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     """``ebenv export --model M.zip``: the code-free policy file of a zip one trusts."""
     _require_rl()
-    from agents.ppo import export_model
+    from agents.ppo import export_model, metadata_path
 
     with user_file(args.model, "export model"):
         path = export_model(args.model)
     if args.json:
-        print_json(
-            {"policy": str(path), "metadata": str(path.with_name(path.name[: -len(".policy.pt")] + ".ebenv.json"))}
-        )
+        print_json({"policy": str(path), "metadata": str(metadata_path(path))})
     else:
         print(f"wrote {path}; evaluate it without --trust-model: ebenv evaluate --model {args.model}")
     return 0

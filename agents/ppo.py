@@ -753,7 +753,9 @@ def train(
         ppo: PPO hyper-parameters overriding :data:`DEFAULT_PPO` (see :func:`check_ppo_settings`).
         settings: all of the above (``total_steps`` .. ``ppo``) at once, e.g. from a settings
             file; then those arguments must keep their defaults.
-        resume: a checkpoint (.zip) to continue from; ``out_dir`` may hold its run.
+        resume: a checkpoint (.zip) to continue from; ``out_dir`` may hold its run. It is
+            loaded with ``PPO.load`` (the optimiser state is only in the zip), which unpickles
+            entries of it: naming a checkpoint of one's own run here is the trust.
         overwrite: remove the run already in ``out_dir`` (its models, checkpoints, metadata
             and TensorBoard logs; other files stay) before training.
         progress: show a progress bar with the live mean reward, LQG cost and reliability.

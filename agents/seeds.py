@@ -472,17 +472,18 @@ def read_seeds(out: str | Path, *, finished: bool = True) -> list[tuple[int, Pat
 def expand_models(models: Iterable[tuple[str, Path]]) -> dict[str, list[Path]]:
     """Group ``(name, path)`` pairs by name; a many-seed folder stands for all its finished models.
 
-    ``path`` is a model (``.zip``), a folder with ``seeds.json`` (every finished seed) or a
-    run folder with ``model.zip``. A name given several times collects every path (one
-    comparison row over the seeds). Order of first appearance is kept.
+    ``path`` is a model (``.zip`` or ``.policy.pt``), a folder with ``seeds.json`` (every
+    finished seed) or a run folder with ``model.zip`` or ``model.policy.pt``. A name given
+    several times collects every path (one comparison row over the seeds). Order of first
+    appearance is kept.
     """
     groups: dict[str, list[Path]] = {}
     for name, path in models:
         path = Path(path)
         if path.is_dir() and (path / SEEDS_FILE).is_file():
             paths = [p for _, p in read_seeds(path)]
-        elif path.is_dir() and (path / "model.zip").is_file():
-            paths = [path / "model.zip"]
+        elif path.is_dir() and ((path / "model.zip").is_file() or (path / "model.policy.pt").is_file()):
+            paths = [path / "model.zip" if (path / "model.zip").is_file() else path / "model.policy.pt"]
         else:
             paths = [path]
         groups.setdefault(name, []).extend(paths)

@@ -92,6 +92,7 @@ def describe_policy(policy: Any) -> dict[str, Any]:
             :data:`FEATURES`, state-dependent exploration).
     """
     import torch
+    from stable_baselines3.common.policies import ActorCriticPolicy
 
     kind = type(policy).__name__
     params = policy._get_constructor_parameters()
@@ -99,7 +100,7 @@ def describe_policy(policy: Any) -> dict[str, Any]:
     features = params["features_extractor_class"].__name__
     extractor_kwargs = dict(params["features_extractor_kwargs"] or {})
     problems = []
-    if kind not in (POLICY_CLASS, "MlpPolicy"):
+    if type(policy) is not ActorCriticPolicy:  # PPO's "MlpPolicy" itself, no subclass
         problems.append(f"policy class {kind}")
     if activation not in ACTIVATIONS or getattr(torch.nn, activation) is not params["activation_fn"]:
         problems.append(f"activation {activation}")

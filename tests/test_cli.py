@@ -125,6 +125,8 @@ def test_demo_runs_the_tour(tmp_path):
     assert code == 0, err
     assert (tmp_path / "reproduce" / "report.md").is_file() and (tmp_path / "compare" / "table.md").is_file()
     assert str(tmp_path) in out
+    for run in ("ppo", "ppo_access"):  # the models it compares are read from their code-free policy files
+        assert (tmp_path / run / "model.policy.pt").is_file() and "model.policy.pt" in out
 
 
 @pytest.mark.parametrize(

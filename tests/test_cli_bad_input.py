@@ -164,14 +164,14 @@ def damaged_copy(model: Path, dest: Path, member: str | None, new_bytes: bytes |
 
 def test_a_damaged_policy_file_is_reported_as_damaged(capsys, tiny_model, tmp_path):
     bad = damaged_copy(tiny_model, tmp_path / "bad" / "model.zip", "policy.pth", b"\x80\x04garbage")
-    code, _, err = run(capsys, "evaluate", "--model", bad, "--networks", 2, "--periods", 10)
-    assert_one_line_error(code, err, "damaged", str(bad))
+    code, _, err = run(capsys, "evaluate", "--model", bad, "--trust-model", "--networks", 2, "--periods", 10)
+    assert_one_line_error(code, err, "is damaged", str(bad))
 
 
 def test_a_truncated_model_zip_is_reported_as_damaged(capsys, tiny_model, tmp_path):
-    bad = damaged_copy(tiny_model, tmp_path / "trunc" / "model.zip", None)
-    code, _, err = run(capsys, "evaluate", "--model", bad, "--networks", 2, "--periods", 10)
-    assert_one_line_error(code, err, "damaged")
+    bad = damaged_copy(tiny_model, tmp_path / "trunc" / "model.zip", None)  # the zip alone: loaded only on trust
+    code, _, err = run(capsys, "evaluate", "--model", bad, "--trust-model", "--networks", 2, "--periods", 10)
+    assert_one_line_error(code, err, "is damaged", "complete zip")
 
 
 def test_metadata_without_memory_is_one_line(capsys, tiny_model, tmp_path):
