@@ -857,13 +857,16 @@ def _learn(model: Any, settings: TrainSettings, meta: dict[str, Any], out: Path,
 
 def resolve_model(path: str | Path) -> Path:
     """The model a path names: a run folder stands for its ``model.policy.pt`` (or, without one,
-    its ``model.zip``); a file is itself."""
+    its ``model.zip``); a missing ``model.zip`` whose ``model.policy.pt`` is there (a run shared
+    without its zip) for that file; any other path is itself."""
     path = Path(path)
     if path.is_dir():
         for name in ("model.policy.pt", "model.zip"):
             if (path / name).is_file():
                 return path / name
         raise InvalidInputError(f"folder {str(path)!r} holds no model (model.policy.pt or model.zip)")
+    if not path.exists() and policy_path(path).is_file():
+        return policy_path(path)
     return path
 
 

@@ -221,7 +221,11 @@ def test_the_policy_file_evaluates_to_the_zips_cost_bit_for_bit(mode, run, tmp_p
     from_zip = ebenv.simulate(net, load_trigger(old, trusted=True), **SIM).to_dict()
     safe = load_trigger(model.with_name("model.policy.pt"))
     assert type(safe.policy).__name__ == "ActorCriticPolicy"
-    for trigger in (safe, load_trigger(model), load_trigger(model.parent)):
+    shared = tmp_path / "shared"  # a run shared without its zip
+    shared.mkdir()
+    for name in ("model.policy.pt", "model.ebenv.json"):
+        shutil.copy(model.with_name(name), shared / name)
+    for trigger in (safe, load_trigger(model), load_trigger(model.parent), load_trigger(shared / "model.zip")):
         got = ebenv.simulate(net, trigger, **SIM).to_dict()
         assert {k: v for k, v in got.items() if k != "trigger"} == {k: v for k, v in from_zip.items() if k != "trigger"}
     assert from_zip["lqg_cost"] == got["lqg_cost"]
