@@ -49,6 +49,7 @@ What every backend guarantees:
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import itertools
 import os
 import signal
@@ -373,8 +374,10 @@ def _ray_init(ray: Any, workers: int | None, address: str | None) -> None:
     quiet = {"log_to_driver": False, "logging_level": logging.WARNING, "configure_logging": True}
     if address is not None:
         _check_reachable(address)
+        joining = _loopback_node(ray) if _loopback_only_cluster(ray, address) else contextlib.nullcontext()
         try:
-            ray.init(address=address, **quiet)
+            with joining:
+                ray.init(address=address, **quiet)
         except ConnectionError as exc:
             raise InvalidInputError(f"cannot connect to the Ray cluster at {address!r}: {exc}") from None
         return
@@ -435,6 +438,31 @@ def start_local_ray(ray: Any, num_cpus: int | None = None, **options: Any) -> No
             f"the local Ray took {node} as its address, not {LOOPBACK}: it would listen on the network, so it was "
             "stopped; run a cluster on a trusted network and pass its --address instead (docs/scaling.md)"
         )
+
+
+def _loopback_only_cluster(ray: Any, address: str) -> bool:
+    """Whether ``address`` is a Ray on this machine that listens on the loopback only.
+
+    Ray replaces a loopback address by the machine's own before it connects, which such a Ray
+    does not answer on: it is joined with the loopback kept (:func:`_loopback_node`).
+    """
+    host, _, port = address.rpartition(":")
+    host = host.strip("[]")
+    try:
+        loopback = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = host == "localhost"
+    if not loopback or not port.isdigit():
+        return False
+    node = ray.util.get_node_ip_address()
+    with contextlib.suppress(ValueError):
+        if ipaddress.ip_address(node).is_loopback:
+            return False  # Ray keeps the loopback anyway
+    try:
+        socket.create_connection((node, int(port)), timeout=2.0).close()
+    except OSError:
+        return True
+    return False
 
 
 def _check_reachable(address: str, timeout: float = 10.0) -> None:
