@@ -532,7 +532,8 @@ def read_seeds(out: str | Path, *, finished: bool = True) -> list[tuple[int, Pat
 
 
 def model_file(path: str | Path, option: str = "--model") -> Path:
-    """The model a ``path`` names: a ``.zip`` itself, or a run folder's ``model.zip``.
+    """The model a ``path`` names: a file itself, or a run folder's ``model.zip`` (its
+    ``model.policy.pt`` where the folder holds only that).
 
     Every option that takes a model takes a run folder of ``ebenv train`` as well. A folder of
     ``ebenv train --seeds`` holds several models: it is refused with a pointer to one seed's
@@ -546,6 +547,8 @@ def model_file(path: str | Path, option: str = "--model") -> Path:
         return path  # a file (or nothing: the loader says it does not exist)
     if (path / "model.zip").is_file():
         return path / "model.zip"
+    if (path / "model.policy.pt").is_file():  # a shared run: the code-free policy alone
+        return path / "model.policy.pt"
     if (path / SEEDS_FILE).is_file():
         raise InvalidInputError(
             f"{option} {str(path)!r} is a folder of several seeds; name one seed's folder "
@@ -592,9 +595,10 @@ def resume_file(path: str | Path, option: str = "--resume") -> Path:
 def expand_models(models: Iterable[tuple[str, Path]]) -> dict[str, list[Path]]:
     """Group ``(name, path)`` pairs by name; a many-seed folder stands for all its finished models.
 
-    ``path`` is a model (``.zip``), a folder with ``seeds.json`` (every finished seed) or a
-    run folder with ``model.zip``. A name given several times collects every path (one
-    comparison row over the seeds). Order of first appearance is kept.
+    ``path`` is a model (``.zip`` or ``.policy.pt``), a folder with ``seeds.json`` (every
+    finished seed) or a run folder with ``model.zip`` or ``model.policy.pt``. A name given
+    several times collects every path (one comparison row over the seeds). Order of first
+    appearance is kept.
     """
     groups: dict[str, list[Path]] = {}
     for name, path in models:
