@@ -27,6 +27,7 @@ from ebenv.outputs import ResultSet, result_set
 from ebenv.plots import threshold_panels
 from ebenv.simulate import SimulationResult, simulate
 from ebenv.sweep import threshold_sweep
+from ebenv.threads import thread_limit
 from ebenv.triggers import (
     Always,
     CentralizedScheduler,
@@ -352,6 +353,7 @@ def _ack_rows(
         add(SPLITTING, splitting_params(split.trigger), split.trigger, note=f"{SPLITTING_NOTE}; {split.describe()}")
 
 
+@thread_limit()
 def compare(
     config: NetworkConfig,
     learned: Mapping[str, Callable | Sequence[Callable]] | None = None,

@@ -27,6 +27,7 @@ import numpy as np
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.simulate import simulate
+from ebenv.threads import thread_limit
 from ebenv.triggers import ErrorPersistence, ErrorSplitting, ErrorThreshold, Trigger
 from ebenv.validation import check_choice, check_float, check_int
 
@@ -107,6 +108,7 @@ def _check_search(n_networks: int, n_periods: int, burn_in: int, seed: int) -> t
     )
 
 
+@thread_limit()
 def tune_error_threshold(
     config: NetworkConfig,
     *,
@@ -241,6 +243,7 @@ def _coordinate_search(
     return x
 
 
+@thread_limit()
 def tune_error_persistence(
     config: NetworkConfig,
     *,
@@ -310,6 +313,7 @@ def tune_error_persistence(
     return Tuned(ErrorPersistence(**params), cost(best), "simulation", len(cache) + len(starts), history)
 
 
+@thread_limit()
 def tune_error_splitting(
     config: NetworkConfig,
     *,

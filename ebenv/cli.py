@@ -39,6 +39,7 @@ from ebenv.cli_common import (
     EXIT_USAGE,
     Parser,
     check_memory,
+    int_at_least,
     load_config,
     loop_list,
     mc_options,
@@ -55,6 +56,7 @@ from ebenv.cli_common import (
 from ebenv.config import preset_description, presets
 from ebenv.errors import EbenvError, MissingExtraError, UsageError
 from ebenv.outputs import writable_file, write_json
+from ebenv.threads import ENV_VAR, thread_limit
 
 __all__ = ["PLUGIN_GROUP", "USER_ERRORS", "build_parser", "load_plugins", "main", "parse_deltas", "parse_trigger"]
 
@@ -558,6 +560,15 @@ def build_parser(plugins: Iterable[Callable[[Any], None]] | None = None) -> argp
     p.add_argument("--quick", action="store_true", help="small sizes (about 20 s)")
     p.add_argument("--out", type=Path, help="JSON file for the results")
     p.set_defaults(func=_cmd_bench)
+    for p in sub.choices.values():  # every command, the plug-ins' too
+        p.add_argument(
+            "--threads",
+            type=int_at_least(0),
+            default=None,
+            metavar="N",
+            help=f"threads of the BLAS/OpenMP pools and of torch (default 1, or ${ENV_VAR}, or your "
+            "$OMP_NUM_THREADS; 0: the libraries' own defaults)",
+        )
     return parser
 
 
@@ -589,7 +600,8 @@ def main(argv: Sequence[str] | None = None, *, plugins: Iterable[Callable[[Any],
     args = parser.parse_args(argv)
     _one_line_warnings(args.command)
     try:
-        return int(args.func(args))
+        with thread_limit(getattr(args, "threads", None)):
+            return int(args.func(args))
     except BrokenPipeError:  # the reader went away (e.g. `| head`)
         sys.stderr.close()
         return 0

@@ -51,6 +51,7 @@ from ebenv.backends import AHEAD, check_backend, map_unordered
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import dumps_json, loads_json, result_set, writable_dir, write_json
+from ebenv.threads import thread_limit
 from ebenv.validation import check_choice, check_float, check_int, describe
 
 __all__ = [
@@ -621,6 +622,7 @@ def _tasks(base: NetworkConfig, axes: dict[str, list[Any]], settings: dict[str, 
     return tasks
 
 
+@thread_limit()
 def grid(
     base: NetworkConfig,
     axes: Mapping[str, Sequence[Any]],

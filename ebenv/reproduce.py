@@ -24,6 +24,7 @@ from ebenv.outputs import ResultSet, result_set, writable_dir
 from ebenv.plots import threshold_panels
 from ebenv.simulate import simulate
 from ebenv.sweep import threshold_sweep
+from ebenv.threads import thread_limit
 from ebenv.triggers import Threshold
 
 __all__ = ["EXAMPLES", "PAPER_TABLE1", "ReproduceBudget", "reproduce", "table1"]
@@ -200,6 +201,7 @@ def _reading(c: dict[str, Any], budget: str, quick: bool) -> str:
     )
 
 
+@thread_limit()
 def reproduce(out_dir: str | Path, *, quick: bool = False, seed: int = 0, progress: bool = False) -> dict[str, Path]:
     """Write the results folder (see the module docstring); return the files written."""
     out = writable_dir(out_dir)

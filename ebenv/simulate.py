@@ -15,6 +15,7 @@ from ebenv.core.observation import Observation
 from ebenv.core.stats import RunningStats
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import dumps_json, plain
+from ebenv.threads import thread_limit
 from ebenv.triggers import access_of
 from ebenv.validation import check_int
 
@@ -79,6 +80,7 @@ class SimulationResult:
         return dumps_json(self.to_dict(), indent=None)
 
 
+@thread_limit()
 def simulate(
     config: NetworkConfig,
     trigger: Trigger,

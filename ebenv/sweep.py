@@ -27,6 +27,7 @@ from ebenv.errors import InvalidInputError
 from ebenv.outputs import result_set
 from ebenv.plots import threshold_panels, threshold_point
 from ebenv.simulate import SimulationResult, simulate
+from ebenv.threads import thread_limit
 from ebenv.triggers import Threshold
 
 __all__ = ["ThresholdSweep", "threshold_sweep"]
@@ -131,6 +132,7 @@ class ThresholdSweep:
         return files
 
 
+@thread_limit()
 def threshold_sweep(
     config: NetworkConfig,
     deltas: Sequence[float],

@@ -31,6 +31,7 @@ from ebenv.analysis.pooling import loop_stability, loop_weights, ratio, weighted
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import plain
+from ebenv.threads import thread_limit
 
 __all__ = ["AnalysisResult", "analyze"]
 
@@ -118,6 +119,7 @@ class AnalysisResult:
 # --------------------------------------------------------------------------- analyze
 
 
+@thread_limit()
 def analyze(
     config: NetworkConfig,
     event_probs: Sequence[float] | np.ndarray | None = None,

@@ -21,6 +21,7 @@ from ebenv.analysis.events import EventModel
 from ebenv.analysis.events.factory import threshold_model
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
+from ebenv.threads import thread_limit
 from ebenv.triggers import Threshold
 
 __all__ = ["OptimizationResult", "optimize_threshold", "thresholds_for_event_probs"]
@@ -110,6 +111,7 @@ class OptimizationResult:
     evaluations: int
 
 
+@thread_limit()
 def optimize_threshold(
     config: NetworkConfig,
     objective: str = "reliability",
