@@ -207,11 +207,25 @@ def _cmd_train(args: argparse.Namespace) -> int:
             progress=show_progress(args),
             env=args.env,
         )
+    if not args.no_check:
+        _check_against_threshold(path, config, settings.total_steps)
     if args.json:
         print_json({"model": str(path)})
     else:
         print(f"saved {path}; evaluate with: ebenv evaluate --model {path}")
     return 0
+
+
+def _check_against_threshold(model: Path, config: NetworkConfig, steps: int) -> None:
+    """Warn (one line) when the trained policy is not better than the paper's best threshold."""
+    import warnings
+
+    from agents.baseline import WorseThanBaselineWarning, check_run
+
+    check = check_run(model, config)
+    message = None if check is None else check.warning(steps)
+    if message is not None:
+        warnings.warn(message, WorseThanBaselineWarning, stacklevel=2)
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -319,13 +333,20 @@ def register(sub: Any) -> None:
     p = sub.add_parser(
         "train",
         help="train a PPO trigger shared by all loops (checkpoints, resume, TensorBoard)",
-        epilog="Example: ebenv train --preset paper_network --reward team --steps 2000000 --out runs/team",
+        epilog="Example: ebenv train --preset paper_network --reward team --out runs/team (the default budget of "
+        "event mode, 6000000 agent-steps: about 30 s on 2 free cores; --action-mode persistence 10000000 with "
+        "ent_coef 0.01, about 1 min; priority 4000000, about 30 s). Each beats the paper's best threshold on "
+        "paper_network; afterwards a quick check warns if the policy does not (--no-check: skip it).",
     )
     network_options(p, out_default="runs/ppo")
     p.add_argument("--settings", type=Path, help="training settings (TOML); flags override it")
     p.add_argument("--reward", choices=["team", "individual"])
     p.add_argument("--tx-cost", type=nonnegative_float, help="reward penalty per event (>= 0)")
-    p.add_argument("--steps", type=positive_int, help="total agent-steps (default 2000000)")
+    p.add_argument(
+        "--steps",
+        type=positive_int,
+        help="total agent-steps (default per --action-mode: event 6000000, persistence 10000000, priority 4000000)",
+    )
     p.add_argument("--networks", type=positive_int, help="networks in parallel (default 64)")
     p.add_argument("--max-cycles", type=positive_int, help="training episode length (default 500)")
     p.add_argument("--checkpoint-every", type=positive_int, help="agent-steps between checkpoints")
@@ -360,6 +381,11 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--seeds", metavar="A:B|A,B,..", help="train one model per seed in --out/seed-<s>/ (resumable)")
     p.add_argument("--backend", choices=["serial", "process", "ray"], default="serial", help="where --seeds run")
+    p.add_argument(
+        "--no-check",
+        action="store_true",
+        help="skip the check after training against the paper's best threshold (a quick evaluation, seconds)",
+    )
     p.add_argument("--workers", type=positive_int, help="parallel workers for --seeds (default: the backend's)")
     p.add_argument("--address", help="Ray cluster address for --backend ray (default: a local one)")
     p.set_defaults(func=_cmd_train)

@@ -73,9 +73,11 @@ from ebenv.envs.base import (
 )
 from ebenv.errors import InvalidInputError, UserFileError
 from ebenv.outputs import atomic_path, hold_interrupts, writable_dir, write_json
+from ebenv.threads import thread_limit
 
 __all__ = [
     "DEFAULT_PPO",
+    "MODE_DEFAULTS",
     "DamagedModelError",
     "ModelMismatchError",
     "TrainSettings",
@@ -104,6 +106,19 @@ DEFAULT_PPO: dict[str, Any] = {
     "clip_range": 0.2,
     "ent_coef": 0.0,
     "policy_kwargs": {"net_arch": [16, 16]},
+}
+
+#: What :class:`TrainSettings` uses per action mode where the user gives no budget
+#: (``total_steps``) or no such PPO setting (``ppo``, on top of :data:`DEFAULT_PPO`; a user's
+#: ``[ppo]`` key wins). Chosen so that a run with no budget flag beats the paper's best
+#: threshold (3.297 on ``paper_network``) clearly on held-out training seeds: measured in
+#: docs/learning.md, "Default training". Event mode needs about 6M agent-steps; persistence
+#: mode escapes its near-silent start only with an entropy bonus (``ent_coef = 0.01``) and
+#: about 8M; priority mode is fastest.
+MODE_DEFAULTS: dict[str, dict[str, Any]] = {
+    "event": {"total_steps": 6_000_000, "ppo": {}},
+    "persistence": {"total_steps": 10_000_000, "ppo": {"ent_coef": 0.01}},
+    "priority": {"total_steps": 4_000_000, "ppo": {}},
 }
 
 #: Files of a training run in its output folder (``tb/ppo_*`` holds its TensorBoard logs).
@@ -265,9 +280,14 @@ class TrainSettings:
     priority ``priority_levels[a - 1] + u``, ``u ~ U[0, 1)``. In priority mode (both variants)
     the policy's features extractor is :class:`agents.features.LogErrorFeatures` with
     ``n`` the network's state dimension (set by :func:`train`, saved with the model).
+
+    ``total_steps`` ``None`` (default) and the PPO settings ``ppo`` leaves out take the action
+    mode's :data:`MODE_DEFAULTS` (event 6M agent-steps; persistence 10M with ``ent_coef =
+    0.01``; priority 4M), resolved on construction, so the settings recorded with a model are
+    the ones it was trained with.
     """
 
-    total_steps: int = 2_000_000
+    total_steps: int | None = None
     reward: str = "team"
     tx_cost: float = 0.0
     n_networks: int = 64
@@ -281,6 +301,11 @@ class TrainSettings:
 
     def __post_init__(self) -> None:
         check_action_mode(self.action_mode)
+        mode = MODE_DEFAULTS[self.action_mode]
+        if self.total_steps is None:
+            self.total_steps = mode["total_steps"]
+        if isinstance(self.ppo, Mapping):  # anything else is refused by check_ppo_settings below
+            self.ppo = {**mode["ppo"], **self.ppo}
         self.persistence_levels = levels_to_json(check_persistence_levels(self.persistence_levels))
         if self.priority_levels is not None:
             self.priority_levels = list(check_priority_levels(self.priority_levels))
@@ -648,8 +673,10 @@ def _one_source(given: TrainSettings, settings: TrainSettings | None) -> TrainSe
         return given
     if not isinstance(settings, TrainSettings):
         raise InvalidInputError(f"settings must be a TrainSettings, got {settings!r}")
-    defaults = asdict(TrainSettings())
+    defaults = asdict(TrainSettings(action_mode=given.action_mode))  # the mode's own defaults
     clash = [k for k, v in asdict(given).items() if v != defaults[k]]
+    if given.action_mode != TrainSettings().action_mode:
+        clash.insert(0, "action_mode")
     if clash:
         raise InvalidInputError(f"give the training settings either as settings= or as arguments, not both: {clash}")
     return settings
@@ -686,9 +713,10 @@ def _resume_metadata(resume: Path, spec: ObservationSpec, settings: TrainSetting
     return _action_space(mode, levels, spec.R)
 
 
+@thread_limit()
 def train(
     config: NetworkConfig | str | None,
-    total_steps: int = 2_000_000,
+    total_steps: int | None = None,
     reward: str = "team",
     seed: int = 0,
     out_dir: str | Path = "runs/ppo",
@@ -705,7 +733,7 @@ def train(
     tensorboard: bool = True,
     device: str = "cpu",
     env: str = "vec",
-    torch_threads: int | None = 1,
+    torch_threads: int | None = None,
     action_mode: str = "event",
     persistence_levels: Any = DEFAULT_PERSISTENCE_LEVELS,
     priority_levels: Any = None,
@@ -716,9 +744,10 @@ def train(
         config: the network (a :class:`NetworkConfig` or a preset name; default ``paper_network``).
         total_steps: agent-steps in total (one agent-step = one loop, one period); with
             ``resume`` the run continues until the checkpoint's count reaches this number.
-            On ``paper_network`` the default PPO settings need about 6 million (25 s on 2
-            cores) to beat the best threshold clearly; 50 thousand learn nothing useful
-            (docs/learning.md, "How many steps it takes").
+            ``None`` (default): the action mode's budget in :data:`MODE_DEFAULTS` (event 6M,
+            persistence 10M, priority 4M: each beats the paper's best threshold on
+            ``paper_network``; 50 thousand learn nothing useful; docs/learning.md, "Default
+            training").
         reward: ``"team"`` (every loop gets the network mean) or ``"individual"``.
         seed: seeds the networks and the policy initialisation.
         out_dir: where ``model.zip``, checkpoints and TensorBoard logs go (created). A folder
@@ -739,9 +768,12 @@ def train(
         env: ``"vec"`` (all loops of ``n_networks`` networks learn, one shared policy) or
             ``"single"`` (``n_networks`` copies of the single-loop Gymnasium env: one loop
             learns while the others run ``Threshold(1.0)``).
-        torch_threads: torch's intra-op threads (``None``: leave torch's default). One is
-            fastest for this small network on 2 cores: the simulator runs on the same core
-            and extra threads only contend (measured in ``BENCHMARKS.md``).
+        torch_threads: torch's intra-op threads during training (restored afterwards);
+            ``None`` (default): the number of :func:`ebenv.threads.thread_limit`, which also
+            limits the BLAS pools: one unless ``EBENV_THREADS``, the user's ``OMP_NUM_THREADS``
+            or ``ebenv train --threads`` say otherwise. One is fastest for this small network
+            on 2 cores: the simulator runs on the same core and extra threads only contend
+            (measured in ``BENCHMARKS.md``).
         action_mode: ``"event"`` (learn when to transmit), ``"persistence"`` (learned
             access: silence or one of ``persistence_levels`` per period) or ``"priority"``
             (learned priority, synchronous networks: the priority itself, or with
@@ -784,8 +816,6 @@ def train(
     resume = None if resume is None else Path(resume)
     out = writable_dir(out_dir)
     old_run = _check_run_folder(out, resume, overwrite)
-    if torch_threads is not None:
-        torch.set_num_threads(torch_threads)
     vec, spec = _make_env(config, settings, env)
     if hyper.get("normalize_advantage", True) and hyper["n_steps"] * vec.num_envs < 2:
         raise InvalidInputError(
@@ -809,7 +839,10 @@ def train(
             hyper["policy_kwargs"] = priority_policy_kwargs(hyper["policy_kwargs"], spec)
         model = PPO("MlpPolicy", vec, seed=settings.seed, device=device, verbose=0, tensorboard_log=tb_log, **hyper)
     _remove_run(out, old_run)
-    return _learn(model, settings, meta, out, progress, reset=resume is None)
+    with thread_limit():  # torch is loaded now: its threads follow the limit too
+        if torch_threads is not None:
+            torch.set_num_threads(torch_threads)
+        return _learn(model, settings, meta, out, progress, reset=resume is None)
 
 
 def _learn(model: Any, settings: TrainSettings, meta: dict[str, Any], out: Path, progress: bool, reset: bool) -> Path:
