@@ -4,10 +4,10 @@
 the policy's LQG cost (a quick Monte-Carlo estimate of the deterministic policy,
 :data:`QUICK`) is not below the analytic cost of the best constant threshold
 (:func:`ebenv.analysis.optimize_threshold`, ``"lqg_cost"``). Both are cheap on the presets'
-scalar loops (about 1 + 2 s on ``paper_network``); where one analysis of the network takes
-longer than :data:`MAX_ANALYSIS_S` (the double integrators of ``mixed_plants``: seconds a call,
-minutes for the optimum) or the analysis does not apply, there is no baseline and no check:
-compare with ``ebenv compare`` instead.
+scalar loops (about 1.5 + 1 s of CPU time on ``paper_network``, some 5% of a default
+event-mode run). Where one analysis of the network takes longer than :data:`MAX_ANALYSIS_S`
+(the double integrators of ``mixed_plants``: seconds a call, minutes for the optimum) or the
+analysis does not apply, there is no baseline and no check: compare with ``ebenv compare``.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ __all__ = [
 ]
 
 #: The quick evaluation of the trained policy (``ebenv.simulate`` arguments).
-QUICK: dict[str, int] = {"n_networks": 32, "n_periods": 1000, "burn_in": 100, "seed": 1}
+QUICK: dict[str, int] = {"n_networks": 32, "n_periods": 500, "burn_in": 100, "seed": 1}
 #: The most CPU seconds one analysis of the network may take for the threshold baseline to be
 #: computed (``paper_network``: about 0.05 s; the optimum takes some 25 analyses).
 MAX_ANALYSIS_S = 0.5
