@@ -334,9 +334,10 @@ def register(sub: Any) -> None:
         "train",
         help="train a PPO trigger shared by all loops (checkpoints, resume, TensorBoard)",
         epilog="Example: ebenv train --preset paper_network --reward team --out runs/team (the default budget of "
-        "event mode, 6000000 agent-steps: about 30 s on 2 free cores; --action-mode persistence 10000000 with "
-        "ent_coef 0.01, about 1 min; priority 4000000, about 30 s). Each beats the paper's best threshold on "
-        "paper_network; afterwards a quick check warns if the policy does not (--no-check: skip it).",
+        "event mode, 6000000 agent-steps: about 50 s of CPU time, one core; --action-mode persistence: 10000000 "
+        "with ent_coef 0.01, about 1.5 min; priority: 4000000, about 40 s; a busy machine takes longer). Each beats "
+        "the paper's best threshold on paper_network; afterwards a quick check (seconds) warns in one line if the "
+        "policy does not (--no-check: skip it).",
     )
     network_options(p, out_default="runs/ppo")
     p.add_argument("--settings", type=Path, help="training settings (TOML); flags override it")
