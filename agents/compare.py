@@ -35,6 +35,7 @@ from ebenv.outputs import ResultSet, result_set
 from ebenv.plots import spans_decades, threshold_panels
 from ebenv.simulate import SLOT_OUTCOMES, SimulationResult, simulate
 from ebenv.sweep import threshold_sweep
+from ebenv.threads import thread_limit
 from ebenv.triggers import (
     Always,
     CentralizedScheduler,
@@ -497,6 +498,7 @@ class RowProgress:
             self.bar = None
 
 
+@thread_limit()
 def compare(
     config: NetworkConfig,
     learned: Mapping[str, Callable | Sequence[Callable]] | None = None,

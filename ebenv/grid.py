@@ -53,6 +53,7 @@ from ebenv.backends import AHEAD, check_backend, map_unordered
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import dumps_json, loads_json, result_set, writable_dir, write_json
+from ebenv.threads import thread_limit
 from ebenv.validation import check_choice, check_float, check_int, check_sequence, describe, parse_range
 
 __all__ = [
@@ -812,6 +813,7 @@ def _checked_policies(policies: Sequence[str] | None, axes: Mapping[str, Any], m
     return names
 
 
+@thread_limit()
 def grid(
     base: NetworkConfig,
     axes: Mapping[str, Sequence[Any]],

@@ -32,7 +32,7 @@ from ebenv.analysis.schedule import analyze_schedule, schedule_table
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
 from ebenv.outputs import plain
-from ebenv.threads import serial
+from ebenv.threads import serial, thread_limit
 
 __all__ = ["LOCKSTEP_LIMIT", "AnalysisResult", "DecouplingWarning", "analyze", "lockstep_probability"]
 
@@ -142,6 +142,7 @@ class AnalysisResult:
 # --------------------------------------------------------------------------- analyze
 
 
+@thread_limit()
 @serial
 def analyze(
     config: NetworkConfig,

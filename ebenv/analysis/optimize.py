@@ -21,7 +21,7 @@ from ebenv.analysis.events import EventModel
 from ebenv.analysis.events.factory import threshold_model
 from ebenv.config import NetworkConfig
 from ebenv.errors import InvalidInputError
-from ebenv.threads import serial
+from ebenv.threads import serial, thread_limit
 from ebenv.triggers import Threshold
 
 __all__ = ["OptimizationResult", "optimize_threshold", "thresholds_for_event_probs"]
@@ -112,6 +112,7 @@ class OptimizationResult:
     evaluations: int
 
 
+@thread_limit()
 @serial
 def optimize_threshold(
     config: NetworkConfig,
