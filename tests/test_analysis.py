@@ -476,9 +476,9 @@ def test_triggers_the_analysis_cannot_model_are_refused(name):
 
     trig = {"periodic": Periodic(3), "random": Random(0.2), "learned": lambda obs: obs.pred_error_sq > 1.0}[name]
     if name != "learned":
-        with pytest.raises(ValueError, match="Threshold, EventProbability, Always or Never"):
+        with pytest.raises(ValueError, match="Threshold, EventProbability, Always, Never or RoundRobin"):
             trig.analysis_model()
-    with pytest.raises(ValueError, match="Threshold, EventProbability, Always or Never"):
+    with pytest.raises(ValueError, match="Threshold, EventProbability, Always, Never or RoundRobin"):
         analyze(ebenv.preset("two_loops_no_retx"), trigger=trig)
 
 
