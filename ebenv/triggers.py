@@ -275,7 +275,7 @@ class Trigger:
 
         Raises:
             ValueError: the analysis cannot model this trigger: it takes a Threshold,
-                EventProbability, Always or Never (not Periodic, Random or a learned policy).
+                EventProbability, Always, Never or RoundRobin (not Periodic, Random or a learned policy).
         """
         raise InvalidInputError(f"the analysis models a {_ANALYSABLE} trigger, not {self!r}")
 

@@ -54,7 +54,7 @@ def describe_trigger(trigger: Any) -> AnalysisModel:
         legacy = EventProbability(trigger.p)
     if legacy is None:
         raise InvalidInputError(
-            "the analysis models a Threshold, EventProbability, Always or Never trigger "
+            "the analysis models a Threshold, EventProbability, Always, Never or RoundRobin trigger "
             f"(ebenv.triggers), not {trigger!r}"
         )
     warnings.warn(
