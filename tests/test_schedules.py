@@ -280,7 +280,7 @@ def _faces(make, seed: int) -> list[bytes]:
     trace = []
     while par.agents:
         batch = np.stack([obs[a] for a in par.possible_agents])
-        a = act(batch, par.spec, par.period)
+        a = act(batch, par.obs_spec, par.period)
         obs, rew, _, _, infos = par.step(dict(zip(par.possible_agents, a.tolist(), strict=True)))
         assert sum(i["delivered"] for i in infos.values()) == 5  # every dedicated slot delivers
         trace.append(np.concatenate([batch.ravel(), a, list(rew.values())]))
@@ -293,7 +293,7 @@ def _faces(make, seed: int) -> list[bytes]:
     for agent in aec.agent_iter():
         o, rew, term, trunc, _ = aec.last()
         batch = np.stack([aec.observe(x) for x in agents])  # the ages every sensor hears
-        a = None if term or trunc else int(act(batch, aec.unwrapped.spec, aec.unwrapped.period)[agents.index(agent)])
+        a = None if term or trunc else int(act(batch, aec.unwrapped.obs_spec, aec.unwrapped.period)[agents.index(agent)])
         aec.step(a)
         trace.append(np.append(o, [rew, -1 if a is None else a]))
     out.append(np.concatenate(trace).tobytes())
@@ -304,7 +304,7 @@ def _faces(make, seed: int) -> list[bytes]:
     for _ in range(12):
         batch = np.zeros((cfg.M, o.size), dtype=np.float32)
         batch[single.loop] = o  # the learning loop's own view; the others' ages unknown (0)
-        o, rew, _, _, _ = single.step(int(act(batch, single.spec, single.period)[single.loop]))
+        o, rew, _, _, _ = single.step(int(act(batch, single.obs_spec, single.period)[single.loop]))
         trace.append(np.append(o, rew))
     out.append(np.concatenate(trace).tobytes())
 
