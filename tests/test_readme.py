@@ -40,7 +40,7 @@ def test_readme_test_command_is_what_ci_runs():
 def test_readme_says_how_long_the_tests_take_quiet_and_loaded():
     text = README.read_text()
     after = text.split("<!-- /test-command -->", 1)[1][:1200]
-    assert "5 to 6 minutes on a quiet" in after and "11 to 15 minutes" in after
+    assert "minutes on a quiet 2-core machine with two workers" in after and "in one process" in after
     assert "**Timings under load.**" in text
 
 
