@@ -293,7 +293,11 @@ def _faces(make, seed: int) -> list[bytes]:
     for agent in aec.agent_iter():
         o, rew, term, trunc, _ = aec.last()
         batch = np.stack([aec.observe(x) for x in agents])  # the ages every sensor hears
-        a = None if term or trunc else int(act(batch, aec.unwrapped.obs_spec, aec.unwrapped.period)[agents.index(agent)])
+        a = (
+            None
+            if term or trunc
+            else int(act(batch, aec.unwrapped.obs_spec, aec.unwrapped.period)[agents.index(agent)])
+        )
         aec.step(a)
         trace.append(np.append(o, [rew, -1 if a is None else a]))
     out.append(np.concatenate(trace).tobytes())
