@@ -122,6 +122,42 @@ def _check_search(n_networks: int, n_periods: int, burn_in: int, seed: int) -> t
 
 
 @thread_limit()
+def _check_steps_and_names(
+    steps: Sequence[float], tune: Sequence[str], allowed: tuple[str, ...]
+) -> tuple[list[float], list[str]]:
+    """A simulation search's relative ``steps`` (each in ``(0, 10]``, at least one) and the
+    distinct parameter names of ``tune`` among ``allowed`` (InvalidInputError naming each)."""
+    steps = [check_float(f"steps[{i}]", s, low=0.0, high=10.0, low_open=True) for i, s in enumerate(steps)]
+    if not steps:
+        raise InvalidInputError("steps must hold at least one step in (0, 10]")
+    names = [check_choice(f"tune[{i}]", n, allowed) for i, n in enumerate(tune)]
+    if not names or len(set(names)) != len(names):
+        raise InvalidInputError(f"tune must name distinct parameters among {', '.join(allowed)}, got {tune!r}")
+    return steps, names
+
+
+def _cached_search_cost(
+    config: NetworkConfig,
+    build: Callable[[dict[str, float]], Trigger],
+    allowed: tuple[str, ...],
+    budget: tuple[int, int, int, int],
+) -> tuple[Callable[[dict[str, float]], float], dict[tuple[float, ...], float], list[tuple[dict[str, Any], float]]]:
+    """The search cost of the rule ``build(params)`` on ``budget`` (``n_networks, n_periods,
+    burn_in, seed``), simulated once per distinct parameter set: ``(evaluate, cache, history)``,
+    the history in the order the sets were first tried."""
+    history: list[tuple[dict[str, Any], float]] = []
+    cache: dict[tuple[float, ...], float] = {}
+
+    def evaluate(params: dict[str, float]) -> float:
+        key = tuple(round(params[n], 9) for n in allowed)
+        if key not in cache:
+            cache[key] = _search_cost(config, build(params), *budget)
+            history.append((dict(params), cache[key]))
+        return cache[key]
+
+    return evaluate, cache, history
+
+
 def tune_error_threshold(
     config: NetworkConfig,
     *,
@@ -388,24 +424,13 @@ def tune_error_splitting(
                 "retry": check_float(f"starts[{i}].retry", start[2], low=0.0, high=1.0, low_open=True),
             }
         )
-    steps = [check_float(f"steps[{i}]", s, low=0.0, high=10.0, low_open=True) for i, s in enumerate(steps)]
-    if not steps:
-        raise InvalidInputError("steps must hold at least one step in (0, 10]")
     allowed = ("first", "ratio", "delta", "retry")
-    names = [check_choice(f"tune[{i}]", n, allowed) for i, n in enumerate(tune)]
-    if not names or len(set(names)) != len(names):
-        raise InvalidInputError(f"tune must name distinct parameters among {', '.join(allowed)}, got {tune!r}")
+    steps, names = _check_steps_and_names(steps, tune, allowed)
     if config.channel.R == 1:  # one slot: only priorities >= 0 transmit, whatever the ratio
         names = [n for n in names if n != "ratio"]
-    history: list[tuple[dict[str, Any], float]] = []
-    cache: dict[tuple[float, ...], float] = {}
-
-    def evaluate(params: dict[str, float]) -> float:
-        key = tuple(round(params[n], 9) for n in allowed)
-        if key not in cache:
-            cache[key] = _search_cost(config, ErrorSplitting(config, **params), n_networks, n_periods, burn_in, seed)
-            history.append((dict(params), cache[key]))
-        return cache[key]
+    evaluate, cache, history = _cached_search_cost(
+        config, lambda params: ErrorSplitting(config, **params), allowed, (n_networks, n_periods, burn_in, seed)
+    )
 
     start = min(points, key=evaluate)
     # the searched coordinates: first, log(ratio), delta, retry (all moved by factors)
@@ -475,22 +500,11 @@ def tune_error_backoff(
     points = [
         {"scale": check_float(f"starts[{i}]", v, low=0.0, low_open=True), "delta": 0.0} for i, v in enumerate(raw)
     ]
-    steps = [check_float(f"steps[{i}]", s, low=0.0, high=10.0, low_open=True) for i, s in enumerate(steps)]
-    if not steps:
-        raise InvalidInputError("steps must hold at least one step in (0, 10]")
     allowed = ("scale", "delta")
-    names = [check_choice(f"tune[{i}]", n, allowed) for i, n in enumerate(tune)]
-    if not names or len(set(names)) != len(names):
-        raise InvalidInputError(f"tune must name distinct parameters among {', '.join(allowed)}, got {tune!r}")
-    history: list[tuple[dict[str, Any], float]] = []
-    cache: dict[tuple[float, ...], float] = {}
-
-    def evaluate(params: dict[str, float]) -> float:
-        key = tuple(round(params[n], 9) for n in allowed)
-        if key not in cache:
-            cache[key] = _search_cost(config, ErrorBackoff(config, **params), n_networks, n_periods, burn_in, seed)
-            history.append((dict(params), cache[key]))
-        return cache[key]
+    steps, names = _check_steps_and_names(steps, tune, allowed)
+    evaluate, cache, history = _cached_search_cost(
+        config, lambda params: ErrorBackoff(config, **params), allowed, (n_networks, n_periods, burn_in, seed)
+    )
 
     start = min(points, key=evaluate)
     bounds = {"scale": (1e-6, None), "delta": (0.0, None)}
